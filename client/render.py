@@ -1,0 +1,162 @@
+"""Pictures of grasps on a point cloud, as PNG, with numpy alone.
+
+Hand-written because the client SDK must stay numpy + grpcio + protobuf (no open3d or
+matplotlib on a robot controller) and open3d's renderer needs a display or EGL.
+"""
+
+from __future__ import annotations
+
+import struct
+import zlib
+from pathlib import Path
+
+import numpy as np
+
+from graspd.client.grasp_set import GraspSet
+from graspd.client.gripper import GRASPNET_GRIPPER, GripperSpec
+
+# Edges of the unit cube [0,1]^3 as vertex-index pairs, vertices numbered by bits (x, y, z).
+_CUBE_EDGES = [(a, b) for a in range(8) for b in range(8) if a < b and bin(a ^ b).count("1") == 1]
+_CUBE_CORNERS = np.array([[(i >> 0) & 1, (i >> 1) & 1, (i >> 2) & 1] for i in range(8)], dtype=np.float64)
+TAIL_LENGTH = 0.04  # drawn stem behind the palm, graspnetAPI's plot_gripper_pro_max
+
+
+def gripper_segments(grasps: GraspSet, gripper: GripperSpec = GRASPNET_GRIPPER) -> np.ndarray:
+    """Outline of each grasp's gripper (two fingers, palm, stem) as 3D segments.
+
+    Returns: (N, S, 2, 3) float32 segment end points in the grasps' frame.
+    """
+    fw, h, db = gripper.finger_width, gripper.height, gripper.depth_base
+    segments = []
+    for w, d in zip(grasps.widths, grasps.depths, strict=True):
+        boxes = [  # (min corner, size) in the grasp frame
+            ((-db, -w / 2 - fw, -h / 2), (d + db, fw, h)),  # left finger
+            ((-db, w / 2, -h / 2), (d + db, fw, h)),  # right finger
+            ((-db - fw, -w / 2 - fw, -h / 2), (fw, w + 2 * fw, h)),  # palm
+        ]
+        segs = []
+        for lo, size in boxes:
+            corners = np.asarray(lo) + _CUBE_CORNERS * np.asarray(size)
+            segs.extend((corners[a], corners[b]) for a, b in _CUBE_EDGES)
+        segs.append(((-db - fw, 0, 0), (-db - fw - TAIL_LENGTH, 0, 0)))
+        segments.append(segs)
+    if not segments:
+        return np.zeros((0, 37, 2, 3), dtype=np.float32)
+    local = np.asarray(segments, dtype=np.float64)  # (N, S, 2, 3)
+    R, t = grasps.rotations.astype(np.float64), grasps.translations.astype(np.float64)
+    return (np.einsum("nij,nskj->nski", R, local) + t[:, None, None, :]).astype(np.float32)
+
+
+WORLD_UP = (0.0, 0.0, 1.0)
+DEFAULT_VIEW_DIRECTION = (0.6, -0.5, 0.8)  # from above, in front and to the side
+
+
+def look_at(eye: np.ndarray, target: np.ndarray, up: tuple[float, float, float] = WORLD_UP) -> np.ndarray:
+    """4x4 world-to-camera transform of an OpenCV camera (x right, y down, z forward)."""
+    forward = target - eye
+    forward = forward / np.linalg.norm(forward)
+    right = np.cross(forward, np.asarray(up))
+    if np.linalg.norm(right) < 1e-6:
+        right = np.cross(forward, np.array([0.0, 1.0, 0.0]))
+    right /= np.linalg.norm(right)
+    down = np.cross(forward, right)
+    T = np.eye(4)
+    T[:3, :3] = np.stack([right, down, forward])
+    T[:3, 3] = -T[:3, :3] @ eye
+    return T
+
+
+def render_grasps(points: np.ndarray, grasps: GraspSet, path: str | Path | None = None,
+                  gripper: GripperSpec = GRASPNET_GRIPPER, size: tuple[int, int] = (800, 600),
+                  view_direction: tuple[float, float, float] = DEFAULT_VIEW_DIRECTION,
+                  T_cam_world: np.ndarray | None = None) -> np.ndarray:
+    """Draw a cloud (depth-shaded) and grasps (coloured by rank, best green) into an image.
+
+    points: (N, 3) in the grasps' frame. The camera looks at the cloud's centre along
+    -view_direction unless T_cam_world (4x4, OpenCV convention) is given.
+    Returns the (H, W, 3) uint8 image; writes a PNG when ``path`` is given.
+    """
+    width, height = size
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    segments = gripper_segments(grasps, gripper).astype(np.float64)
+    scene = np.concatenate([points, segments.reshape(-1, 3)]) if len(points) else segments.reshape(-1, 3)
+    if T_cam_world is None:
+        centre = np.median(points, axis=0) if len(points) else scene.mean(axis=0)
+        extent = np.linalg.norm(scene - centre, axis=1).max() if len(scene) else 1.0
+        direction = np.asarray(view_direction, dtype=np.float64)
+        T_cam_world = look_at(centre + 3.0 * extent * direction / np.linalg.norm(direction), centre)
+        focal = 0.45 * min(width, height) * 3.0
+    else:
+        focal = 0.6 * width
+    K = np.array([[focal, 0, width / 2], [0, focal, height / 2], [0, 0, 1]])
+    image = np.full((height, width, 3), 255, dtype=np.uint8)
+    _draw_points(image, points, T_cam_world, K)
+    colours = _rank_colours(len(grasps))
+    # Worst first so the best grasp is drawn on top.
+    for i in range(len(grasps))[::-1]:
+        for a, b in segments[i]:
+            _draw_line(image, a, b, T_cam_world, K, colours[i])
+    if path is not None:
+        write_png(path, image)
+    return image
+
+
+def _project(points: np.ndarray, T: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    cam = points @ T[:3, :3].T + T[:3, 3]
+    z = cam[:, 2]
+    uv = (cam[:, :2] / np.maximum(z, 1e-6)[:, None]) * K[[0, 1], [0, 1]] + K[:2, 2]
+    return uv, z
+
+
+def _draw_points(image: np.ndarray, points: np.ndarray, T: np.ndarray, K: np.ndarray) -> None:
+    if not len(points):
+        return
+    h, w = image.shape[:2]
+    uv, z = _project(points, T, K)
+    ok = z > 1e-6
+    uv, z = uv[ok], z[ok]
+    # Nearer points darker; a 2 x 2 splat per point, far to near so near ones win.
+    order = np.argsort(-z)
+    uv, z = uv[order], z[order]
+    shade = 200 - 150 * (z.max() - z) / max(np.ptp(z), 1e-9)
+    for du in (0, 1):
+        for dv in (0, 1):
+            u = np.round(uv[:, 0]).astype(int) + du
+            v = np.round(uv[:, 1]).astype(int) + dv
+            inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+            image[v[inside], u[inside]] = shade[inside, None].astype(np.uint8)
+
+
+def _draw_line(image: np.ndarray, a: np.ndarray, b: np.ndarray, T: np.ndarray, K: np.ndarray,
+               colour: np.ndarray) -> None:
+    h, w = image.shape[:2]
+    uv, z = _project(np.stack([a, b]), T, K)
+    if (z <= 1e-6).any():
+        return
+    n = int(np.ceil(np.abs(uv[1] - uv[0]).max())) + 1
+    s = np.linspace(0.0, 1.0, min(n, 4096))[:, None]
+    pix = np.round(uv[0] + s * (uv[1] - uv[0])).astype(int)
+    for du, dv in ((0, 0), (1, 0), (0, 1)):  # 2-pixel-wide strokes
+        u, v = pix[:, 0] + du, pix[:, 1] + dv
+        inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        image[v[inside], u[inside]] = colour
+
+
+def _rank_colours(n: int) -> np.ndarray:
+    """Green (best) to red (worst), (n, 3) uint8."""
+    f = np.linspace(0.0, 1.0, max(n, 1))[:n, None]
+    return (np.array([20, 170, 40]) * (1 - f) + np.array([220, 30, 30]) * f).astype(np.uint8)
+
+
+def write_png(path: str | Path, image: np.ndarray) -> None:
+    """Write an (H, W, 3) uint8 RGB image as PNG (zlib, no filter)."""
+    image = np.ascontiguousarray(image, dtype=np.uint8)
+    h, w = image.shape[:2]
+    raw = b"".join(b"\x00" + image[row].tobytes() for row in range(h))
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    png = (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0))
+           + chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b""))
+    Path(path).write_bytes(png)

@@ -1,0 +1,157 @@
+"""grasp-annotate: dense force-closure grasp labels for object meshes, one .npz per object.
+
+    grasp-annotate MESH... --out DIR [--points P] [--workers W] [--gripper graspnet|panda]
+
+MESH: .obj/.ply/.stl (metres, or use --scale) or a URDF (its first visual mesh and scale).
+Output DIR/<object>.npz, keys documented in graspd.training.annotation.ObjectAnnotation.
+An object whose file holds the same mesh hash and config is skipped, so a rerun resumes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from graspd.client.discretisation import NUM_VIEWS
+from graspd.client.gripper import GRIPPERS
+from graspd.client.render import render_grasps
+from graspd.training.annotation import AnnotationConfig, ObjectAnnotation, annotate_object
+from graspd.training.object_mesh import ObjectMesh, load_object_mesh
+
+
+@dataclass(frozen=True)
+class AnnotateJob:
+    mesh_path: Path
+    out_dir: Path
+    scale: float
+    config: AnnotationConfig
+    ray_threads: int = 0
+    render: bool = False
+
+
+@dataclass(frozen=True)
+class AnnotateResult:
+    name: str
+    path: Path
+    seconds: float
+    skipped: bool
+    valid_fraction: float
+
+
+def output_path(out_dir: Path, name: str) -> Path:
+    return out_dir / f"{name}.npz"
+
+
+def is_cached(path: Path, mesh_sha256: str, config_json: str) -> bool:
+    """True when ``path`` already holds this mesh's labels under this config."""
+    if not path.is_file():
+        return False
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            return str(f["mesh_sha256"]) == mesh_sha256 and str(f["config"]) == config_json
+    except (OSError, KeyError, ValueError):
+        return False  # a foreign or damaged file is recomputed
+
+
+def run_job(job: AnnotateJob, show_progress: bool = False) -> AnnotateResult:
+    mesh = load_object_mesh(job.mesh_path, scale=job.scale, ray_threads=job.ray_threads)
+    path = output_path(job.out_dir, mesh.name)
+    if is_cached(path, mesh.sha256, job.config.to_json()):
+        if job.render:
+            render_best_grasps(mesh, ObjectAnnotation.load(path), path.with_suffix(".png"))
+        return AnnotateResult(mesh.name, path, 0.0, True, float("nan"))
+    start = time.perf_counter()
+    with tqdm(total=NUM_VIEWS, desc=mesh.name, unit="view", disable=not show_progress,
+              leave=False) as bar:
+        annotation = annotate_object(mesh, job.config, progress=bar.update)
+    seconds = time.perf_counter() - start
+    annotation.save(path)
+    if job.render:
+        render_best_grasps(mesh, annotation, path.with_suffix(".png"))
+    valid = float(annotation.valid(max_mu=0.8).mean())
+    return AnnotateResult(mesh.name, path, seconds, False, valid)
+
+
+def render_best_grasps(mesh: ObjectMesh, annotation: ObjectAnnotation, path: Path, top_k: int = 10) -> None:
+    """PNG of the object's surface and its top_k best grasps after grasp NMS."""
+    best = annotation.grasps(max_mu=0.4).top_k(20 * top_k).nms().top_k(top_k)
+    render_grasps(mesh.sample_surface(20000, seed=1), best, path, gripper=annotation.gripper)
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="grasp-annotate", description=__doc__.split("\n")[0])
+    parser.add_argument("meshes", nargs="+", type=Path, metavar="MESH")
+    parser.add_argument("--out", type=Path, required=True, help="output folder")
+    parser.add_argument("--points", type=int, default=1000, help="label points per object")
+    parser.add_argument("--workers", type=int, default=1, help="objects annotated in parallel")
+    parser.add_argument("--scale", type=float, default=1.0, help="mesh units to metres")
+    parser.add_argument("--gripper", choices=sorted(GRIPPERS), default="graspnet")
+    parser.add_argument("--seed", type=int, default=0, help="label point sampling seed")
+    parser.add_argument("--render", action="store_true",
+                        help="also draw the best grasps of each object to DIR/<object>.png")
+    return parser.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    missing = [str(m) for m in args.meshes if not m.is_file()]
+    if missing:
+        print(f"grasp-annotate: mesh file not found: {', '.join(missing)}", file=sys.stderr)
+        return 2
+    if args.workers < 1:
+        print("grasp-annotate: --workers must be >= 1", file=sys.stderr)
+        return 2
+    try:
+        config = AnnotationConfig(num_points=args.points, gripper=GRIPPERS[args.gripper], seed=args.seed)
+    except ValueError as err:
+        print(f"grasp-annotate: {err}", file=sys.stderr)
+        return 2
+    args.out.mkdir(parents=True, exist_ok=True)
+    # Parallel workers split the cores between their ray casters.
+    threads = 0 if args.workers == 1 else max(1, (os.cpu_count() or 1) // args.workers)
+    jobs = [AnnotateJob(m, args.out, args.scale, config, threads, args.render) for m in args.meshes]
+    failures = 0
+    if args.workers == 1:
+        results = []
+        for job in tqdm(jobs, desc="objects", unit="obj", disable=len(jobs) == 1):
+            try:
+                results.append(run_job(job, show_progress=True))
+            except (ValueError, OSError) as err:
+                failures += 1
+                print(f"grasp-annotate: {job.mesh_path}: {err}", file=sys.stderr)
+        _report(results)
+        return 1 if failures else 0
+    results = []
+    with ProcessPoolExecutor(max_workers=args.workers) as pool:
+        futures = {pool.submit(run_job, job): job for job in jobs}
+        for future in tqdm(as_completed(futures), total=len(jobs), desc="objects", unit="obj"):
+            try:
+                results.append(future.result())
+            except (ValueError, OSError) as err:
+                failures += 1
+                print(f"grasp-annotate: {futures[future].mesh_path}: {err}", file=sys.stderr)
+    _report(results)
+    return 1 if failures else 0
+
+
+def _report(results: list[AnnotateResult]) -> None:
+    for r in results:
+        if r.skipped:
+            print(f"{r.name}: cached {r.path}")
+        else:
+            size_mb = r.path.stat().st_size / 1e6
+            print(f"{r.name}: {r.seconds:.1f} s, {size_mb:.1f} MB, "
+                  f"valid at mu<=0.8: {100 * r.valid_fraction:.2f}% of bins -> {r.path}")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
+
