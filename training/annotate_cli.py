@@ -80,9 +80,12 @@ def run_job(job: AnnotateJob, show_progress: bool = False) -> AnnotateResult:
     return AnnotateResult(mesh.name, path, seconds, False, valid)
 
 
-def render_best_grasps(mesh: ObjectMesh, annotation: ObjectAnnotation, path: Path, top_k: int = 10) -> None:
-    """PNG of the object's surface and its top_k best grasps after grasp NMS."""
-    best = annotation.grasps(max_mu=0.4).top_k(20 * top_k).nms().top_k(top_k)
+DISPLAY_SPACING = 0.04  # metres between drawn grasps, whatever their rotation
+
+
+def render_best_grasps(mesh: ObjectMesh, annotation: ObjectAnnotation, path: Path, top_k: int = 8) -> None:
+    """PNG of the object's surface and its top_k best grasps, spread DISPLAY_SPACING apart."""
+    best = annotation.grasps(max_mu=0.4).nms(DISPLAY_SPACING, np.pi).top_k(top_k)
     render_grasps(mesh.sample_surface(20000, seed=1), best, path, gripper=annotation.gripper)
 
 

@@ -206,29 +206,34 @@ class _SweptVolumeMaps:
     """Orthographic first-surface maps of one mesh, per grasp frame (view, angle).
 
     The map of a frame R holds, for each pixel (y, z) of the plane orthogonal to the
-    approach x, the smallest x at which the object's surface lies (inf where none), and is
-    then min-filtered over a finger's footprint (finger_width x height). A gripper box with
-    front face at x = f and that footprint sweeps through the object iff the filtered value
-    at the box's pixel is < f. Footprints are snapped outwards to whole pixels, so the check
-    is conservative by at most one pixel.
+    approach x, the smallest x at which a ray through the pixel centre meets the surface
+    (inf where none), then min-filtered over a finger's footprint (finger_width x height).
+    A gripper box with front face at x = f and that footprint sweeps through the object iff
+    the filtered value at the box's pixel is < f. Rays are one pixel apart, so a surface
+    edge can hide up to half a pixel inside a footprint: every box is grown by half a pixel
+    (the margin) on each side and in front, and footprints are snapped outwards to whole
+    pixels. The check is thus conservative by 0.5 to 1.5 pixels, and misses only features
+    thinner than a pixel.
     """
 
     def __init__(self, mesh: ObjectMesh, config: AnnotationConfig) -> None:
         g, s = config.gripper, config.collision_resolution
-        self.mesh, self.gripper, self.pixel = mesh, g, s
+        self.mesh, self.gripper, self.pixel, self.margin = mesh, g, s, s / 2  # see the class doc
         self.centre, radius = mesh.bounding_sphere
-        self.y_max = radius + g.max_width / 2 + g.finger_width + 2 * s
-        self.z_max = radius + g.height / 2 + 2 * s
+        self.y_max = radius + g.max_width / 2 + g.finger_width + 3 * s
+        self.z_max = radius + g.height / 2 + 3 * s
         self.x_start = -(radius + s)
         self.ny = int(np.ceil(2 * self.y_max / s))
         self.nz = int(np.ceil(2 * self.z_max / s))
-        self.ky = int(np.floor(g.finger_width / s)) + 1
-        self.kz = int(np.floor(g.height / s)) + 1
+        self.tile = g.finger_width + 2 * self.margin  # y extent of one grown finger
+        self.ky = int(np.floor(self.tile / s)) + 1
+        self.kz = int(np.floor((g.height + 2 * self.margin) / s)) + 1
         iy, iz = np.meshgrid(np.arange(self.ny), np.arange(self.nz), indexing="ij")
         self._pixel_yz = np.stack([-self.y_max + (iy + 0.5) * s, -self.z_max + (iz + 0.5) * s],
                                   axis=-1).reshape(-1, 2).astype(np.float32)
-        # Tiles of one finger width cover the palm: outer width <= max_width + 2 finger widths.
-        self.num_tiles = int(np.ceil((g.max_width + 2 * g.finger_width) / g.finger_width - 1e-9))
+        # Tiles of one grown finger cover the grown palm (outer width <= max_width + 2 fingers).
+        outer = g.max_width + 2 * g.finger_width + 2 * self.margin
+        self.num_tiles = int(np.ceil(outer / self.tile - 1e-9))
 
     def footprint_min_front(self, rotations: np.ndarray) -> np.ndarray:
         """(Vc, A, ny, nz) float32: min over the finger footprint starting at each pixel."""
@@ -251,21 +256,21 @@ class _SweptVolumeMaps:
         front: (Vc, A, ny, nz) from footprint_min_front; local: (Vc, A, P, 3) label points in
         the bin frames; width: (Vc, A, P) opening. Returns (Vc, A, P) bool.
         """
-        g, s = self.gripper, self.pixel
-        n_v, n_a, n_p = width.shape
+        g, s, m = self.gripper, self.pixel, self.margin
+        n_v, n_a = width.shape[:2]
         x, y, z = local[..., 0], local[..., 1], local[..., 2]
-        left = y - width / 2 - g.finger_width  # lower y edge of the left finger
-        right = y + width / 2  # lower y edge of the right finger
-        tiles = left[..., None] + g.finger_width * np.arange(self.num_tiles)
+        left = y - width / 2 - g.finger_width - m  # lower y edge of the grown left finger
+        right = y + width / 2 - m  # lower y edge of the grown right finger
+        tiles = left[..., None] + self.tile * np.arange(self.num_tiles)
         tiles = np.minimum(tiles, right[..., None])  # the last tile is the right finger
         iy = np.clip(np.floor((tiles + self.y_max) / s).astype(np.int64), 0, self.ny - 1)
-        iz = np.clip(np.floor((z - g.height / 2 + self.z_max) / s).astype(np.int64), 0, self.nz - 1)
+        iz = np.clip(np.floor((z - g.height / 2 - m + self.z_max) / s).astype(np.int64), 0, self.nz - 1)
         frame = np.arange(n_v * n_a).reshape(n_v, n_a, 1, 1)
         flat = (frame * self.ny + iy) * self.nz + iz[..., None]
         tile_front = front.reshape(-1)[flat]  # (Vc, A, P, tiles)
         fingers = np.minimum(tile_front[..., 0], tile_front[..., -1])
         palm = tile_front.min(axis=-1)
-        return (fingers < x + depth) | (palm < x - g.depth_base)
+        return (fingers < x + depth + m) | (palm < x - g.depth_base + m)
 
 
 def _sliding_min(a: np.ndarray, k: int, axis: int) -> np.ndarray:

@@ -91,7 +91,8 @@ def test_collision_agrees_with_brute_force_on_a_torus() -> None:
         if swept_collision(local, width, DEPTHS[k], grow=-0.0005):
             assert got, (p, v, a, k)  # a clear collision is never missed
         if got:
-            assert swept_collision(local, width, DEPTHS[k], grow=pixel + 0.0005), (p, v, a, k)
+            # Grown by the half-pixel margin plus at most one pixel of snapping.
+            assert swept_collision(local, width, DEPTHS[k], grow=1.5 * pixel + 0.0005), (p, v, a, k)
         checked[got] += 1
     assert min(checked.values()) > 100  # both outcomes were exercised
 
