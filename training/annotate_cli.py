@@ -35,6 +35,7 @@ class AnnotateJob:
     config: AnnotationConfig
     ray_threads: int = 0
     render: bool = False
+    name: str | None = None  # output name; default: the mesh's object name
 
 
 @dataclass(frozen=True)
@@ -63,13 +64,14 @@ def is_cached(path: Path, mesh_sha256: str, config_json: str) -> bool:
 
 def run_job(job: AnnotateJob, show_progress: bool = False) -> AnnotateResult:
     mesh = load_object_mesh(job.mesh_path, scale=job.scale, ray_threads=job.ray_threads)
-    path = output_path(job.out_dir, mesh.name)
+    name = job.name or mesh.name
+    path = output_path(job.out_dir, name)
     if is_cached(path, mesh.sha256, job.config.to_json()):
         if job.render:
             render_best_grasps(mesh, ObjectAnnotation.load(path), path.with_suffix(".png"))
-        return AnnotateResult(mesh.name, path, 0.0, True, float("nan"))
+        return AnnotateResult(name, path, 0.0, True, float("nan"))
     start = time.perf_counter()
-    with tqdm(total=NUM_VIEWS, desc=mesh.name, unit="view", disable=not show_progress,
+    with tqdm(total=NUM_VIEWS, desc=name, unit="view", disable=not show_progress,
               leave=False) as bar:
         annotation = annotate_object(mesh, job.config, progress=bar.update)
     seconds = time.perf_counter() - start
@@ -77,7 +79,7 @@ def run_job(job: AnnotateJob, show_progress: bool = False) -> AnnotateResult:
     if job.render:
         render_best_grasps(mesh, annotation, path.with_suffix(".png"))
     valid = float(annotation.valid(max_mu=0.8).mean())
-    return AnnotateResult(mesh.name, path, seconds, False, valid)
+    return AnnotateResult(name, path, seconds, False, valid)
 
 
 DISPLAY_SPACING = 0.04  # metres between drawn grasps, whatever their rotation

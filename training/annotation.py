@@ -15,10 +15,8 @@ Definitions (kept identical to the evaluator's, so labels and scores agree):
   approach from outside the object to the grasp pose must touch nothing. That is stricter
   than graspnetAPI's check of the final pose alone: a label grasp must also be reachable.
 
-How it stays fast: the swept volume of a box moving along +x is its (y, z) footprint times
-(-inf, front face). So per (view, angle) one orthographic ray-cast map of the object's first
-surface along x, min-filtered over a finger's footprint, answers every label point and
-depth with a handful of look-ups; contacts take two rays per grasp.
+Collisions come from training.swept_collision (one ray-cast map per view and angle);
+contacts take two rays per grasp.
 """
 
 from __future__ import annotations
@@ -35,6 +33,7 @@ from graspd.client.grasp_set import GraspSet
 from graspd.client.gripper import GRASPNET_GRIPPER, GripperSpec
 from graspd.training.force_closure import MU_LABEL, close_fingers, min_friction, quantise_friction
 from graspd.training.object_mesh import ObjectMesh
+from graspd.training.swept_collision import SweptVolumeMaps
 
 ANNOTATION_FORMAT_VERSION = 1
 WIDTH_CLEARANCE = 0.01  # metres in total: 5 mm between each finger and its contact
@@ -160,7 +159,7 @@ def annotate_object(mesh: ObjectMesh, config: AnnotationConfig = AnnotationConfi
     mu_code = np.zeros(shape, dtype=np.uint8)
     width_code = np.zeros(shape, dtype=np.uint8)
     collision = np.zeros(shape, dtype=bool)
-    maps = _SweptVolumeMaps(mesh, config)
+    maps = SweptVolumeMaps(mesh, *mesh.bounding_sphere, config.gripper, config.collision_resolution)
     for start in range(0, NUM_VIEWS, views_per_chunk):
         views = slice(start, min(start + views_per_chunk, NUM_VIEWS))
         mu_c, width_c, coll = _annotate_views(mesh, points, rotations[views], maps, config)
@@ -172,13 +171,12 @@ def annotate_object(mesh: ObjectMesh, config: AnnotationConfig = AnnotationConfi
 
 
 def _annotate_views(mesh: ObjectMesh, points: np.ndarray, rotations: np.ndarray,
-                    maps: _SweptVolumeMaps, config: AnnotationConfig):
+                    maps: SweptVolumeMaps, config: AnnotationConfig):
     """Labels for a chunk of views. rotations: (Vc, A, 3, 3). Returns (P, Vc, A, D) arrays."""
     g = config.gripper
     n_v, n_a = rotations.shape[:2]
     front = maps.footprint_min_front(rotations)  # (Vc, A, ny, nz)
-    # Label points in every bin frame, relative to the mesh centre: (Vc, A, P, 3).
-    local = np.einsum("pk,vakj->vapj", points - maps.centre, rotations, optimize=True)
+    local = maps.local_points(points, rotations)  # (Vc, A, P, 3)
     approach = np.broadcast_to(rotations[:, :, None, :, 0], local.shape)
     closing = np.broadcast_to(rotations[:, :, None, :, 1], local.shape).reshape(-1, 3)
     out_shape = (n_v, n_a, len(points), len(DEPTHS))
@@ -200,85 +198,3 @@ def _annotate_views(mesh: ObjectMesh, points: np.ndarray, rotations: np.ndarray,
         collision[..., k] = coll
     to_pvad = (2, 0, 1, 3)
     return mu_code.transpose(to_pvad), width_code.transpose(to_pvad), collision.transpose(to_pvad)
-
-
-class _SweptVolumeMaps:
-    """Orthographic first-surface maps of one mesh, per grasp frame (view, angle).
-
-    The map of a frame R holds, for each pixel (y, z) of the plane orthogonal to the
-    approach x, the smallest x at which a ray through the pixel centre meets the surface
-    (inf where none), then min-filtered over a finger's footprint (finger_width x height).
-    A gripper box with front face at x = f and that footprint sweeps through the object iff
-    the filtered value at the box's pixel is < f. Rays are one pixel apart, so a surface
-    edge can hide up to half a pixel inside a footprint: every box is grown by half a pixel
-    (the margin) on each side and in front, and footprints are snapped outwards to whole
-    pixels. The check is thus conservative by 0.5 to 1.5 pixels, and misses only features
-    thinner than a pixel.
-    """
-
-    def __init__(self, mesh: ObjectMesh, config: AnnotationConfig) -> None:
-        g, s = config.gripper, config.collision_resolution
-        self.mesh, self.gripper, self.pixel, self.margin = mesh, g, s, s / 2  # see the class doc
-        self.centre, radius = mesh.bounding_sphere
-        self.y_max = radius + g.max_width / 2 + g.finger_width + 3 * s
-        self.z_max = radius + g.height / 2 + 3 * s
-        self.x_start = -(radius + s)
-        self.ny = int(np.ceil(2 * self.y_max / s))
-        self.nz = int(np.ceil(2 * self.z_max / s))
-        self.tile = g.finger_width + 2 * self.margin  # y extent of one grown finger
-        self.ky = int(np.floor(self.tile / s)) + 1
-        self.kz = int(np.floor((g.height + 2 * self.margin) / s)) + 1
-        iy, iz = np.meshgrid(np.arange(self.ny), np.arange(self.nz), indexing="ij")
-        self._pixel_yz = np.stack([-self.y_max + (iy + 0.5) * s, -self.z_max + (iz + 0.5) * s],
-                                  axis=-1).reshape(-1, 2).astype(np.float32)
-        # Tiles of one grown finger cover the grown palm (outer width <= max_width + 2 fingers).
-        outer = g.max_width + 2 * g.finger_width + 2 * self.margin
-        self.num_tiles = int(np.ceil(outer / self.tile - 1e-9))
-
-    def footprint_min_front(self, rotations: np.ndarray) -> np.ndarray:
-        """(Vc, A, ny, nz) float32: min over the finger footprint starting at each pixel."""
-        n_v, n_a = rotations.shape[:2]
-        r = rotations.reshape(-1, 3, 3).astype(np.float32)
-        # Ray origins: x = x_start, (y, z) = pixel centre, in each frame; direction +x.
-        yz = self._pixel_yz
-        origins = (self.x_start * r[:, None, :, 0] + yz[None, :, 0:1] * r[:, None, :, 1]
-                   + yz[None, :, 1:2] * r[:, None, :, 2] + self.centre.astype(np.float32))
-        directions = np.broadcast_to(r[:, None, :, 0], origins.shape)
-        t_hit, _ = self.mesh.cast_rays(origins.reshape(-1, 3), directions.reshape(-1, 3))
-        front = (self.x_start + t_hit).reshape(n_v * n_a, self.ny, self.nz)
-        front = _sliding_min(_sliding_min(front, self.ky, axis=1), self.kz, axis=2)
-        return front.reshape(n_v, n_a, self.ny, self.nz)
-
-    def collides(self, front: np.ndarray, local: np.ndarray, depth: float,
-                 width: np.ndarray) -> np.ndarray:
-        """Swept-volume collision of the gripper at each label point for one depth.
-
-        front: (Vc, A, ny, nz) from footprint_min_front; local: (Vc, A, P, 3) label points in
-        the bin frames; width: (Vc, A, P) opening. Returns (Vc, A, P) bool.
-        """
-        g, s, m = self.gripper, self.pixel, self.margin
-        n_v, n_a = width.shape[:2]
-        x, y, z = local[..., 0], local[..., 1], local[..., 2]
-        left = y - width / 2 - g.finger_width - m  # lower y edge of the grown left finger
-        right = y + width / 2 - m  # lower y edge of the grown right finger
-        tiles = left[..., None] + self.tile * np.arange(self.num_tiles)
-        tiles = np.minimum(tiles, right[..., None])  # the last tile is the right finger
-        iy = np.clip(np.floor((tiles + self.y_max) / s).astype(np.int64), 0, self.ny - 1)
-        iz = np.clip(np.floor((z - g.height / 2 - m + self.z_max) / s).astype(np.int64), 0, self.nz - 1)
-        frame = np.arange(n_v * n_a).reshape(n_v, n_a, 1, 1)
-        flat = (frame * self.ny + iy) * self.nz + iz[..., None]
-        tile_front = front.reshape(-1)[flat]  # (Vc, A, P, tiles)
-        fingers = np.minimum(tile_front[..., 0], tile_front[..., -1])
-        palm = tile_front.min(axis=-1)
-        return (fingers < x + depth + m) | (palm < x - g.depth_base + m)
-
-
-def _sliding_min(a: np.ndarray, k: int, axis: int) -> np.ndarray:
-    """Minimum over the window [i, i + k) along axis, same shape (inf past the end)."""
-    pad = [(0, 0)] * a.ndim
-    pad[axis] = (0, k - 1)
-    padded = np.pad(a, pad, constant_values=np.inf)
-    out = np.take(padded, np.arange(a.shape[axis]), axis=axis)
-    for offset in range(1, k):
-        np.minimum(out, np.take(padded, np.arange(offset, offset + a.shape[axis]), axis=axis), out=out)
-    return out
