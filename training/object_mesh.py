@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import hashlib
-import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import open3d as o3d
 import trimesh
+
+from graspd.sim_client.objects import urdf_visual
 
 MESH_SUFFIXES = (".obj", ".ply", ".stl", ".off", ".glb")
 _GENERIC_STEMS = ("textured", "nontextured", "model", "model_stl", "mesh")
@@ -94,8 +95,8 @@ def load_object_mesh(path: str | Path, scale: float = 1.0, ray_threads: int = 0)
     transform = np.eye(4)
     if path.suffix.lower() == ".urdf":
         name = object_name(path)
-        path, urdf_scale, transform = _urdf_visual_mesh(path)
-        scale_xyz = urdf_scale * scale
+        path, urdf_scale, transform = urdf_visual(path)
+        scale_xyz = np.full(3, urdf_scale * scale)
     else:
         name = object_name(path)
         scale_xyz = np.full(3, scale)
@@ -121,32 +122,3 @@ def object_name(path: Path) -> str:
         return path.stem
     parent = path.parent.parent if path.parent.name == "google_16k" else path.parent
     return parent.name
-
-
-def _urdf_visual_mesh(urdf: Path) -> tuple[Path, np.ndarray, np.ndarray]:
-    root = ET.parse(urdf).getroot()
-    visual = root.find(".//link/visual")
-    mesh = None if visual is None else visual.find("geometry/mesh")
-    if mesh is None or "filename" not in mesh.attrib:
-        raise ValueError(f"URDF has no visual mesh: {urdf}")
-    scale = np.array([float(s) for s in mesh.attrib.get("scale", "1 1 1").split()])
-    origin = visual.find("origin")
-    transform = np.eye(4)
-    if origin is not None:
-        xyz = np.array([float(v) for v in origin.attrib.get("xyz", "0 0 0").split()])
-        rpy = np.array([float(v) for v in origin.attrib.get("rpy", "0 0 0").split()])
-        transform[:3, :3] = _rotation_from_rpy(*rpy)
-        transform[:3, 3] = xyz
-    filename = mesh.attrib["filename"].removeprefix("package://")
-    return (urdf.parent / filename).resolve(), scale, transform
-
-
-def _rotation_from_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """URDF fixed-axis roll-pitch-yaw: R = Rz(yaw) @ Ry(pitch) @ Rx(roll)."""
-    cr, sr = np.cos(roll), np.sin(roll)
-    cp, sp = np.cos(pitch), np.sin(pitch)
-    cy, sy = np.cos(yaw), np.sin(yaw)
-    rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
-    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
-    rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
-    return rz @ ry @ rx

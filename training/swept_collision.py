@@ -42,9 +42,7 @@ class SweptVolumeMaps:
         self.obstacles, self.gripper, self.pixel = obstacles, g, s
         self.margin = s / 2  # see the class doc
         self.centre = np.asarray(centre, dtype=np.float64)
-        self.y_max = radius + g.max_width / 2 + g.finger_width + 3 * s
-        self.z_max = radius + g.height / 2 + 3 * s
-        self.x_start = -(radius + g.approach_distance)
+        self.x_start, self.y_max, self.z_max = self._extent(radius, g, s)
         self.ny = int(np.ceil(2 * self.y_max / s))
         self.nz = int(np.ceil(2 * self.z_max / s))
         self.tile = g.finger_width + 2 * self.margin  # y extent of one grown finger
@@ -56,6 +54,18 @@ class SweptVolumeMaps:
         # Tiles of one grown finger cover the grown palm (outer width <= max_width + 2 fingers).
         outer = g.max_width + 2 * g.finger_width + 2 * self.margin
         self.num_tiles = int(np.ceil(outer / self.tile - 1e-9))
+
+    @staticmethod
+    def _extent(radius: float, gripper: GripperSpec, resolution: float) -> tuple[float, float, float]:
+        """Ray start x and the half sizes in y and z of the maps: every grown finger fits."""
+        y_max = radius + gripper.max_width / 2 + gripper.finger_width + 3 * resolution
+        z_max = radius + gripper.height / 2 + 3 * resolution
+        return corridor_start(radius, gripper), y_max, z_max
+
+    @classmethod
+    def reach(cls, radius: float, gripper: GripperSpec, resolution: float) -> float:
+        """Distance from the sphere centre beyond which no map ray or gripper goes."""
+        return float(np.linalg.norm(cls._extent(radius, gripper, resolution)))
 
     def local_points(self, points: np.ndarray, rotations: np.ndarray) -> np.ndarray:
         """points (P, 3) -> (F1, F2, P, 3) coordinates in each frame of rotations (F1, F2, 3, 3),
@@ -136,3 +146,33 @@ def _sliding_min(a: np.ndarray, k: int, axis: int) -> np.ndarray:
     for offset in range(1, k):
         np.minimum(out, np.take(padded, np.arange(offset, offset + a.shape[axis]), axis=axis), out=out)
     return out
+
+
+def corridor_start(radius: float, gripper: GripperSpec) -> float:
+    """Local x (relative to the target's sphere centre) where every approach starts."""
+    return -(radius + gripper.approach_distance)
+
+
+def half_space_collisions(normal: np.ndarray, offset: float, centre: np.ndarray, radius: float,
+                          gripper: GripperSpec, points: np.ndarray, widths: np.ndarray) -> np.ndarray:
+    """Swept gripper reaching into the half-space {q : normal . q < offset} (a table top).
+
+    normal (3,) unit and offset in the target's frame; points (P, 3) label points; widths
+    (P, V, A, D). The swept gripper lies in the box x in [corridor start, depth], |y| <= w/2 +
+    finger_width, |z| <= height/2 of each grasp frame, and every corner of that box is a
+    corner of a swept finger, so the lowest point along ``normal`` is the box's lowest
+    corner: exact, no ray casting. Returns (P, V, A, D) bool.
+    """
+    g = gripper
+    rotations = bin_rotations().astype(np.float64)  # (V, A, 3, 3)
+    normal = np.asarray(normal, dtype=np.float64)
+    u = np.einsum("i,vaij->vaj", normal, rotations)  # the normal in each bin frame
+    x_point = np.einsum("pk,vak->pva", points - centre, rotations[..., 0])  # (P, V, A)
+    x_lo = (corridor_start(radius, g) - x_point)[..., None]  # corridor start relative to the point
+    x_hi = np.asarray(DEPTHS)[None, None, None, :]
+    ux = u[None, :, :, 0, None]
+    lowest_x = np.minimum(ux * x_lo, ux * x_hi)
+    lowest_y = -np.abs(u[None, :, :, 1, None]) * (widths / 2 + g.finger_width)
+    lowest_z = -np.abs(u[None, :, :, 2, None]) * (g.height / 2)
+    height = (points @ normal)[:, None, None, None] + lowest_x + lowest_y + lowest_z
+    return height < offset

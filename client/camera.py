@@ -1,0 +1,81 @@
+"""Pinhole camera intrinsics and depth back-projection, with numpy alone.
+
+Convention (OpenCV): camera x right, y down, z forward; pixel (u, v) = (column, row) with
+integer coordinates at pixel centres, so u = fx * x / z + cx and v = fy * y / z + cy.
+Numpy only: robot controllers back-project their own depth images with it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class CameraIntrinsics:
+    """Pinhole intrinsics: image size in pixels, focal lengths and principal point in pixels."""
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+    def __post_init__(self) -> None:
+        for name in ("width", "height"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value <= 0:
+                raise ValueError(f"CameraIntrinsics.{name} must be a positive integer, got {value!r}")
+        for name in ("fx", "fy"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float, np.number)) and np.isfinite(value) and value > 0):
+                raise ValueError(f"CameraIntrinsics.{name} must be a positive focal length, got {value!r}")
+        for name, size in (("cx", self.width), ("cy", self.height)):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float, np.number)) and 0 <= value < size):
+                raise ValueError(f"CameraIntrinsics.{name} must lie inside the image [0, {size}), "
+                                 f"got {value!r}")
+
+    @property
+    def K(self) -> np.ndarray:  # noqa: N802 - the camera matrix's usual name
+        """(3, 3) float64 camera matrix."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """Image shape as numpy orders it: (height, width)."""
+        return self.height, self.width
+
+    def to_dict(self) -> dict[str, int | float]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict) -> CameraIntrinsics:
+        return cls(width=int(values["width"]), height=int(values["height"]), fx=float(values["fx"]),
+                   fy=float(values["fy"]), cx=float(values["cx"]), cy=float(values["cy"]))
+
+
+# RealSense D435-like: the colour stream at 640 x 480 (fx = fy ~ 616 px, a 55 x 43 deg field of view).
+REALSENSE_D435 = CameraIntrinsics(640, 480, 616.0, 616.0, 320.0, 240.0)
+
+
+def depth_to_points(depth_m: np.ndarray, intrinsics: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
+    """Back-project a depth image to camera-frame points.
+
+    depth_m: (H, W) depth in metres along the camera z axis; 0, NaN and inf mark no return.
+    Returns: points (N, 3) float32 in the OpenCV camera frame and their flat pixel indices
+    (N,) int64 (v * W + u), in row-major pixel order.
+    """
+    depth = np.asarray(depth_m)
+    if depth.shape != intrinsics.shape:
+        raise ValueError(f"depth image is {depth.shape}, intrinsics expect {intrinsics.shape}")
+    flat = depth.reshape(-1).astype(np.float64)
+    with np.errstate(invalid="ignore"):
+        index = np.flatnonzero(np.isfinite(flat) & (flat > 0))
+    z = flat[index]
+    v, u = np.divmod(index, intrinsics.width)
+    x = (u - intrinsics.cx) * z / intrinsics.fx
+    y = (v - intrinsics.cy) * z / intrinsics.fy
+    return np.stack([x, y, z], axis=-1).astype(np.float32), index.astype(np.int64)

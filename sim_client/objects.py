@@ -1,0 +1,273 @@
+"""The object catalogue for synthetic scenes: pybullet_data's random_urdfs, generated primitives, YCB.
+
+Splits (after GraspNet-1Billion's seen / similar / novel test splits): "train" and "seen"
+draw on one object pool (random_urdfs outside the held-out IDs plus generated primitives)
+and differ only in their scenes;
+"similar" is the held-out random_urdfs (id % 10 == 9); "novel" is YCB, read from a folder
+the caller names (never from the repo).
+Every model is a URDF that pybullet loads plus its visual mesh and scale, so the scene
+builder, the renderer and the labeller all place the same geometry.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import tempfile
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pybullet_data
+import trimesh
+
+SOURCES = ("random_urdfs", "primitive", "ycb")
+SPLITS = ("train", "seen", "similar", "novel")
+
+RANDOM_URDF_COUNT = 1000  # pybullet_data/random_urdfs/000 .. 999
+HELD_OUT_MODULUS, HELD_OUT_REMAINDER = 10, 9  # "similar" = IDs with id % 10 == 9
+
+PRIMITIVE_KINDS = ("box", "cylinder", "sphere", "plate", "cube", "rod", "disc")
+SMALL_PART_KINDS = ("cube", "rod", "disc")  # grasp widths under 4 cm
+# Bump when the generator changes so that caches written by an older one are not reused.
+PRIMITIVE_GENERATOR_VERSION = 1
+PRIMITIVE_DENSITY = 600.0  # kg/m^3, between wood and solid plastic: household-object masses
+PRIMITIVE_FRICTION = 1.0  # lateral, as pybullet_data's random_urdfs
+# Small rolling/spinning friction so that spheres and cylinders come to rest on the table
+# instead of rolling out of the workspace for seconds.
+PRIMITIVE_ROLLING_FRICTION = 0.001
+CYLINDER_SECTIONS = 32
+SPHERE_SUBDIVISIONS = 3  # 642 vertices: a 4 cm ball is round to 0.1 mm
+
+YCB_URDF = "model.urdf"
+
+
+@dataclass(frozen=True)
+class ObjectModel:
+    """One catalogue object.
+
+    urdf: loads in pybullet; mesh: its visual mesh file; scale: the URDF's uniform
+    mesh-unit -> metre factor. ``T_link_mesh`` places ``scale * vertex`` in the URDF link frame.
+    """
+
+    name: str
+    urdf: Path
+    mesh: Path
+    scale: float
+    source: str
+
+    def __post_init__(self) -> None:
+        if self.source not in SOURCES:
+            raise ValueError(f"ObjectModel.source must be one of {SOURCES}, got {self.source!r}")
+        if not self.scale > 0:
+            raise ValueError(f"ObjectModel.scale must be positive, got {self.scale!r}")
+
+    @property
+    def T_link_mesh(self) -> np.ndarray:  # noqa: N802 - a transform, named like T_world_obj
+        """(4, 4) float64: the URDF visual origin, mesh frame (after scale) -> link frame."""
+        return urdf_visual(self.urdf)[2].copy()
+
+
+def object_set(split: str, *, cache_dir: Path, ycb_dir: Path | None = None, num_primitives: int = 40,
+               seed: int = 0, limit: int | None = None) -> list[ObjectModel]:
+    """The objects of one split, in a fixed order; ``limit`` keeps the first ``limit``.
+
+    "train"/"seen": held-in random_urdfs interleaved with ``num_primitives`` primitives
+    (generated into ``cache_dir`` from ``seed``), so that a small limit still holds both;
+    "similar": held-out random_urdfs; "novel": the YCB objects in ``ycb_dir``.
+    """
+    if split not in SPLITS:
+        raise ValueError(f"unknown split {split!r}: expected one of {SPLITS}")
+    if num_primitives < 0:
+        raise ValueError(f"num_primitives must be >= 0, got {num_primitives}")
+    if limit is not None and limit < 0:
+        raise ValueError(f"limit must be >= 0 or None, got {limit}")
+    if split == "novel":
+        return ycb_models(ycb_dir)[:limit]
+    if split == "similar":
+        return [random_urdf_model(i) for i in random_urdf_ids("similar")[:limit]]
+    # Interleave lazily: with a limit only the primitives that are used get generated.
+    entries = _interleave([("random", i) for i in random_urdf_ids("train")],
+                          [("primitive", i) for i in range(num_primitives)])[:limit]
+    return [random_urdf_model(i) if kind == "random"
+            else primitive_model(i, cache_dir=Path(cache_dir), seed=seed) for kind, i in entries]
+
+
+def _interleave(a: list, b: list) -> list:
+    n = min(len(a), len(b))
+    mixed = [x for pair in zip(a[:n], b[:n], strict=True) for x in pair]
+    return mixed + a[n:] + b[n:]
+
+
+# -- random_urdfs ------------------------------------------------------------------------
+def random_urdf_ids(split: str) -> list[int]:
+    """IDs of pybullet_data's random_urdfs in a split: "train"/"seen" or "similar" (held out)."""
+    if split not in ("train", "seen", "similar"):
+        raise ValueError(f"random_urdfs have no split {split!r}: expected 'train', 'seen' or 'similar'")
+    held_out = split == "similar"
+    return [i for i in range(RANDOM_URDF_COUNT) if (i % HELD_OUT_MODULUS == HELD_OUT_REMAINDER) == held_out]
+
+
+def random_urdf_model(index: int) -> ObjectModel:
+    """random_urdfs/NNN/NNN.urdf, with the mesh scale read from its visual element (0.015)."""
+    urdf = Path(pybullet_data.getDataPath()) / "random_urdfs" / f"{index:03d}" / f"{index:03d}.urdf"
+    if not urdf.is_file():
+        raise FileNotFoundError(f"pybullet_data has no random_urdfs object {index:03d}: {urdf}")
+    mesh, scale, _ = urdf_visual(urdf)
+    return ObjectModel(f"random_urdf_{index:03d}", urdf, mesh, scale, "random_urdfs")
+
+
+# -- YCB ---------------------------------------------------------------------------------
+def ycb_models(ycb_dir: Path | None) -> list[ObjectModel]:
+    """Every <ycb_dir>/<name>/model.urdf, sorted by name (visual google_16k/textured.obj)."""
+    if ycb_dir is None:
+        raise ValueError("split 'novel' needs the YCB directory (<dir>/<name>/model.urdf): ycb_dir is None")
+    ycb_dir = Path(ycb_dir)
+    if not ycb_dir.is_dir():
+        raise FileNotFoundError(f"YCB directory not found: {ycb_dir}")
+    models = []
+    for urdf in sorted(ycb_dir.glob(f"*/{YCB_URDF}")):
+        mesh, scale, _ = urdf_visual(urdf)
+        models.append(ObjectModel(urdf.parent.name, urdf, mesh, scale, "ycb"))
+    if not models:
+        raise FileNotFoundError(f"no YCB objects (<name>/{YCB_URDF}) in {ycb_dir}")
+    return models
+
+
+# -- URDF visual element -----------------------------------------------------------------
+@functools.lru_cache(maxsize=4096)
+def urdf_visual(urdf: Path) -> tuple[Path, float, np.ndarray]:
+    """The first visual mesh of a URDF: (mesh path, uniform scale, (4, 4) float64 T_link_mesh).
+
+    Cached (objects are read once per process); callers must not modify the array.
+    """
+    root = ET.parse(urdf).getroot()
+    visual = root.find(".//link/visual")
+    mesh = None if visual is None else visual.find("geometry/mesh")
+    if mesh is None or "filename" not in mesh.attrib:
+        raise ValueError(f"URDF has no visual mesh: {urdf}")
+    scale_xyz = [float(s) for s in mesh.attrib.get("scale", "1 1 1").split()]
+    if len(scale_xyz) != 3 or not np.allclose(scale_xyz, scale_xyz[0]):
+        raise ValueError(f"URDF visual mesh scale must be uniform, got {scale_xyz} in {urdf}")
+    T = np.eye(4)
+    origin = visual.find("origin")
+    if origin is not None:
+        T[:3, :3] = _rotation_from_rpy(*(float(v) for v in origin.attrib.get("rpy", "0 0 0").split()))
+        T[:3, 3] = [float(v) for v in origin.attrib.get("xyz", "0 0 0").split()]
+    T.setflags(write=False)
+    filename = mesh.attrib["filename"].removeprefix("package://")
+    return (urdf.parent / filename).resolve(), scale_xyz[0], T
+
+
+def _rotation_from_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """URDF fixed-axis roll-pitch-yaw: R = Rz(yaw) @ Ry(pitch) @ Rx(roll)."""
+    cr, sr = np.cos(roll), np.sin(roll)
+    cp, sp = np.cos(pitch), np.sin(pitch)
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+    rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+    return rz @ ry @ rx
+
+
+# -- generated primitives ----------------------------------------------------------------
+def primitive_kind(index: int) -> str:
+    """Kinds cycle with the index, so any prefix of the primitives mixes them evenly."""
+    return PRIMITIVE_KINDS[index % len(PRIMITIVE_KINDS)]
+
+
+def primitive_model(index: int, *, cache_dir: Path, seed: int = 0) -> ObjectModel:
+    """Primitive ``index`` of ``seed``: prim_<kind>_<index:04d>.{obj,urdf} in the cache, made once.
+
+    The shape depends on (seed, index) alone, so a primitive is the same whatever the
+    number of primitives asked for. Mesh units are metres (scale 1), centred on the centre
+    of mass; cylinders and discs stand along z, rods lie along x.
+    """
+    kind = primitive_kind(index)
+    name = f"prim_{kind}_{index:04d}"
+    folder = Path(cache_dir) / f"primitives_v{PRIMITIVE_GENERATOR_VERSION}_seed{seed}"
+    mesh_path, urdf_path = folder / f"{name}.obj", folder / f"{name}.urdf"
+    # The URDF is written last, so its presence means the pair is complete.
+    if not (urdf_path.is_file() and mesh_path.is_file()):
+        rng = np.random.default_rng([seed, index])
+        mesh = _primitive_mesh(kind, rng)
+        colour = rng.uniform(0.15, 0.95, 3)
+        folder.mkdir(parents=True, exist_ok=True)
+        _write_atomic(mesh_path, mesh.export(file_type="obj"))
+        _write_atomic(urdf_path, _primitive_urdf(name, mesh, mesh_path.name, colour))
+    return ObjectModel(name, urdf_path, mesh_path, 1.0, "primitive")
+
+
+def _primitive_mesh(kind: str, rng: np.random.Generator) -> trimesh.Trimesh:
+    """A watertight primitive, metres, extents within 1 to 12 cm."""
+    u = rng.uniform
+    if kind == "box":
+        extents = [u(0.02, 0.08), u(0.02, 0.08), u(0.03, 0.12)]
+        return trimesh.creation.box(extents=rng.permutation(extents))
+    if kind == "cylinder":
+        return _cylinder(u(0.015, 0.04), u(0.03, 0.12))
+    if kind == "sphere":
+        return trimesh.creation.icosphere(subdivisions=SPHERE_SUBDIVISIONS, radius=u(0.015, 0.04))
+    if kind == "plate":
+        return trimesh.creation.box(extents=[u(0.05, 0.12), u(0.05, 0.12), u(0.01, 0.02)])
+    if kind == "cube":
+        return trimesh.creation.box(extents=np.full(3, u(0.01, 0.03)))
+    if kind == "rod":
+        rod = _cylinder(u(0.005, 0.01), u(0.04, 0.12))
+        rod.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0.0, 1.0, 0.0]))
+        return rod
+    if kind == "disc":
+        return _cylinder(u(0.005, 0.015), u(0.01, 0.03))
+    raise ValueError(f"unknown primitive kind {kind!r}: expected one of {PRIMITIVE_KINDS}")
+
+
+def _cylinder(radius: float, height: float) -> trimesh.Trimesh:
+    return trimesh.creation.cylinder(radius=radius, height=height, sections=CYLINDER_SECTIONS)
+
+
+def _primitive_urdf(name: str, mesh: trimesh.Trimesh, mesh_file: str, colour: np.ndarray) -> str:
+    """URDF text: mass = density x volume, the mesh's own inertia tensor, friction 1."""
+    mesh.density = PRIMITIVE_DENSITY
+    com = mesh.center_mass
+    inertia = mesh.moment_inertia  # about the centre of mass, kg m^2
+    geometry = f'<geometry><mesh filename="{mesh_file}" scale="1 1 1"/></geometry>'
+    r, g, b = colour
+    return f"""<?xml version="1.0"?>
+<robot name="{name}">
+  <link name="{name}">
+    <contact>
+      <lateral_friction value="{PRIMITIVE_FRICTION}"/>
+      <rolling_friction value="{PRIMITIVE_ROLLING_FRICTION}"/>
+      <spinning_friction value="{PRIMITIVE_ROLLING_FRICTION}"/>
+    </contact>
+    <inertial>
+      <origin rpy="0 0 0" xyz="{com[0]:.9g} {com[1]:.9g} {com[2]:.9g}"/>
+      <mass value="{mesh.mass:.9g}"/>
+      <inertia ixx="{inertia[0, 0]:.9g}" ixy="{inertia[0, 1]:.9g}" ixz="{inertia[0, 2]:.9g}"
+               iyy="{inertia[1, 1]:.9g}" iyz="{inertia[1, 2]:.9g}" izz="{inertia[2, 2]:.9g}"/>
+    </inertial>
+    <visual>
+      <origin rpy="0 0 0" xyz="0 0 0"/>
+      {geometry}
+      <material name="{name}_colour"><color rgba="{r:.3f} {g:.3f} {b:.3f} 1"/></material>
+    </visual>
+    <collision>
+      <origin rpy="0 0 0" xyz="0 0 0"/>
+      {geometry}
+    </collision>
+  </link>
+</robot>
+"""
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    """Write via a temporary file and rename, so parallel workers never read half a file."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise

@@ -1,0 +1,100 @@
+"""Training samples: label remapping into camera bins, the GraspNet-1Billion layout loader."""
+
+from __future__ import annotations
+
+import numpy as np
+import open3d as o3d
+import pytest
+
+from graspd.client.camera import REALSENSE_D435
+from graspd.client.discretisation import bin_rotations
+from graspd.client.grasp_set import quaternion_xyzw_to_rotation
+from graspd.training.annotation import AnnotationConfig, annotate_object
+from graspd.training.datasets import GraspNetDataset, SampleConfig, collate
+from graspd.training.grasp_labels import bin_remap, remap_labels
+from graspd.training.object_mesh import ObjectMesh
+
+from .graspnet_fixture import write_graspnet_fixture
+
+
+def test_bin_remap_identity() -> None:
+    views, angles = bin_remap(np.eye(3))
+    np.testing.assert_array_equal(views, np.arange(300))
+    np.testing.assert_array_equal(angles, np.tile(np.arange(12), (300, 1)))
+
+
+@pytest.mark.parametrize("mirror", [False, True])
+def test_bin_remap_matches_rotated_grasps(mirror: bool) -> None:
+    R = quaternion_xyzw_to_rotation(np.array([[0.3, -0.2, 0.5, 0.8]]))[0].astype(np.float64)
+    if mirror:
+        R = np.diag([-1.0, 1, 1]) @ R
+    views, angles = bin_remap(R)
+    rot = bin_rotations().astype(np.float64)
+    obj = np.einsum("ij,vajk->vaik", R, rot[views[:, None], angles])  # object bins moved to camera
+    approach_err = np.degrees(np.arccos(np.clip((obj[..., 0] * rot[..., 0]).sum(-1), -1, 1)))
+    closing_err = np.degrees(np.arccos(np.clip(np.abs((obj[..., 1] * rot[..., 1]).sum(-1)), -1, 1)))
+    assert approach_err.max() < 9.0  # half the spacing of 300 views, about 11.7 degrees apart
+    assert closing_err.max() < 7.5 + 9.0  # half an angle bin plus the approach error
+    labels = np.arange(2 * 300 * 12 * 4).reshape(2, 300, 12, 4)
+    moved = remap_labels(labels, views, angles)
+    assert moved[1, 5, 3, 2] == labels[1, views[5], angles[5, 3], 2]
+
+
+@pytest.fixture(scope="module")
+def graspnet_root(tmp_path_factory):
+    root = tmp_path_factory.mktemp("graspnet")
+    box = o3d.geometry.TriangleMesh.create_box(0.05, 0.04, 0.08)
+    box.translate((-0.025, -0.02, 0.0))
+    cyl = o3d.geometry.TriangleMesh.create_cylinder(0.025, 0.1, resolution=64)
+    cyl.translate((0, 0, 0.05))
+    meshes = [ObjectMesh.from_legacy("box", box), ObjectMesh.from_legacy("cyl", cyl)]
+    anns = [annotate_object(m, AnnotationConfig(num_points=25, seed=i)) for i, m in enumerate(meshes)]
+    T_objs = [np.eye(4), np.eye(4)]
+    T_objs[0][:3, 3] = [0.06, 0.0, 0.0]
+    T_objs[1][:3, 3] = [-0.06, 0.02, 0.0]
+    # Camera 0.6 m above the table, looking down (OpenCV: z forward = table's -z).
+    T_table_cam = np.eye(4)
+    T_table_cam[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    T_table_cam[:3, 3] = [0.0, 0.0, 0.6]
+    write_graspnet_fixture(root, meshes, anns, [7, 42], T_objs, T_table_cam, REALSENSE_D435)
+    return root, anns, T_objs, T_table_cam
+
+
+def test_graspnet_layout_loader_reads_its_fixture(graspnet_root) -> None:
+    root, anns, T_objs, T_table_cam = graspnet_root
+    ds = GraspNetDataset(root, scenes=[0], config=SampleConfig(num_points=4000))
+    assert len(ds) == 1
+    s = ds[0]
+    assert s["points"].shape == (4000, 3) and s["coords"].dtype == np.int32
+    assert 0.2 < s["objectness"].mean() < 0.95  # objects and some table around them
+    assert (s["label_index"][s["objectness"] == 1] >= 0).all()
+    assert s["graspness"].min() >= 0 and s["graspness"].max() == pytest.approx(1.0)
+    # Label points are the annotations' points moved into the camera frame.
+    T_cam_table = np.linalg.inv(T_table_cam)
+    expected = np.concatenate([a.points @ (T_cam_table @ T)[:3, :3].T + (T_cam_table @ T)[:3, 3]
+                               for a, T in zip(anns, T_objs, strict=True)])
+    np.testing.assert_allclose(s["label_points"], expected, atol=1e-5)
+    # Friction codes: self and scene collisions (the fixture's angle bin 0) removed, then remapped.
+    R = (T_cam_table @ T_objs[0])[:3, :3]
+    obj_codes = np.where(anns[0].collision, 0, anns[0].mu_code)
+    obj_codes[:, :, 0] = 0
+    np.testing.assert_array_equal(s["label_mu"][:25], remap_labels(obj_codes, *bin_remap(R)))
+    # Each point's label is on its own object: the nearest label point is close to it.
+    on = s["label_index"] >= 0
+    gap = np.linalg.norm(s["points"][on] - s["label_points"][s["label_index"][on]], axis=1)
+    assert np.median(gap) < 0.03
+
+
+def test_collate_offsets_label_rows(graspnet_root) -> None:
+    root = graspnet_root[0]
+    ds = GraspNetDataset(root, scenes=[0], config=SampleConfig(num_points=1000, augment=True))
+    a = ds[0]
+    ds.set_epoch(1)
+    b = ds[0]
+    assert not np.allclose(a["points"], b["points"])  # new sample and augmentation per epoch
+    batch = collate([a, b])
+    assert batch["points"].shape == (2, 1000, 3)
+    assert len(batch["label_points"]) == 100 and batch["label_mu"].shape == (100, 300, 12, 4)
+    idx = batch["label_index"][1]
+    assert (idx[idx >= 0] >= 50).all()
+    assert (batch["label_batch"][:50] == 0).all() and (batch["label_batch"][50:] == 1).all()

@@ -1,0 +1,195 @@
+"""graspd's on-disk scene dataset, format version 1.
+
+    DIR/dataset.json                      DatasetInfo: split, seed, camera, objects, settings
+    DIR/objects/<object>.npz              object annotation (training.annotation)
+    DIR/objects/meshes/...                generated primitive meshes (sim_client.objects)
+    DIR/scenes/scene_XXXX/scene.json      SceneRecord: objects with instance ids and poses
+    DIR/scenes/scene_XXXX/collision.npz   per object "inst_<id>": packed bits of a
+                                          (P, 300, 12, 4) bool, the object's label grasps
+                                          colliding with the other objects or the table
+    DIR/scenes/scene_XXXX/frames/XXXX.npz FrameRecord: one camera view and its point labels
+    DIR/scenes/scene_XXXX/COMPLETE        written last; scenes without it are redone
+
+Meshes are referenced portably: "pybullet_data://random_urdfs/123/123.obj",
+"ycb://011_banana/google_16k/textured.obj" (resolved with --ycb / $GRASPD_YCB_DIR) or a
+path relative to DIR. Poses are 4x4 float64, named T_<to>_<from>; the world frame has the
+table top at z = 0.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from graspd.client.camera import CameraIntrinsics
+
+FORMAT_NAME = "graspd-scenes"
+FORMAT_VERSION = 1
+SPLITS = ("train", "seen", "similar", "novel")
+
+
+def resolve_mesh_uri(uri: str, root: Path, ycb_dir: Path | None = None) -> Path:
+    """Turn a dataset mesh reference into a file path (see the module doc)."""
+    if uri.startswith("pybullet_data://"):
+        import pybullet_data  # only the datasets that use it need pybullet
+
+        return Path(pybullet_data.getDataPath()) / uri.removeprefix("pybullet_data://")
+    if uri.startswith("ycb://"):
+        ycb_dir = ycb_dir or default_ycb_dir()
+        if ycb_dir is None:
+            raise FileNotFoundError(f"{uri} needs the YCB meshes: pass --ycb DIR or set GRASPD_YCB_DIR")
+        return Path(ycb_dir) / uri.removeprefix("ycb://")
+    return root / uri
+
+
+def default_ycb_dir() -> Path | None:
+    env = os.environ.get("GRASPD_YCB_DIR")
+    return Path(env) if env else None
+
+
+@dataclass(frozen=True)
+class ObjectEntry:
+    """One object of the dataset: its mesh (URI), the mesh scale to metres, its source set."""
+
+    mesh: str
+    scale: float
+    source: str
+    annotation: str  # path relative to the dataset root
+
+
+@dataclass(frozen=True)
+class DatasetInfo:
+    split: str
+    seed: int
+    views_per_scene: int
+    intrinsics: CameraIntrinsics
+    depth_noise: dict
+    annotation_config: str  # AnnotationConfig JSON
+    objects: dict[str, ObjectEntry]
+    num_scenes: int
+    format_version: int = FORMAT_VERSION
+
+    def save(self, root: Path) -> None:
+        data = asdict(self)
+        data["intrinsics"] = self.intrinsics.to_dict()
+        data["format"] = FORMAT_NAME
+        _write_json(root / "dataset.json", data)
+
+    @classmethod
+    def load(cls, root: Path) -> DatasetInfo:
+        path = root / "dataset.json"
+        if not path.is_file():
+            raise FileNotFoundError(f"not a graspd dataset (no dataset.json): {root}")
+        data = json.loads(path.read_text())
+        if data.get("format") != FORMAT_NAME or data.get("format_version") != FORMAT_VERSION:
+            raise ValueError(f"{path}: format {data.get('format')} v{data.get('format_version')}, "
+                             f"this graspd reads {FORMAT_NAME} v{FORMAT_VERSION}")
+        data.pop("format")
+        data["intrinsics"] = CameraIntrinsics.from_dict(data["intrinsics"])
+        data["objects"] = {k: ObjectEntry(**v) for k, v in data["objects"].items()}
+        return cls(**data)
+
+
+@dataclass(frozen=True)
+class SceneObjectRecord:
+    instance_id: int
+    name: str
+    T_world_obj: np.ndarray
+
+
+@dataclass(frozen=True)
+class SceneRecord:
+    index: int
+    seed: int
+    mode: str
+    objects: tuple[SceneObjectRecord, ...]
+
+    def save(self, scene_dir: Path) -> None:
+        _write_json(scene_dir / "scene.json", {
+            "index": self.index, "seed": self.seed, "mode": self.mode,
+            "objects": [{"instance_id": o.instance_id, "name": o.name,
+                         "T_world_obj": np.asarray(o.T_world_obj).tolist()} for o in self.objects]})
+
+    @classmethod
+    def load(cls, scene_dir: Path) -> SceneRecord:
+        data = json.loads((scene_dir / "scene.json").read_text())
+        objects = tuple(SceneObjectRecord(o["instance_id"], o["name"], np.asarray(o["T_world_obj"]))
+                        for o in data["objects"])
+        return cls(data["index"], data["seed"], data["mode"], objects)
+
+
+@dataclass(frozen=True)
+class FrameRecord:
+    """One rendered view with its labels.
+
+    depth: (H, W) uint16 millimetres (0 = no return); rgb: (H, W, 3) uint8;
+    instance: (H, W) uint16, 0 = table/background, else the scene's instance id;
+    T_world_cam: (4, 4) OpenCV camera pose; K: (3, 3);
+    graspness: (H, W) float16, point graspness of the nearest label point, min-max
+    normalised over the frame's object pixels (0 off objects);
+    label_point: (H, W) int32, index of that nearest label point within its object's
+    annotation (-1 off objects).
+    """
+
+    depth: np.ndarray
+    rgb: np.ndarray
+    instance: np.ndarray
+    T_world_cam: np.ndarray
+    K: np.ndarray
+    graspness: np.ndarray
+    label_point: np.ndarray
+
+    DEPTH_SCALE = 1000.0  # depth units per metre
+
+    @property
+    def depth_m(self) -> np.ndarray:
+        return self.depth.astype(np.float32) / np.float32(self.DEPTH_SCALE)
+
+    def save(self, path: Path) -> None:
+        tmp = path.with_name(path.name + ".partial.npz")
+        np.savez_compressed(tmp, depth=self.depth, rgb=self.rgb, instance=self.instance,
+                            T_world_cam=self.T_world_cam, K=self.K, graspness=self.graspness,
+                            label_point=self.label_point)
+        tmp.replace(path)
+
+    @classmethod
+    def load(cls, path: Path) -> FrameRecord:
+        with np.load(path, allow_pickle=False) as f:
+            return cls(**{k: f[k] for k in ("depth", "rgb", "instance", "T_world_cam", "K",
+                                            "graspness", "label_point")})
+
+
+def scene_dir(root: Path, index: int) -> Path:
+    return root / "scenes" / f"scene_{index:04d}"
+
+
+def frame_path(root: Path, scene: int, frame: int) -> Path:
+    return scene_dir(root, scene) / "frames" / f"{frame:04d}.npz"
+
+
+def save_collision(path: Path, masks: dict[int, np.ndarray]) -> None:
+    """masks: instance id -> (P, V, A, D) bool, stored bit-packed."""
+    arrays = {}
+    for inst, mask in masks.items():
+        arrays[f"inst_{inst}"] = np.packbits(mask, axis=None)
+        arrays[f"shape_{inst}"] = np.asarray(mask.shape, dtype=np.int64)
+    tmp = path.with_name(path.name + ".partial.npz")
+    np.savez_compressed(tmp, **arrays)
+    tmp.replace(path)
+
+
+def load_collision(path: Path, instance_id: int) -> np.ndarray:
+    with np.load(path, allow_pickle=False) as f:
+        shape = tuple(int(s) for s in f[f"shape_{instance_id}"])
+        bits = np.unpackbits(f[f"inst_{instance_id}"], count=int(np.prod(shape)))
+    return bits.reshape(shape).astype(bool)
+
+
+def _write_json(path: Path, data: dict) -> None:
+    tmp = path.with_name(path.name + ".partial")
+    tmp.write_text(json.dumps(data, indent=1, sort_keys=True))
+    tmp.replace(path)

@@ -1,0 +1,308 @@
+"""Training samples from graspd scene datasets or the GraspNet-1Billion layout.
+
+A sample is one camera frame, as the network sees it (camera frame, metres):
+    points (N, 3) float32      sampled cloud points inside the workspace
+    coords (N, 3) int32        voxel coordinates, floor(points / voxel_size) - min
+    objectness (N,) int64      1 on an object, 0 on the table / background
+    graspness (N,) float32     point graspness label (paper Eq. 2), 0 off objects
+    label_index (N,) int64     row of the point's nearest label point in the sample's
+                               label arrays below (-1 off objects)
+    label_points (L, 3) float32   label points of the frame's objects, camera frame
+    label_mu (L, 300, 12, 4) uint8   friction code (training.annotation), 0 where the
+                               grasp is not force-closure or collides (self or scene);
+                               bins are camera-frame views and angles (grasp_labels)
+    label_width (L, 300, 12, 4) uint8  width code; metres = code * width_quantum
+``collate`` stacks samples and offsets label_index into the batch's concatenated labels.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from graspd.client.camera import CameraIntrinsics, depth_to_points
+from graspd.training.annotation import WIDTH_CODES, ObjectAnnotation
+from graspd.training.dataset_format import (
+    DatasetInfo,
+    FrameRecord,
+    SceneRecord,
+    frame_path,
+    load_collision,
+    scene_dir,
+)
+from graspd.training.force_closure import MU_LABEL, quantise_friction
+from graspd.training.grasp_labels import bin_remap, remap_labels
+from graspd.training.scene_labels import GRASPNESS_MAX_MU, nearest_indices
+
+VOXEL_SIZE = 0.005  # metres, GSNet
+NUM_POINTS = 20000  # GSNet samples 15k-20k points
+WORKSPACE_MARGIN = 0.02  # metres around the objects' box kept in the cloud (GSNet's outlier)
+FLIP_PROBABILITY = 0.5  # GSNet: mirror across the camera's YZ plane
+MAX_TILT = np.pi / 6  # GSNet: rotate about the camera x axis by up to 30 degrees
+
+
+@dataclass(frozen=True)
+class SampleConfig:
+    num_points: int = NUM_POINTS
+    voxel_size: float = VOXEL_SIZE
+    augment: bool = False
+
+    def __post_init__(self) -> None:
+        if self.num_points < 1 or self.voxel_size <= 0:
+            raise ValueError(f"num_points must be >= 1 and voxel_size > 0, got {self}")
+
+
+@dataclass(frozen=True)
+class FrameObject:
+    """The labels of one object in one frame, object-frame bins."""
+
+    points: np.ndarray  # (P, 3) object frame
+    mu: np.ndarray  # (P, V, A, D) uint8, 0 where invalid or colliding
+    width: np.ndarray  # (P, V, A, D) uint8 codes
+    T_cam_obj: np.ndarray
+
+
+class _FrameDataset(Dataset):
+    """Shared sampling and labelling; subclasses load frames."""
+
+    def __init__(self, config: SampleConfig, seed: int) -> None:
+        self.config = config
+        self.seed = seed
+        self.epoch = 0
+
+    def set_epoch(self, epoch: int) -> None:
+        """Change the random sampling and augmentation (deterministic per epoch and index)."""
+        self.epoch = epoch
+
+    def load_frame(self, index: int) -> tuple[np.ndarray, np.ndarray, CameraIntrinsics, np.ndarray,
+                                              list[FrameObject], np.ndarray | None, np.ndarray | None]:
+        """-> depth (H, W) metres; instance (H, W) int, 0 = background and k + 1 = objects[k];
+        intrinsics; T_table_cam (table frame: top at z = 0); objects; and optionally
+        precomputed per-pixel graspness and label point (H, W) (None: computed here)."""
+        raise NotImplementedError
+
+    def __getitem__(self, index: int) -> dict[str, np.ndarray]:
+        rng = np.random.default_rng([self.seed, self.epoch, index])
+        depth, instance, intrinsics, T_table_cam, objects, pix_graspness, pix_label = self.load_frame(index)
+        points, pixels = depth_to_points(depth, intrinsics)
+        points, pixels = crop_to_objects(points, pixels, instance, T_table_cam)
+        if not len(points):
+            raise ValueError(f"frame {index} has no points in the workspace")
+        n = self.config.num_points
+        choice = rng.choice(len(points), n, replace=len(points) < n)
+        points, pixels = points[choice], pixels[choice]
+        inst = instance.reshape(-1)[pixels].astype(np.int64)
+        # Label rows: objects in order, each object's label points.
+        offsets = np.cumsum([0] + [len(obj.points) for obj in objects])
+        if pix_label is not None:
+            local = pix_label.reshape(-1)[pixels].astype(np.int64)
+            graspness = pix_graspness.reshape(-1)[pixels].astype(np.float32)
+        else:
+            local, graspness = self._nearest_labels(points, inst, objects)
+        label_index = np.full(n, -1, dtype=np.int64)
+        for row in range(len(objects)):
+            sel = (inst == row + 1) & (local >= 0)
+            label_index[sel] = offsets[row] + local[sel]
+        graspness = np.where(label_index >= 0, graspness, 0.0).astype(np.float32)
+
+        M = np.eye(3)
+        if self.config.augment:
+            if rng.random() < FLIP_PROBABILITY:
+                M = np.diag([-1.0, 1.0, 1.0]) @ M
+            angle = rng.uniform(-MAX_TILT, MAX_TILT)
+            c, s = np.cos(angle), np.sin(angle)
+            M = np.array([[1.0, 0, 0], [0, c, -s], [0, s, c]]) @ M
+        points = (points @ M.T).astype(np.float32)
+        label_points, label_mu, label_width = [], [], []
+        for obj in objects:
+            R = M @ obj.T_cam_obj[:3, :3]
+            view_index, angle_index = bin_remap(R)
+            label_points.append(obj.points @ R.T + M @ obj.T_cam_obj[:3, 3])
+            label_mu.append(remap_labels(obj.mu, view_index, angle_index))
+            label_width.append(remap_labels(obj.width, view_index, angle_index))
+        coords = np.floor(points / self.config.voxel_size).astype(np.int64)
+        coords -= coords.min(axis=0)
+        empty = np.zeros((0, *objects[0].mu.shape[1:]) if objects else (0, 300, 12, 4), dtype=np.uint8)
+        return {
+            "points": points, "coords": coords.astype(np.int32),
+            "objectness": (label_index >= 0).astype(np.int64), "graspness": graspness,
+            "label_index": label_index,
+            "label_points": np.concatenate(label_points).astype(np.float32) if objects
+            else np.zeros((0, 3), np.float32),
+            "label_mu": np.concatenate(label_mu) if objects else empty,
+            "label_width": np.concatenate(label_width) if objects else empty,
+        }
+
+    @staticmethod
+    def _nearest_labels(points: np.ndarray, inst: np.ndarray,
+                        objects: list[FrameObject]) -> tuple[np.ndarray, np.ndarray]:
+        """Nearest label point and normalised graspness for sampled points (GraspNet layout,
+        which ships no per-pixel labels)."""
+        local = np.full(len(points), -1, dtype=np.int64)
+        value = np.zeros(len(points), dtype=np.float32)
+        for i, obj in enumerate(objects):
+            sel = np.flatnonzero(inst == i + 1)
+            if not len(sel):
+                continue
+            cam = obj.points @ obj.T_cam_obj[:3, :3].T + obj.T_cam_obj[:3, 3]
+            idx = nearest_indices(points[sel], cam)
+            valid = (obj.mu > 0) & (obj.mu <= quantise_friction(np.float32(GRASPNESS_MAX_MU), MU_LABEL))
+            per_point = valid.reshape(len(valid), -1).mean(axis=1)
+            local[sel], value[sel] = idx, per_point[idx]
+        on = local >= 0
+        if on.any():
+            lo, hi = value[on].min(), value[on].max()
+            value[on] = (value[on] - lo) / max(hi - lo, 1e-9)
+        return local, value
+
+
+class SceneDataset(_FrameDataset):
+    """Frames of a graspd dataset directory (training.dataset_format)."""
+
+    def __init__(self, root: str | Path, config: SampleConfig = SampleConfig(), seed: int = 0,
+                 cache_objects: int = 16) -> None:
+        super().__init__(config, seed)
+        self.root = Path(root)
+        self.info = DatasetInfo.load(self.root)
+        self.frames = sorted((s, f) for s in range(self.info.num_scenes)
+                             if (scene_dir(self.root, s) / "COMPLETE").is_file()
+                             for f in range(self.info.views_per_scene))
+        if not self.frames:
+            raise ValueError(f"{self.root} holds no complete scene")
+        self._annotation = functools.lru_cache(maxsize=cache_objects)(self._load_annotation)
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def _load_annotation(self, name: str) -> ObjectAnnotation:
+        return ObjectAnnotation.load(self.root / self.info.objects[name].annotation)
+
+    def load_frame(self, index: int):
+        scene_index, frame_index = self.frames[index]
+        sdir = scene_dir(self.root, scene_index)
+        scene = SceneRecord.load(sdir)
+        frame = FrameRecord.load(frame_path(self.root, scene_index, frame_index))
+        T_cam_world = np.linalg.inv(frame.T_world_cam)
+        objects = []
+        instance = np.zeros_like(frame.instance, dtype=np.int64)
+        for row, obj in enumerate(sorted(scene.objects, key=lambda o: o.instance_id)):
+            ann = self._annotation(obj.name)
+            collides = ann.collision | load_collision(sdir / "collision.npz", obj.instance_id)
+            objects.append(FrameObject(ann.points, np.where(collides, 0, ann.mu_code).astype(np.uint8),
+                                       ann.width_code, T_cam_world @ obj.T_world_obj))
+            instance[frame.instance == obj.instance_id] = row + 1
+        intrinsics = intrinsics_from_matrix(frame.K, frame.depth.shape)
+        return (frame.depth_m, instance, intrinsics, frame.T_world_cam, objects,
+                frame.graspness, frame.label_point)
+
+
+class GraspNetDataset(_FrameDataset):
+    """Frames of GraspNet-1Billion (Fang et al.) in its published layout:
+
+        root/scenes/scene_XXXX/{camera}/{depth,label}/XXXX.png, meta/XXXX.mat,
+            camera_poses.npy, cam0_wrt_table.npy; scene_XXXX/object_id_list.txt
+        root/grasp_label/XXX_labels.npz   points, offsets (P,V,A,D,3: angle, depth, width),
+                                          scores (P,V,A,D friction, <= 0 invalid), collision
+        root/collision_label/scene_XXXX/collision_labels.npz   arr_i per object of the list
+    Friction is rounded up onto graspd's label list and widths onto its width codes.
+    """
+
+    def __init__(self, root: str | Path, scenes: list[int], camera: str = "realsense",
+                 config: SampleConfig = SampleConfig(), seed: int = 0, max_width: float = 0.1,
+                 cache_objects: int = 16) -> None:
+        super().__init__(config, seed)
+        self.root, self.camera, self.max_width = Path(root), camera, max_width
+        self.frames = []
+        for scene in scenes:
+            depth_dir = self._scene(scene) / camera / "depth"
+            if not depth_dir.is_dir():
+                raise FileNotFoundError(f"GraspNet scene not found: {depth_dir}")
+            self.frames += [(scene, int(p.stem)) for p in sorted(depth_dir.glob("*.png"))]
+        self._labels = functools.lru_cache(maxsize=cache_objects)(self._load_object_labels)
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def _scene(self, scene: int) -> Path:
+        return self.root / "scenes" / f"scene_{scene:04d}"
+
+    def _load_object_labels(self, object_id: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        with np.load(self.root / "grasp_label" / f"{object_id:03d}_labels.npz") as f:
+            points = f["points"].astype(np.float32)
+            friction = f["scores"].astype(np.float32)
+            mu = np.where(friction > 0, quantise_friction(friction, MU_LABEL), 0).astype(np.uint8)
+            width = width_code_from_metres(f["offsets"][..., 2], self.max_width)
+            return points, mu, width, f["collision"].astype(bool)
+
+    def load_frame(self, index: int):
+        from PIL import Image
+        from scipy.io import loadmat
+
+        scene, ann = self.frames[index]
+        cam_dir = self._scene(scene) / self.camera
+        meta = loadmat(cam_dir / "meta" / f"{ann:04d}.mat")
+        depth = np.asarray(Image.open(cam_dir / "depth" / f"{ann:04d}.png"), dtype=np.float32)
+        depth /= float(np.asarray(meta["factor_depth"]).reshape(-1)[0])
+        label = np.asarray(Image.open(cam_dir / "label" / f"{ann:04d}.png"))
+        object_ids = [int(line) for line in (self._scene(scene) / "object_id_list.txt").read_text().split()]
+        cls_indexes = np.asarray(meta["cls_indexes"]).reshape(-1).astype(int)
+        poses = np.asarray(meta["poses"]).reshape(3, 4, -1)
+        with np.load(self.root / "collision_label" / f"scene_{scene:04d}" / "collision_labels.npz") as f:
+            scene_collision = [f[f"arr_{i}"] for i in range(len(object_ids))]
+        objects, instance = [], np.zeros(label.shape, dtype=np.int64)
+        for row, cls in enumerate(cls_indexes):
+            object_id = cls - 1  # cls_indexes and label pixels count from 1
+            points, mu, width, self_collision = self._labels(object_id)
+            collides = self_collision | scene_collision[object_ids.index(object_id)].astype(bool)
+            T_cam_obj = np.eye(4)
+            T_cam_obj[:3] = poses[:, :, row]
+            objects.append(FrameObject(points, np.where(collides, 0, mu).astype(np.uint8), width, T_cam_obj))
+            instance[label == cls] = row + 1
+        camera_poses = np.load(cam_dir / "camera_poses.npy")
+        T_table_cam = np.load(cam_dir / "cam0_wrt_table.npy") @ camera_poses[ann]
+        intrinsics = intrinsics_from_matrix(np.asarray(meta["intrinsic_matrix"]), depth.shape)
+        return depth, instance, intrinsics, T_table_cam, objects, None, None
+
+
+def crop_to_objects(points: np.ndarray, pixels: np.ndarray, instance: np.ndarray,
+                    T_table_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Keep the points inside the objects' box in the table frame, grown by WORKSPACE_MARGIN
+    (GSNet's workspace mask); all points when the frame shows no object."""
+    on_object = instance.reshape(-1)[pixels] > 0
+    if not on_object.any():
+        return points, pixels
+    table = points @ T_table_cam[:3, :3].T + T_table_cam[:3, 3]
+    lo = table[on_object].min(axis=0) - WORKSPACE_MARGIN
+    hi = table[on_object].max(axis=0) + WORKSPACE_MARGIN
+    keep = ((table > lo) & (table < hi)).all(axis=1)
+    return points[keep], pixels[keep]
+
+
+def intrinsics_from_matrix(K: np.ndarray, image_shape: tuple[int, ...]) -> CameraIntrinsics:
+    return CameraIntrinsics(image_shape[1], image_shape[0], float(K[0, 0]), float(K[1, 1]),
+                            float(K[0, 2]), float(K[1, 2]))
+
+
+def width_code_from_metres(width: np.ndarray, max_width: float) -> np.ndarray:
+    return np.clip(np.rint(width / (max_width / WIDTH_CODES)), 0, 255).astype(np.uint8)
+
+
+def collate(samples: list[dict[str, np.ndarray]]) -> dict[str, torch.Tensor]:
+    """Stack per-point arrays (B, N, ...); concatenate label arrays with label_batch (L,) and
+    offset label_index into the concatenation."""
+    out: dict[str, torch.Tensor] = {}
+    for key in ("points", "coords", "objectness", "graspness"):
+        out[key] = torch.from_numpy(np.stack([s[key] for s in samples]))
+    offsets = np.cumsum([0] + [len(s["label_points"]) for s in samples])
+    out["label_index"] = torch.from_numpy(np.stack([
+        np.where(s["label_index"] >= 0, s["label_index"] + offsets[b], -1) for b, s in enumerate(samples)]))
+    for key in ("label_points", "label_mu", "label_width"):
+        out[key] = torch.from_numpy(np.concatenate([s[key] for s in samples]))
+    out["label_batch"] = torch.from_numpy(np.concatenate(
+        [np.full(len(s["label_points"]), b, dtype=np.int64) for b, s in enumerate(samples)]))
+    return out

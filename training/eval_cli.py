@@ -1,0 +1,225 @@
+"""grasp-eval: score grasps on a graspd dataset split with the GraspNet protocol.
+
+    grasp-eval --data DIR --split S (--predictions DIR | --oracle | --random) --out report.json
+               [--ycb DIR] [--max-frames N] [--seed S]
+
+--predictions DIR reads DIR/scene_XXXX/XXXX.npy (graspnetAPI GraspGroup arrays, camera
+frame), so any detector's output can be scored. --oracle scores the best annotated grasps of
+the frame's visible objects that are collision-free in the scene; --random scores random
+grasps on the frame's cloud: the two sanity anchors. The report has AP, AP0.8, AP0.4 and the
+scale-balanced AP_S / AP_M / AP_L (Ma et al.: widths < 4 cm, 4-7 cm, >= 7 cm).
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import sys
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from graspd.client.camera import depth_to_points
+from graspd.client.discretisation import DEPTHS, bin_rotations
+from graspd.client.grasp_set import GraspSet
+from graspd.training.annotation import ObjectAnnotation
+from graspd.training.dataset_format import (
+    DatasetInfo,
+    FrameRecord,
+    SceneRecord,
+    frame_path,
+    load_collision,
+    resolve_mesh_uri,
+    scene_dir,
+)
+from graspd.training.datasets import intrinsics_from_matrix
+from graspd.training.evaluation import (
+    EVAL_CONFIG,
+    SCALE_EVAL,
+    EvalFrame,
+    EvalObject,
+    FrameResult,
+    evaluate_frame,
+    model_points,
+    scale_filter,
+    summarize,
+)
+from graspd.training.object_mesh import ObjectMesh, load_object_mesh
+
+SCALES = ("small", "medium", "large")
+ORACLE_GRASPS = 1000  # graspnetAPI's oracle keeps the best label grasps; detectors emit ~1k
+RANDOM_GRASPS = 1024  # as many as GSNet's seeds
+
+
+@dataclass(frozen=True)
+class LabelledFrame:
+    scene: int
+    frame: int
+    record: FrameRecord
+    eval_frame: EvalFrame
+    annotations: dict[int, ObjectAnnotation]  # instance id -> labels (object frame)
+    scene_collision: dict[int, np.ndarray]
+
+
+class SplitReader:
+    """The frames of a dataset with what the evaluator needs, meshes loaded once."""
+
+    def __init__(self, root: Path, ycb_dir: Path | None = None) -> None:
+        self.root, self.ycb_dir = root, ycb_dir
+        self.info = DatasetInfo.load(root)
+        self._mesh = functools.lru_cache(maxsize=None)(self._load_mesh)
+        self._model_points = functools.lru_cache(maxsize=None)(
+            lambda name: model_points(self._mesh(name), EVAL_CONFIG.model_voxel))
+        self._annotation = functools.lru_cache(maxsize=32)(
+            lambda name: ObjectAnnotation.load(root / self.info.objects[name].annotation))
+
+    def _load_mesh(self, name: str) -> ObjectMesh:
+        entry = self.info.objects[name]
+        return load_object_mesh(resolve_mesh_uri(entry.mesh, self.root, self.ycb_dir), scale=entry.scale)
+
+    def frames(self, max_frames: int | None = None) -> Iterator[LabelledFrame]:
+        count = 0
+        for s in range(self.info.num_scenes):
+            sdir = scene_dir(self.root, s)
+            if not (sdir / "COMPLETE").is_file():
+                continue
+            scene = SceneRecord.load(sdir)
+            for f in range(self.info.views_per_scene):
+                if max_frames is not None and count >= max_frames:
+                    return
+                record = FrameRecord.load(frame_path(self.root, s, f))
+                T_cam_world = np.linalg.inv(record.T_world_cam)
+                objects = [EvalObject(o.instance_id, self._mesh(o.name), T_cam_world @ o.T_world_obj,
+                                      self._model_points(o.name)) for o in scene.objects]
+                annotations = {o.instance_id: self._annotation(o.name) for o in scene.objects}
+                collision = {o.instance_id: load_collision(sdir / "collision.npz", o.instance_id)
+                             for o in scene.objects}
+                yield LabelledFrame(s, f, record, EvalFrame(objects, T_cam_world), annotations, collision)
+                count += 1
+
+
+def oracle_grasps(frame: LabelledFrame, limit: int = ORACLE_GRASPS) -> GraspSet:
+    """The best label grasps of the visible objects, collision-free in the scene, camera frame."""
+    visible = set(np.unique(frame.record.instance)) - {0}
+    sets = []
+    for obj in frame.eval_frame.objects:
+        if obj.instance_id not in visible:
+            continue
+        ann = frame.annotations[obj.instance_id]
+        grasps_obj = _label_grasps(ann, frame.scene_collision[obj.instance_id], obj.instance_id)
+        sets.append(grasps_obj.transformed(obj.T_cam_obj))
+    return GraspSet.concatenate(sets).top_k(limit)
+
+
+def _label_grasps(ann: ObjectAnnotation, scene_collision: np.ndarray, instance_id: int) -> GraspSet:
+    valid = (ann.mu_code > 0) & ~ann.collision & ~scene_collision
+    p, v, a, d = np.nonzero(valid)
+    mu = ann.mu[p, v, a, d]
+    return GraspSet.from_components(ann.points[p], bin_rotations()[v, a], ann.width[p, v, a, d],
+                                    np.asarray(DEPTHS, np.float32)[d], 1.1 - mu,
+                                    ann.gripper.height, instance_id)
+
+
+def random_grasps(frame: LabelledFrame, rng: np.random.Generator, n: int = RANDOM_GRASPS) -> GraspSet:
+    """Random bins at random points of the frame's cloud (on objects or not)."""
+    intrinsics = intrinsics_from_matrix(frame.record.K, frame.record.depth.shape)
+    points, _ = depth_to_points(frame.record.depth_m, intrinsics)
+    T_world_cam = frame.record.T_world_cam
+    world = points @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]
+    near_table = points[(np.abs(world[:, :2]) < 0.3).all(axis=1) & (world[:, 2] > -0.01)]
+    centres = near_table[rng.integers(0, len(near_table), n)]
+    rotations = bin_rotations().reshape(-1, 3, 3)[rng.integers(0, 300 * 12, n)]
+    return GraspSet.from_components(centres, rotations, rng.uniform(0.01, 0.1, n),
+                                    rng.choice(np.asarray(DEPTHS, np.float32), n), rng.uniform(0, 1, n))
+
+
+def prediction_source(pred_dir: Path) -> Callable[[LabelledFrame], GraspSet]:
+    def load(frame: LabelledFrame) -> GraspSet:
+        path = pred_dir / f"scene_{frame.scene:04d}" / f"{frame.frame:04d}.npy"
+        if not path.is_file():
+            raise FileNotFoundError(f"no predictions for scene {frame.scene} frame {frame.frame}: {path}")
+        return GraspSet.from_npy(path)
+    return load
+
+
+def evaluate_split(reader: SplitReader, grasps_of: Callable[[LabelledFrame], GraspSet],
+                   max_frames: int | None = None) -> dict:
+    """Run the protocol (and its scale-balanced variant) over the split; returns the report."""
+    results: list[FrameResult] = []
+    scale_results: dict[str, list[FrameResult]] = {s: [] for s in SCALES}
+    seconds = []
+    total = reader.info.num_scenes * reader.info.views_per_scene
+    for frame in tqdm(reader.frames(max_frames), total=min(total, max_frames or total), unit="frame",
+                      desc=f"eval {reader.info.split}"):
+        grasps = grasps_of(frame)
+        start = time.perf_counter()
+        results.append(evaluate_frame(grasps, frame.eval_frame, EVAL_CONFIG))
+        seconds.append(time.perf_counter() - start)
+        for scale in SCALES:
+            scale_results[scale].append(evaluate_frame(scale_filter(grasps, scale), frame.eval_frame,
+                                                       SCALE_EVAL))
+    if not results:
+        raise ValueError(f"{reader.root} has no complete scene to evaluate")
+    report = summarize(results, EVAL_CONFIG)
+    report["scale"] = {s: summarize(r, SCALE_EVAL) for s, r in scale_results.items()}
+    report["split"] = reader.info.split
+    report["seconds_per_frame_median"] = float(np.median(seconds))
+    return report
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="grasp-eval", description=__doc__.split("\n")[0])
+    parser.add_argument("--data", type=Path, required=True, help="graspd dataset folder")
+    parser.add_argument("--split", help="expected split of the dataset (checked)")
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--predictions", type=Path, help="folder of scene_XXXX/XXXX.npy grasp files")
+    source.add_argument("--oracle", action="store_true", help="score the best label grasps")
+    source.add_argument("--random", action="store_true", help="score random grasps")
+    parser.add_argument("--out", type=Path, required=True, help="report.json")
+    parser.add_argument("--ycb", type=Path, default=None, help="YCB folder for novel-split meshes")
+    parser.add_argument("--max-frames", type=int, default=None)
+    parser.add_argument("--seed", type=int, default=0, help="seed of --random")
+    return parser.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    try:
+        reader = SplitReader(args.data, args.ycb)
+    except (FileNotFoundError, ValueError) as err:
+        print(f"grasp-eval: {err}", file=sys.stderr)
+        return 2
+    if args.split and args.split != reader.info.split:
+        print(f"grasp-eval: {args.data} holds split {reader.info.split!r}, not {args.split!r}",
+              file=sys.stderr)
+        return 2
+    if args.oracle:
+        source, grasps_of = "oracle", oracle_grasps
+    elif args.random:
+        rng = np.random.default_rng(args.seed)
+        source, grasps_of = "random", functools.partial(random_grasps, rng=rng)
+    else:
+        source, grasps_of = f"predictions:{args.predictions}", prediction_source(args.predictions)
+    try:
+        report = evaluate_split(reader, grasps_of, args.max_frames)
+    except (FileNotFoundError, ValueError) as err:
+        print(f"grasp-eval: {err}", file=sys.stderr)
+        return 2
+    report["source"] = source
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(report, indent=1))
+    s = report["scale"]
+    print(f"{source} on {reader.info.split}: AP {report['AP']:.2f}  AP0.8 {report['AP0.8']:.2f}  "
+          f"AP0.4 {report['AP0.4']:.2f}  AP_S {s['small']['AP']:.2f}  AP_M {s['medium']['AP']:.2f}  "
+          f"AP_L {s['large']['AP']:.2f}  ({report['frames']} frames, "
+          f"{report['seconds_per_frame_median']:.2f} s/frame) -> {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
