@@ -28,3 +28,15 @@ def ycb() -> Path:
 
 def ycb_mesh_path(ycb: Path, name: str) -> Path:
     return ycb / name / "google_16k" / "textured.obj"
+
+
+@pytest.fixture(scope="session")
+def tiny_dataset(tmp_path_factory) -> Path:
+    """A real grasp-datagen run: 1 scene x 2 views of 3 train objects at 30 label points."""
+    from graspd.training.datagen_cli import main as datagen_main
+
+    root = tmp_path_factory.mktemp("tiny_dataset")
+    args = ["--out", str(root), "--split", "train", "--scenes", "1", "--views", "2", "--objects", "3",
+            "--points", "30", "--seed", "0"]
+    assert datagen_main(args) == 0
+    return root

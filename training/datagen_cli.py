@@ -44,6 +44,7 @@ from graspd.training.object_mesh import ObjectMesh, load_object_mesh
 from graspd.training.scene_labels import frame_labels, point_graspness, scene_collision_masks
 
 PACKED_FRACTION = 0.3  # share of "packed" (placed upright) scenes; the rest are piles
+OBJECT_SET_SEED = 0  # generated primitives: fixed, so every split and seed sees the same "seen" objects
 DATAGEN_LABEL_POINTS = 500  # label points per object: labels cost ~linear in points
 
 
@@ -153,7 +154,7 @@ def main(argv: list[str] | None = None) -> int:
     (root / "objects").mkdir(parents=True, exist_ok=True)
     try:
         models = object_set(args.split, cache_dir=root / "objects" / "meshes", ycb_dir=args.ycb,
-                            seed=args.seed, limit=args.objects)
+                            seed=OBJECT_SET_SEED, limit=args.objects)
     except (ValueError, FileNotFoundError) as err:
         print(f"grasp-datagen: {err}", file=sys.stderr)
         return 2

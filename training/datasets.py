@@ -4,6 +4,7 @@ A sample is one camera frame, as the network sees it (camera frame, metres):
     points (N, 3) float32      sampled cloud points inside the workspace
     coords (N, 3) int32        voxel coordinates, floor(points / voxel_size) - min
     objectness (N,) int64      1 on an object, 0 on the table / background
+    instance (N,) int64        0 off objects, k + 1 on the frame's k-th object
     graspness (N,) float32     point graspness label (paper Eq. 2), 0 off objects
     label_index (N,) int64     row of the point's nearest label point in the sample's
                                label arrays below (-1 off objects)
@@ -131,6 +132,7 @@ class _FrameDataset(Dataset):
         return {
             "points": points, "coords": coords.astype(np.int32),
             "objectness": (label_index >= 0).astype(np.int64), "graspness": graspness,
+            "instance": np.where(label_index >= 0, inst, 0),
             "label_index": label_index,
             "label_points": np.concatenate(label_points).astype(np.float32) if objects
             else np.zeros((0, 3), np.float32),
@@ -296,7 +298,7 @@ def collate(samples: list[dict[str, np.ndarray]]) -> dict[str, torch.Tensor]:
     """Stack per-point arrays (B, N, ...); concatenate label arrays with label_batch (L,) and
     offset label_index into the concatenation."""
     out: dict[str, torch.Tensor] = {}
-    for key in ("points", "coords", "objectness", "graspness"):
+    for key in ("points", "coords", "objectness", "graspness", "instance"):
         out[key] = torch.from_numpy(np.stack([s[key] for s in samples]))
     offsets = np.cumsum([0] + [len(s["label_points"]) for s in samples])
     out["label_index"] = torch.from_numpy(np.stack([

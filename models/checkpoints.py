@@ -1,0 +1,71 @@
+"""Checkpoint files: weights, the model config and metadata, loaded without unpickling code.
+
+A file is ``torch.save`` of a dict holding only tensors, strings and numbers, read back with
+``torch.load(weights_only=True)``, so a checkpoint from an untrusted source cannot run code:
+    {"format": "graspd-checkpoint", "version": 1, "kind": "grasp" | "segmentation",
+     "config": <model config JSON>, "metadata": <JSON: data, steps, metrics, ...>,
+     "state_dict": {name: tensor}}
+Shipped weights are stored in float16 (half the size) and restored to float32.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import torch
+
+CHECKPOINT_FORMAT = "graspd-checkpoint"
+CHECKPOINT_VERSION = 1
+
+
+class CheckpointError(ValueError):
+    """A file that is not a readable graspd checkpoint (the message says why, in one line)."""
+
+
+def save_checkpoint(path: str | Path, kind: str, config: dict[str, Any],
+                    state_dict: dict[str, torch.Tensor], metadata: dict[str, Any] | None = None,
+                    half: bool = False, extra: dict[str, Any] | None = None) -> None:
+    """Write atomically. ``extra`` holds training state (optimizer, epoch, RNG) for resuming;
+    it must also be tensors, strings, numbers, lists and dicts."""
+    path = Path(path)
+    def stored(v: torch.Tensor) -> torch.Tensor:
+        v = v.detach().cpu()
+        return v.to(torch.float16) if half and v.is_floating_point() else v
+
+    payload = {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "kind": kind,
+               "config": json.dumps(config, sort_keys=True),
+               "metadata": json.dumps(metadata or {}, sort_keys=True),
+               "state_dict": {k: stored(v) for k, v in state_dict.items()}, "extra": extra or {}}
+    tmp = path.with_name(path.name + ".partial")
+    torch.save(payload, tmp)
+    tmp.replace(path)
+
+
+def load_checkpoint(path: str | Path, kind: str | None = None,
+                    map_location: str | torch.device = "cpu") -> dict[str, Any]:
+    """Read a checkpoint; returns {"kind", "config" (dict), "metadata" (dict), "state_dict"
+    (float32 tensors), "extra"}. Raises FileNotFoundError or CheckpointError."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint not found: {path}")
+    try:
+        payload = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as err:  # noqa: BLE001 - any failure to read is one clear error
+        raise CheckpointError(f"{path} is not a readable checkpoint: {type(err).__name__}: "
+                              f"{str(err).splitlines()[0][:200]}") from err
+    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{path} is not a graspd checkpoint")
+    if payload.get("version") != CHECKPOINT_VERSION:
+        raise CheckpointError(f"{path} has checkpoint version {payload.get('version')}, "
+                              f"this graspd reads {CHECKPOINT_VERSION}")
+    if kind is not None and payload.get("kind") != kind:
+        raise CheckpointError(f"{path} holds a {payload.get('kind')!r} model, expected {kind!r}")
+    try:
+        config, metadata = json.loads(payload["config"]), json.loads(payload["metadata"])
+    except (KeyError, TypeError, json.JSONDecodeError) as err:
+        raise CheckpointError(f"{path} has an unreadable config: {err}") from err
+    state = {k: (v.float() if v.is_floating_point() else v) for k, v in payload["state_dict"].items()}
+    return {"kind": payload["kind"], "config": config, "metadata": metadata, "state_dict": state,
+            "extra": payload.get("extra", {})}

@@ -1,0 +1,161 @@
+"""Model-free collision detection against the observed scene cloud (GSNet's detector, in torch).
+
+The scene is voxel-downsampled (each occupied voxel -> the mean of its points), so counts
+measure occupied voxels. In each grasp's frame (x approach, y closing, z height; depth d,
+width w, height h) the gripper is four boxes, all with |z| < h/2:
+    left / right finger:  d - L < x < d,                 w/2 < |y| < w/2 + fw
+    bottom (palm):        d - L - fw < x <= d - L,       |y| < w/2 + fw
+    shifting (approach):  d - L - fw - a < x <= d - L - fw, |y| < w/2 + fw
+with L = finger_length, fw = finger_width, a = approach distance (the space the hand sweeps
+when it moves in). A grasp collides when (points in the boxes) / (box volume / voxel^3) >
+collision_thresh: the fraction of the gripper volume the scene occupies. It is empty when
+(points between the fingers: d - L < x < d, |y| <= w/2) / (h L w / voxel^3) < empty_thresh.
+
+Speed: grasps go in chunks; per chunk only points within each grasp's bounding sphere (a
+conservative crop, one matrix product) are transformed and tested, and counts are bincounts
+over the (grasp, point) pairs, so memory stays O(chunk x points) and no loop runs per grasp.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+import torch
+
+from graspd.client.grasp_set import DEPTH, HEIGHT, ROTATION, TRANSLATION, WIDTH, GraspSet
+from graspd.client.gripper import GRASPNET_GRIPPER, GripperSpec
+
+VOXEL_SIZE = 0.01  # metres, GSNet ModelFreeCollisionDetector
+COLLISION_THRESH = 0.01  # occupied fraction of the gripper volume, GSNet inference, BRIEF.md "Network"
+EMPTY_THRESH = 0.01  # occupied fraction of the closing region, GSNet
+CHUNK_SIZE = 64  # grasps per chunk: at most 64 x points (grasp, point) pairs in flight
+_CROP_SLACK = 1e-3  # metres added to the crop radius: the |t|^2 - 2 t.p + |p|^2 form rounds
+
+
+@dataclass(frozen=True)
+class CollisionConfig:
+    """Model-free collision settings; finger_width, finger_length and approach_distance come
+    from the gripper (GSNet's values in GRASPNET_GRIPPER); the grasp's own width, depth and
+    height come from the GraspSet."""
+
+    gripper: GripperSpec = field(default_factory=lambda: GRASPNET_GRIPPER)
+    voxel_size: float = VOXEL_SIZE
+    collision_thresh: float = COLLISION_THRESH
+    empty_thresh: float = EMPTY_THRESH
+    chunk_size: int = CHUNK_SIZE
+
+    def __post_init__(self) -> None:
+        if not self.voxel_size > 0:
+            raise ValueError(f"voxel_size must be > 0, got {self.voxel_size}")
+        for name in ("collision_thresh", "empty_thresh"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.chunk_size < 1:
+            raise ValueError(f"chunk_size must be >= 1, got {self.chunk_size}")
+
+    @property
+    def approach_distance(self) -> float:
+        # GSNet never lets the swept box be thinner than a finger.
+        return max(self.gripper.approach_distance, self.gripper.finger_width)
+
+
+class CollisionResult(NamedTuple):
+    """collision, empty: (K,) bool numpy; iou: (K,) float32 occupied fraction of the gripper."""
+
+    collision: np.ndarray
+    empty: np.ndarray
+    iou: np.ndarray
+
+
+def voxel_downsample(points: torch.Tensor, voxel_size: float) -> torch.Tensor:
+    """Mean point of every occupied voxel (voxels are floor(p / voxel_size) cells).
+
+    points: (N, 3) float. Returns: (V, 3) same dtype, V <= N, in voxel-key order.
+    """
+    if len(points) == 0:
+        return points.reshape(0, 3)
+    cells = torch.floor(points / voxel_size).to(torch.int64)
+    cells -= cells.amin(dim=0)
+    extent = cells.amax(dim=0) + 1
+    keys = (cells[:, 0] * extent[1] + cells[:, 1]) * extent[2] + cells[:, 2]
+    _, inverse, counts = torch.unique(keys, return_inverse=True, return_counts=True)
+    sums = torch.zeros(len(counts), 3, dtype=points.dtype, device=points.device)
+    sums.index_add_(0, inverse, points)
+    return sums / counts[:, None].to(points.dtype)
+
+
+class ModelFreeCollisionDetector:
+    """Collision and emptiness of grasps against one scene cloud (module docstring).
+
+    scene_points: (N, 3) float array or tensor, the grasps' frame, metres. The voxelised cloud
+    is kept on ``device`` (default: the tensor's device, else CPU).
+    """
+
+    def __init__(
+        self, scene_points: np.ndarray | torch.Tensor, config: CollisionConfig | None = None,
+        device: torch.device | str | None = None,
+    ) -> None:
+        self.config = CollisionConfig() if config is None else config
+        if device is None:
+            device = scene_points.device if isinstance(scene_points, torch.Tensor) else "cpu"
+        pts = torch.as_tensor(scene_points, dtype=torch.float32, device=device)
+        if pts.ndim != 2 or pts.shape[1] != 3:
+            raise ValueError(f"scene_points must be (N, 3), got {tuple(pts.shape)}")
+        self.device = pts.device
+        self.points = voxel_downsample(pts, self.config.voxel_size)  # (V, 3) float32
+        self._sq_norms = (self.points * self.points).sum(dim=1)
+
+    def detect(self, grasps: GraspSet) -> CollisionResult:
+        """Test every grasp of ``grasps`` (K grasps, same frame as the scene) -> ``CollisionResult``."""
+        arr = torch.as_tensor(grasps.array, device=self.device)
+        K = len(arr)
+        iou = torch.zeros(K, device=self.device)
+        inner_fraction = torch.zeros(K, device=self.device)
+        for start in range(0, K, self.config.chunk_size):
+            rows = arr[start:start + self.config.chunk_size]
+            iou[start:start + len(rows)], inner_fraction[start:start + len(rows)] = self._chunk(rows)
+        collision = iou > self.config.collision_thresh
+        empty = inner_fraction < self.config.empty_thresh
+        return CollisionResult(collision.cpu().numpy(), empty.cpu().numpy(), iou.cpu().numpy())
+
+    def _chunk(self, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """rows: (C, 17) grasp arrays -> (gripper occupancy fraction, closing-region fraction), (C,) each."""
+        cfg, g = self.config, self.config.gripper
+        L, fw, a, v3 = g.finger_length, g.finger_width, cfg.approach_distance, cfg.voxel_size**3
+        C = len(rows)
+        t, R = rows[:, TRANSLATION], rows[:, ROTATION].reshape(C, 9)
+        w, h, d = rows[:, WIDTH], rows[:, HEIGHT], rows[:, DEPTH]
+        half_w, half_h, back = w / 2, h / 2, d - L - fw - a
+
+        # Crop: a point outside the gripper's bounding sphere cannot be in any of its boxes.
+        reach = torch.sqrt(torch.maximum(back**2, d**2) + (half_w + fw) ** 2 + half_h**2) + _CROP_SLACK
+        sq_dist = torch.addmm(self._sq_norms[None, :], t, self.points.T, alpha=-2.0) + (t * t).sum(1)[:, None]
+        gi, pi = torch.nonzero(sq_dist <= reach[:, None] ** 2, as_tuple=True)
+
+        rel = self.points.index_select(0, pi) - t.index_select(0, gi)  # (P, 3)
+        Rg = R.index_select(0, gi)  # rows of R flattened: column j is Rg[:, j::3]
+        x = (rel * Rg[:, 0::3]).sum(1)
+        ay = (rel * Rg[:, 1::3]).sum(1).abs()
+        az = (rel * Rg[:, 2::3]).sum(1).abs()
+        hw, dg = half_w.index_select(0, gi), d.index_select(0, gi)
+        in_height = az < half_h.index_select(0, gi)
+        in_fingers_x = (x > dg - L) & (x < dg)
+        between = ay <= hw
+        # Union of the four boxes = the outer box minus the open space between the fingers.
+        outer = in_height & (ay < hw + fw) & (x < dg) & (x > back.index_select(0, gi))
+        gripper_hits = torch.bincount(gi[outer & ~(between & in_fingers_x)], minlength=C)
+        inner_hits = torch.bincount(gi[in_height & in_fingers_x & between], minlength=C)
+
+        outer_w = w + 2 * fw
+        volume = (2 * h * L * fw + h * outer_w * fw + h * outer_w * a) / v3  # in voxels
+        inner_volume = (h * L * w / v3).clamp(min=1e-6)  # a zero-width grasp holds nothing: empty
+        return gripper_hits / (volume + 1e-6), inner_hits / inner_volume
+
+
+def detect_collisions(
+    grasps: GraspSet, scene_points: np.ndarray | torch.Tensor, config: CollisionConfig | None = None
+) -> CollisionResult:
+    """One-shot ``ModelFreeCollisionDetector(scene_points, config).detect(grasps)``."""
+    return ModelFreeCollisionDetector(scene_points, config).detect(grasps)

@@ -1,0 +1,527 @@
+"""Sparse 3D convolution in plain PyTorch (CPU and CUDA): tensors, layers and voxelisation.
+
+Hand-written because spconv 2.3.8's CPU build gives wrong results with 2 torch threads and
+MinkowskiEngine 0.5.4 is unmaintained (BRIEF.md "Measured on this kind of machine").
+
+Conventions (MinkowskiEngine's, so that MinkUNet-style networks carry over):
+- A ``SparseTensor`` holds ``coords`` (N, 4) int64 ``[batch, x, y, z]`` in units of the base
+  voxel and ``feats`` (N, C); at ``tensor_stride`` s every x, y, z is a multiple of s.
+- Keys: one int64 per site, batch in bits 48-62 and x, y, z + 2**15 in three 16-bit fields,
+  so key order is (batch, x, y, z) order and key(c + d) = key(c) + key_offset(d). The entry
+  points accept |x|, |y|, |z| < COORD_LIMIT (2**14 base voxels, 81.9 m at 5 mm) and batch
+  in [0, MAX_BATCH); the other 2**14 of each field is headroom for neighbour queries, which
+  reach at most 2 * 16 voxels beyond a site.
+- Kernel offsets: weight index k = i*K*K + j*K + l holds offset (i, j, l) - c along (x, y, z),
+  with c = K // 2 for odd K and c = 0 for even K, in units of the input stride; weight is
+  (K**3, Cin, Cout) and ``weight[k]`` equals ``conv3d``'s ``w[:, :, i, j, l].T`` (and
+  ``conv_transpose3d``'s ``w[:, :, i, j, l]``).
+- Submanifold (stride 1): out[p] = sum_k in[p + d_k * s] @ W[k], output sites = input sites.
+- Downsampling (stride 2): output sites = unique(floor(c / 2s) * 2s) per batch and
+  out[o] = sum_k in[o + d_k * s] @ W[k]; kernel 2 equals dense conv3d(stride 2, padding 0),
+  kernel 3 dense conv3d(stride 2, padding 1) on a grid whose origin is a multiple of 2s.
+- Transposed (stride 2): in[o] @ W[k] is added to the target site o + d_k * s / 2, only at the
+  given target sites (MinkowskiEngine's generative=False); equals dense conv_transpose3d with
+  padding c, read at the targets.
+
+Kernel maps come from sorted keys and torch.searchsorted, are built once per
+(coordinates, kernel, stride) and kept in the ``MapCache`` that every tensor derived from
+one input shares. Compute per map: one index_select of all input rows, one matmul per
+offset, one index_add_ (index_select, not fancy indexing: its backward is 5x faster, BRIEF).
+On CPU the result is deterministic; on CUDA index_add_ accumulates with atomics, so float
+sums may differ in the last bits between runs.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+
+COORD_LIMIT = 1 << 14  # |x|, |y|, |z| < COORD_LIMIT base voxels
+MAX_BATCH = 1 << 15  # batch index in [0, MAX_BATCH)
+TENSOR_STRIDES = (1, 2, 4, 8, 16)  # 4 stride-2 downsamples (MinkUNet)
+_FIELD_BITS = 16
+_FIELD_OFFSET = 1 << 15  # x + _FIELD_OFFSET is in [2**14, 3 * 2**14) for valid coordinates
+_FIELD_MASK = (1 << _FIELD_BITS) - 1
+_BATCH_SHIFT = 3 * _FIELD_BITS
+
+
+# -- keys ------------------------------------------------------------------------------------
+def pack_keys(coords: Tensor) -> Tensor:
+    """coords: (N, 4) int64 [batch, x, y, z] within the documented limits -> (N,) int64 keys."""
+    b, x, y, z = coords.unbind(1)
+    return ((b << _BATCH_SHIFT) | ((x + _FIELD_OFFSET) << (2 * _FIELD_BITS))
+            | ((y + _FIELD_OFFSET) << _FIELD_BITS) | (z + _FIELD_OFFSET))
+
+
+def unpack_keys(keys: Tensor) -> Tensor:
+    """keys: (N,) int64 from ``pack_keys`` -> (N, 4) int64 coords."""
+    b = keys >> _BATCH_SHIFT
+    x = ((keys >> (2 * _FIELD_BITS)) & _FIELD_MASK) - _FIELD_OFFSET
+    y = ((keys >> _FIELD_BITS) & _FIELD_MASK) - _FIELD_OFFSET
+    z = (keys & _FIELD_MASK) - _FIELD_OFFSET
+    return torch.stack([b, x, y, z], dim=1)
+
+
+def kernel_offsets(kernel_size: int, device: torch.device | str | None = None) -> Tensor:
+    """(K**3, 3) int64 offsets (x, y, z) in units of the input stride, in weight-index order."""
+    center = kernel_size // 2 if kernel_size % 2 else 0
+    r = torch.arange(kernel_size, device=device) - center
+    return torch.stack(torch.meshgrid(r, r, r, indexing="ij"), dim=-1).reshape(-1, 3)
+
+
+def _offset_keys(kernel_size: int, step: int, device: torch.device) -> Tensor:
+    """(K**3,) int64: key(c + d_k * step) - key(c), valid while no field over- or underflows."""
+    d = kernel_offsets(kernel_size, device) * step
+    return (d[:, 0] << (2 * _FIELD_BITS)) + (d[:, 1] << _FIELD_BITS) + d[:, 2]
+
+
+def _check_coords(coords: Tensor, tensor_stride: int, name: str = "coords") -> None:
+    """Entry-point validation of user coordinates; internals then trust them."""
+    if not isinstance(coords, Tensor) or coords.dtype != torch.int64 or coords.ndim != 2 \
+            or coords.shape[1] != 4:
+        desc = f"{coords.dtype} {tuple(coords.shape)}" if isinstance(coords, Tensor) else type(coords)
+        raise ValueError(f"{name} must be an (N, 4) int64 tensor [batch, x, y, z], got {desc}")
+    if len(coords) == 0:
+        raise ValueError(f"{name} must hold at least one site")
+    if tensor_stride not in TENSOR_STRIDES:
+        raise ValueError(f"tensor_stride must be one of {TENSOR_STRIDES}, got {tensor_stride}")
+    b, xyz = coords[:, 0], coords[:, 1:]
+    b_min, b_max = int(b.min()), int(b.max())
+    if b_min < 0 or b_max >= MAX_BATCH:
+        raise ValueError(f"{name} batch indices must be in [0, {MAX_BATCH}), got [{b_min}, {b_max}]")
+    c_min, c_max = int(xyz.min()), int(xyz.max())
+    if c_min < -COORD_LIMIT or c_max >= COORD_LIMIT:
+        raise ValueError(f"{name} x, y, z must be in [{-COORD_LIMIT}, {COORD_LIMIT}) base voxels, "
+                         f"got [{c_min}, {c_max}]")
+    if tensor_stride > 1 and bool((xyz % tensor_stride).any()):
+        raise ValueError(f"{name} at tensor_stride {tensor_stride} must be multiples of {tensor_stride}")
+
+
+# -- kernel maps and their cache -------------------------------------------------------------
+@dataclass(frozen=True)
+class KernelMap:
+    """Input-output pairs of one sparse convolution, grouped by kernel offset.
+
+    in_idx, out_idx: (P,) int64 rows of the input and output features; pairs of offset
+    ``offsets[g]`` are the g-th run of ``counts[g]`` entries (empty offsets are left out).
+    identity: weight index whose pairs are (i, i) for every site (submanifold centre), kept
+    out of in_idx/out_idx so that it costs one plain matmul; None when there is none.
+    """
+
+    in_idx: Tensor
+    out_idx: Tensor
+    offsets: tuple[int, ...]
+    counts: tuple[int, ...]
+    num_out: int
+    identity: int | None = None
+
+
+@dataclass(frozen=True)
+class _SortedKeys:
+    keys: Tensor  # (N,) int64 keys of the sites, in site order
+    sorted_keys: Tensor  # (N,) int64 ascending
+    order: Tensor | None  # (N,) int64 site of sorted_keys[i]; None when already sorted
+
+
+class MapCache:
+    """Kernel maps, sorted keys and downsampled coordinates of one family of sparse tensors.
+
+    Entries are keyed by the identity of the coordinate tensors they were built from plus
+    the layer's parameters, and hold references to those tensors so that an id is never
+    reused while its entry lives. Every tensor derived from one input shares its cache, so
+    the layers of a network that run on the same coordinates build each map once.
+    """
+
+    def __init__(self) -> None:
+        self._entries: dict[tuple, tuple[tuple[Tensor, ...], object]] = {}
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    def clear(self) -> None:
+        self._entries.clear()
+
+    def get(self, tag: str, tensors: tuple[Tensor, ...], params: tuple, build: Callable[[], object]):
+        """The cached value for (tag, identity of tensors, params), built on first use."""
+        key = (tag, tuple(id(t) for t in tensors), params)
+        entry = self._entries.get(key)
+        if entry is None:
+            entry = (tensors, build())
+            self._entries[key] = entry
+        return entry[1]
+
+    def put(self, tag: str, tensors: tuple[Tensor, ...], params: tuple, value: object) -> None:
+        self._entries[(tag, tuple(id(t) for t in tensors), params)] = (tensors, value)
+
+    # -- derived coordinates ----------------------------------------------------------------
+    def sorted_keys(self, coords: Tensor) -> _SortedKeys:
+        def build() -> _SortedKeys:
+            keys = pack_keys(coords)
+            sorted_keys, order = torch.sort(keys)
+            return _SortedKeys(keys, sorted_keys, order)
+
+        return self.get("keys", (coords,), (), build)
+
+    def coarse_coords(self, coords: Tensor, tensor_stride: int) -> Tensor:
+        """(M, 4) int64 sites at 2 * tensor_stride: unique(floor(c / 2s) * 2s), key-sorted."""
+
+        def build() -> Tensor:
+            step = 2 * tensor_stride
+            coarse = coords.clone()
+            coarse[:, 1:] = torch.div(coords[:, 1:], step, rounding_mode="floor") * step
+            keys = torch.unique(pack_keys(coarse), sorted=True)
+            out = unpack_keys(keys)
+            self.put("keys", (out,), (), _SortedKeys(keys, keys, None))
+            return out
+
+        return self.get("coarse", (coords,), (tensor_stride,), build)
+
+    # -- maps -------------------------------------------------------------------------------
+    def submanifold_map(self, coords: Tensor, kernel_size: int, tensor_stride: int) -> KernelMap:
+        def build() -> KernelMap:
+            sk = self.sorted_keys(coords)
+            num_offsets = kernel_size**3
+            center = num_offsets // 2
+            # Offset -d pairs are offset d pairs swapped, and index K^3-1-k holds -d: query half.
+            half = _offset_keys(kernel_size, tensor_stride, coords.device)[:center]
+            rows, other, counts = _match(sk.keys, half, sk)
+            keep = [k for k in range(center) if counts[k]]
+            return KernelMap(
+                in_idx=torch.cat([other, rows]), out_idx=torch.cat([rows, other]),
+                offsets=tuple(keep) + tuple(num_offsets - 1 - k for k in keep),
+                counts=tuple(counts[k] for k in keep) * 2, num_out=len(coords), identity=center)
+
+        return self.get("sub", (coords,), (kernel_size, tensor_stride), build)
+
+    def downsample_map(self, coords: Tensor, kernel_size: int, tensor_stride: int) -> KernelMap:
+        def build() -> KernelMap:
+            coarse = self.coarse_coords(coords, tensor_stride)
+            offsets = _offset_keys(kernel_size, tensor_stride, coords.device)
+            rows, other, counts = _match(self.sorted_keys(coarse).keys, offsets, self.sorted_keys(coords))
+            return _grouped(in_idx=other, out_idx=rows, counts=counts, num_out=len(coarse))
+
+        return self.get("down", (coords,), (kernel_size, tensor_stride), build)
+
+    def upsample_map(self, coords: Tensor, target: Tensor, kernel_size: int, tensor_stride: int) -> KernelMap:
+        """Transposed conv from ``coords`` at tensor_stride onto ``target`` at tensor_stride / 2."""
+
+        def build() -> KernelMap:
+            offsets = _offset_keys(kernel_size, tensor_stride // 2, coords.device)
+            rows, other, counts = _match(self.sorted_keys(coords).keys, offsets, self.sorted_keys(target))
+            return _grouped(in_idx=rows, out_idx=other, counts=counts, num_out=len(target))
+
+        return self.get("up", (coords, target), (kernel_size, tensor_stride), build)
+
+
+def _match(base_keys: Tensor, offset_keys: Tensor, sites: _SortedKeys) -> tuple[Tensor, Tensor, list[int]]:
+    """Find every site at base + offset.
+
+    base_keys: (M,) int64; offset_keys: (K,) int64; sites: the N sites searched.
+    Returns rows (P,) int64 into base, other (P,) int64 into the sites, both grouped by
+    offset (row-ascending inside a group), and counts: K ints, the pairs per offset.
+    """
+    query = base_keys[:, None] + offset_keys[None, :]  # (M, K)
+    pos = torch.searchsorted(sites.sorted_keys, query).clamp_(max=len(sites.sorted_keys) - 1)
+    found = sites.sorted_keys[pos] == query
+    k_idx, rows = found.t().nonzero(as_tuple=True)
+    other = pos[rows, k_idx]
+    if sites.order is not None:
+        other = sites.order.index_select(0, other)
+    return rows, other, found.sum(0).tolist()
+
+
+def _grouped(in_idx: Tensor, out_idx: Tensor, counts: list[int], num_out: int) -> KernelMap:
+    keep = [k for k, n in enumerate(counts) if n]
+    return KernelMap(in_idx, out_idx, tuple(keep), tuple(counts[k] for k in keep), num_out)
+
+
+def apply_kernel_map(feats: Tensor, weight: Tensor, kmap: KernelMap) -> Tensor:
+    """out[o] = sum over pairs (i, o, k) of feats[i] @ weight[k], differentiable in feats and weight.
+
+    feats: (N_in, Cin) float; weight: (K**3, Cin, Cout) same dtype -> (num_out, Cout).
+    """
+    return _KernelMapConv.apply(feats, weight, kmap)
+
+
+class _KernelMapConv(torch.autograd.Function):
+    """Gather -> per-offset matmul -> scatter, with a hand-written backward.
+
+    Autograd through index_select/split/cat/unbind would work too; this writes each matmul
+    into one buffer (no cat copy), recomputes the gather in backward instead of keeping it,
+    skips the input gradient where none is needed (the network's input) and sums the weight
+    gradient with one matmul per offset.
+    """
+
+    @staticmethod
+    def forward(ctx, feats: Tensor, weight: Tensor, kmap: KernelMap) -> Tensor:
+        ctx.save_for_backward(feats, weight)
+        ctx.kmap = kmap
+        if kmap.identity is not None:
+            out = feats.mm(weight[kmap.identity])
+        else:
+            out = feats.new_zeros((kmap.num_out, weight.shape[2]))
+        if kmap.offsets:
+            gathered = feats.index_select(0, kmap.in_idx)
+            products = feats.new_empty((len(kmap.in_idx), weight.shape[2]))
+            for k, rows in _segments(kmap):
+                torch.mm(gathered[rows], weight[k], out=products[rows])
+            out.index_add_(0, kmap.out_idx, products)
+        return out
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad_out: Tensor) -> tuple[Tensor | None, Tensor | None, None]:
+        feats, weight = ctx.saved_tensors
+        kmap: KernelMap = ctx.kmap
+        need_feats, need_weight = ctx.needs_input_grad[:2]
+        grad_out = grad_out.contiguous()
+        grad_feats = grad_weight = None
+        if need_weight:
+            grad_weight = torch.zeros_like(weight)
+        if kmap.identity is not None:
+            if need_feats:
+                grad_feats = grad_out.mm(weight[kmap.identity].t())
+            if need_weight:
+                torch.mm(feats.t(), grad_out, out=grad_weight[kmap.identity])
+        elif need_feats:
+            grad_feats = feats.new_zeros(feats.shape)
+        if kmap.offsets:
+            grad_rows = grad_out.index_select(0, kmap.out_idx)  # (P, Cout)
+            gathered = feats.index_select(0, kmap.in_idx) if need_weight else None
+            grad_in_rows = feats.new_empty((len(kmap.in_idx), feats.shape[1])) if need_feats else None
+            for k, rows in _segments(kmap):
+                if need_feats:
+                    torch.mm(grad_rows[rows], weight[k].t(), out=grad_in_rows[rows])
+                if need_weight:
+                    torch.mm(gathered[rows].t(), grad_rows[rows], out=grad_weight[k])
+            if need_feats:
+                grad_feats.index_add_(0, kmap.in_idx, grad_in_rows)
+        return grad_feats, grad_weight, None
+
+
+def _segments(kmap: KernelMap):
+    """(weight index, row slice) of each offset's run of pairs."""
+    start = 0
+    for k, n in zip(kmap.offsets, kmap.counts, strict=True):
+        yield k, slice(start, start + n)
+        start += n
+
+
+# -- the tensor ------------------------------------------------------------------------------
+class SparseTensor:
+    """Features on sparse voxel sites.
+
+    coords: (N, 4) int64 [batch, x, y, z] in base voxels, unique, multiples of tensor_stride.
+    feats: (N, C) floating point, on the device of coords.
+    tensor_stride: 1, 2, 4, 8 or 16.
+    maps: the MapCache shared with every tensor derived from this one (a new one if None).
+    The constructor validates its arguments; layers derive outputs without re-checking.
+    Maps are cached by the identity of ``coords``: never change coords in place.
+    """
+
+    __slots__ = ("coords", "feats", "tensor_stride", "maps")
+
+    def __init__(self, coords: Tensor, feats: Tensor, tensor_stride: int = 1,
+                 maps: MapCache | None = None) -> None:
+        _check_coords(coords, tensor_stride)
+        if not isinstance(feats, Tensor) or feats.ndim != 2 or not feats.is_floating_point():
+            desc = f"{feats.dtype} {tuple(feats.shape)}" if isinstance(feats, Tensor) else type(feats)
+            raise ValueError(f"feats must be an (N, C) floating-point tensor, got {desc}")
+        if len(feats) != len(coords):
+            raise ValueError(f"feats has {len(feats)} rows but coords has {len(coords)} sites")
+        if feats.device != coords.device:
+            raise ValueError(f"feats on {feats.device} but coords on {coords.device}")
+        maps = MapCache() if maps is None else maps
+        sk = maps.sorted_keys(coords)
+        if bool((sk.sorted_keys[1:] == sk.sorted_keys[:-1]).any()):
+            raise ValueError("coords hold duplicate sites; merge them first (sparse_quantize)")
+        self._set(coords, feats, tensor_stride, maps)
+
+    def _set(self, coords: Tensor, feats: Tensor, tensor_stride: int, maps: MapCache) -> None:
+        self.coords = coords
+        self.feats = feats
+        self.tensor_stride = tensor_stride
+        self.maps = maps
+
+    @classmethod
+    def _derived(cls, coords: Tensor, feats: Tensor, tensor_stride: int, maps: MapCache) -> SparseTensor:
+        out = object.__new__(cls)
+        out._set(coords, feats, tensor_stride, maps)
+        return out
+
+    def with_feats(self, feats: Tensor) -> SparseTensor:
+        """Same sites and cache, new feats (N, C')."""
+        if feats.ndim != 2 or len(feats) != len(self.coords):
+            raise ValueError(f"feats must be ({len(self.coords)}, C), got {tuple(feats.shape)}")
+        return SparseTensor._derived(self.coords, feats, self.tensor_stride, self.maps)
+
+    @property
+    def num_sites(self) -> int:
+        return len(self.coords)
+
+    @property
+    def num_channels(self) -> int:
+        return self.feats.shape[1]
+
+    @property
+    def device(self) -> torch.device:
+        return self.coords.device
+
+    def __repr__(self) -> str:
+        return (f"SparseTensor(sites={self.num_sites}, channels={self.num_channels}, "
+                f"tensor_stride={self.tensor_stride}, dtype={self.feats.dtype}, device={self.device})")
+
+
+def sparse_cat(a: SparseTensor, b: SparseTensor) -> SparseTensor:
+    """Channel concatenation [a.feats, b.feats] of two tensors on the same sites (UNet skips)."""
+    if a.tensor_stride != b.tensor_stride:
+        raise ValueError(f"tensor strides differ: {a.tensor_stride} and {b.tensor_stride}")
+    if a.coords is not b.coords and not torch.equal(a.coords, b.coords):
+        raise ValueError("sparse_cat needs the same sites in the same order")
+    return a.with_feats(torch.cat([a.feats, b.feats], dim=1))
+
+
+# -- layers ----------------------------------------------------------------------------------
+class SparseConv3d(nn.Module):
+    """Sparse 3D convolution; see the module docstring for the three kinds and conventions.
+
+    stride 1: submanifold, odd kernel_size (1, 3, 5, ...); output sites = input sites.
+    stride 2, transposed=False: downsampling, kernel_size 2 or 3; tensor_stride doubles.
+    stride 2, transposed=True: upsampling onto ``target`` sites, kernel_size 2 or 3;
+    tensor_stride halves.
+    weight: (K**3, in_channels, out_channels); bias: (out_channels,) or None.
+    """
+
+    def __init__(self, in_channels: int, out_channels: int, kernel_size: int, stride: int = 1,
+                 bias: bool = False, transposed: bool = False) -> None:
+        super().__init__()
+        if in_channels < 1 or out_channels < 1:
+            raise ValueError(f"channels must be >= 1, got {in_channels} -> {out_channels}")
+        if stride not in (1, 2):
+            raise ValueError(f"stride must be 1 or 2, got {stride}")
+        if stride == 1 and (transposed or kernel_size < 1 or kernel_size % 2 == 0):
+            raise ValueError(f"stride 1 is submanifold: odd kernel_size, not transposed; got "
+                             f"kernel_size={kernel_size}, transposed={transposed}")
+        if stride == 2 and kernel_size not in (2, 3):
+            raise ValueError(f"stride 2 needs kernel_size 2 or 3, got {kernel_size}")
+        self.in_channels, self.out_channels = in_channels, out_channels
+        self.kernel_size, self.stride, self.transposed = kernel_size, stride, transposed
+        self.weight = nn.Parameter(torch.empty(kernel_size**3, in_channels, out_channels))
+        self.bias = nn.Parameter(torch.empty(out_channels)) if bias else None
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        """He normal on the number of terms each output sums: Cin * (K / stride)^3 on average."""
+        taps = self.kernel_size**3 / (self.stride**3 if self.transposed else 1)
+        nn.init.normal_(self.weight, std=math.sqrt(2.0 / (self.in_channels * taps)))
+        if self.bias is not None:
+            nn.init.zeros_(self.bias)
+
+    def forward(self, x: SparseTensor, target: SparseTensor | Tensor | None = None) -> SparseTensor:
+        """x: SparseTensor (N, in_channels); target: the output sites of a transposed conv,
+        a SparseTensor at x.tensor_stride / 2 or its (M, 4) int64 coords. Returns the output."""
+        if x.num_channels != self.in_channels:
+            raise ValueError(f"expected {self.in_channels} input channels, got {x.num_channels}")
+        s, k = x.tensor_stride, self.kernel_size
+        if self.stride == 1:
+            coords, stride = x.coords, s
+            kmap = x.maps.submanifold_map(x.coords, k, s)
+        elif not self.transposed:
+            if 2 * s not in TENSOR_STRIDES:
+                raise ValueError(f"cannot downsample past tensor_stride {TENSOR_STRIDES[-1]}, input has {s}")
+            coords, stride = x.maps.coarse_coords(x.coords, s), 2 * s
+            kmap = x.maps.downsample_map(x.coords, k, s)
+        else:
+            coords, stride = self._target_coords(x, target), s // 2
+            kmap = x.maps.upsample_map(x.coords, coords, k, s)
+        out = apply_kernel_map(x.feats, self.weight, kmap)
+        if self.bias is not None:
+            out = out + self.bias
+        return SparseTensor._derived(coords, out, stride, x.maps)
+
+    def _target_coords(self, x: SparseTensor, target: SparseTensor | Tensor | None) -> Tensor:
+        if x.tensor_stride == 1:
+            raise ValueError("a transposed conv needs an input at tensor_stride >= 2, got 1")
+        fine = x.tensor_stride // 2
+        if isinstance(target, SparseTensor):
+            if target.tensor_stride != fine:
+                raise ValueError(f"target must be at tensor_stride {fine}, got {target.tensor_stride}")
+            return target.coords
+        if target is None:
+            raise ValueError("a transposed conv needs target sites (the encoder's finer tensor)")
+        _check_coords(target, fine, "target")
+        if target.device != x.device:
+            raise ValueError(f"target on {target.device} but input on {x.device}")
+        return target
+
+    def extra_repr(self) -> str:
+        kind = "transposed" if self.transposed else ("submanifold" if self.stride == 1 else "down")
+        return (f"{self.in_channels}, {self.out_channels}, kernel_size={self.kernel_size}, "
+                f"stride={self.stride}, {kind}, bias={self.bias is not None}")
+
+
+class SparseBatchNorm(nn.BatchNorm1d):
+    """BatchNorm1d over the feats (N, C) of a SparseTensor: statistics over all sites."""
+
+    def forward(self, x: SparseTensor) -> SparseTensor:  # type: ignore[override]
+        return x.with_feats(super().forward(x.feats))
+
+
+class SparseReLU(nn.Module):
+    """ReLU on the feats of a SparseTensor."""
+
+    def forward(self, x: SparseTensor) -> SparseTensor:
+        return x.with_feats(torch.relu(x.feats))
+
+
+# -- voxelisation ----------------------------------------------------------------------------
+def sparse_quantize(points: Tensor | Sequence[Tensor], voxel_size: float) -> tuple[Tensor, Tensor]:
+    """Voxelise a batch of clouds: voxel (b, floor(p / voxel_size)) for every point.
+
+    points: (B, N, 3) float, or a sequence of B (N_b, 3) float tensors (clouds of different
+    sizes), metres; voxel_size: metres.
+    Returns coords (V, 4) int64 [batch, x, y, z], unique and sorted by (batch, x, y, z), and
+    inverse (sum N_b,) int64: the voxel of each point, points in batch-major order.
+    """
+    if not voxel_size > 0:
+        raise ValueError(f"voxel_size must be > 0, got {voxel_size}")
+    clouds = list(points.unbind(0)) if isinstance(points, Tensor) and points.ndim == 3 else list(points)
+    if not clouds or any(c.ndim != 2 or c.shape[1] != 3 or not c.is_floating_point() for c in clouds):
+        raise ValueError("points must be (B, N, 3) float or a non-empty sequence of (N_b, 3) float")
+    if len(clouds) > MAX_BATCH:
+        raise ValueError(f"at most {MAX_BATCH} clouds, got {len(clouds)}")
+    xyz = torch.cat(clouds)
+    if len(xyz) == 0:
+        raise ValueError("points must hold at least one point")
+    if not bool(torch.isfinite(xyz).all()):
+        raise ValueError("points must be finite")
+    grid = torch.floor(xyz.double() / voxel_size)  # float64: exact floor for any float32 input
+    g_min, g_max = float(grid.min()), float(grid.max())
+    if g_min < -COORD_LIMIT or g_max >= COORD_LIMIT:
+        raise ValueError(f"points span voxels [{g_min:.0f}, {g_max:.0f}] at voxel_size {voxel_size}; "
+                         f"the limit is [{-COORD_LIMIT}, {COORD_LIMIT}) ({COORD_LIMIT * voxel_size:g} m)")
+    batch = torch.repeat_interleave(torch.arange(len(clouds), device=xyz.device),
+                                    torch.tensor([len(c) for c in clouds], device=xyz.device))
+    keys = pack_keys(torch.cat([batch[:, None], grid.long()], dim=1))
+    unique_keys, inverse = torch.unique(keys, sorted=True, return_inverse=True)
+    return unpack_keys(unique_keys), inverse
+
+
+def voxel_mean(point_feats: Tensor, inverse: Tensor, num_voxels: int) -> Tensor:
+    """Average point features into their voxels.
+
+    point_feats: (P, C) float; inverse: (P,) int64 from sparse_quantize -> (num_voxels, C).
+    """
+    sums = point_feats.new_zeros((num_voxels, point_feats.shape[1])).index_add_(0, inverse, point_feats)
+    counts = torch.bincount(inverse, minlength=num_voxels).clamp_(min=1).to(point_feats.dtype)
+    return sums / counts[:, None]
+
+
+def devoxelize(x: SparseTensor | Tensor, inverse: Tensor) -> Tensor:
+    """Per-point features: x's feats (V, C) (or a (V, C) tensor) at inverse (P,) -> (P, C)."""
+    feats = x.feats if isinstance(x, SparseTensor) else x
+    return feats.index_select(0, inverse)

@@ -1,0 +1,67 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from graspd.client.discretisation import (
+    DEPTHS,
+    NUM_ANGLES,
+    NUM_DEPTHS,
+    fibonacci_views,
+    inplane_angles,
+    rotation_from_approach,
+)
+from graspd.client.grasp_set import GraspSet
+from graspd.models.decode import WIDTH_LABEL_SCALE, WIDTH_MARGIN, decode_grasps
+
+
+def _outputs(B: int, M: int, seed: int = 0):
+    g = torch.Generator().manual_seed(seed)
+    xyz = torch.rand(B, M, 3, generator=g)
+    views = torch.randint(0, 300, (B, M), generator=g)
+    score = torch.rand(B, M, NUM_ANGLES, NUM_DEPTHS, generator=g) * 0.5
+    width = torch.rand(B, M, NUM_ANGLES, NUM_DEPTHS, generator=g) * 0.8
+    return xyz, views, score, width
+
+
+def test_hand_built_scores_decode_to_the_expected_bin() -> None:
+    xyz, views, score, width = _outputs(2, 3)
+    score[1, 2, 5, 2] = 0.9
+    width[1, 2, 5, 2] = 0.5
+    sets = decode_grasps(xyz, views, score, width)
+    assert len(sets) == 2 and all(isinstance(s, GraspSet) and len(s) == 3 for s in sets)
+    grasp = sets[1][2]
+    assert grasp.scores[0] == pytest.approx(0.9)
+    assert grasp.depths[0] == pytest.approx(DEPTHS[2])
+    assert grasp.widths[0] == pytest.approx(WIDTH_MARGIN * 0.5 / WIDTH_LABEL_SCALE)
+    assert grasp.heights[0] == pytest.approx(0.02)
+    assert grasp.object_ids[0] == -1
+    np.testing.assert_allclose(grasp.translations[0], xyz[1, 2].numpy())
+    want = rotation_from_approach(-fibonacci_views()[views[1, 2]], inplane_angles()[5])
+    np.testing.assert_array_equal(grasp.rotations[0], want)
+
+
+def test_every_seed_matches_a_per_seed_reference() -> None:
+    xyz, views, score, width = _outputs(2, 40, seed=1)
+    width[0, :5] = -1.0  # clamps to 0
+    width[1, :5] = 3.0  # clamps to max_width
+    sets = decode_grasps(xyz, views, score, width, object_ids=torch.arange(80).view(2, 40))
+    for b in range(2):
+        for m in range(40):
+            a, d = divmod(int(score[b, m].flatten().argmax()), NUM_DEPTHS)
+            w = float(np.clip(1.2 * float(width[b, m, a, d]) / 10.0, 0.0, 0.1))
+            row = sets[b].array[m]
+            assert row[1] == pytest.approx(w, abs=1e-7) and row[3] == pytest.approx(DEPTHS[d])
+            assert row[0] == pytest.approx(float(score[b, m, a, d])) and row[16] == b * 40 + m
+            R = rotation_from_approach(-fibonacci_views()[views[b, m]], inplane_angles()[a])
+            np.testing.assert_array_equal(row[4:13], R.reshape(9))
+    assert np.all(sets[0].widths[:5] == 0) and np.allclose(sets[1].widths[:5], 0.1)
+
+
+def test_decode_rejects_bad_inputs() -> None:
+    xyz, views, score, width = _outputs(1, 4)
+    with pytest.raises(ValueError, match="view_index"):
+        decode_grasps(xyz, views + 300, score, width)
+    with pytest.raises(ValueError, match="score and width"):
+        decode_grasps(xyz, views, score, width[..., :2])

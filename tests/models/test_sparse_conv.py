@@ -1,0 +1,293 @@
+"""Sparse conv against dense torch conv3d / conv_transpose3d, forward and gradients (float64).
+
+The dense reference scatters the sparse sites into a (B, C, D, D, D) grid whose index is
+coords / tensor_stride - LOW; LOW is even so that stride-2 grid cells line up with the sparse
+cells floor(c / 2s) * 2s, also for negative coordinates.
+"""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from torch.nn import functional
+
+from graspd.models.sparse_conv import (
+    COORD_LIMIT,
+    MapCache,
+    SparseBatchNorm,
+    SparseConv3d,
+    SparseReLU,
+    SparseTensor,
+    devoxelize,
+    kernel_offsets,
+    pack_keys,
+    sparse_cat,
+    sparse_quantize,
+    unpack_keys,
+    voxel_mean,
+)
+
+BATCH = 2
+
+
+def random_coords(gen: torch.Generator, size: int, per_batch: int, stride: int = 1) -> torch.Tensor:
+    """(BATCH * per_batch, 4) int64 unique sites in a size^3 grid centred on 0, at ``stride``."""
+    rows = []
+    for b in range(BATCH):
+        cells = torch.randperm(size**3, generator=gen)[:per_batch]
+        xyz = torch.stack([cells // size**2, cells // size % size, cells % size], dim=1) - size // 2
+        rows.append(torch.cat([torch.full((per_batch, 1), b), xyz * stride], dim=1))
+    coords = torch.cat(rows)
+    return coords[torch.randperm(len(coords), generator=gen)]  # any order is allowed
+
+
+def densify(coords: torch.Tensor, feats: torch.Tensor, stride: int, size: int) -> torch.Tensor:
+    """Differentiable scatter of feats (N, C) into (BATCH, C, size, size, size)."""
+    g = coords[:, 1:] // stride + size // 2
+    dense = feats.new_zeros((BATCH, size, size, size, feats.shape[1]))
+    dense = dense.index_put((coords[:, 0], g[:, 0], g[:, 1], g[:, 2]), feats)
+    return dense.permute(0, 4, 1, 2, 3)
+
+
+def read_dense(dense: torch.Tensor, coords: torch.Tensor, stride: int, size: int) -> torch.Tensor:
+    """dense (BATCH, C, size^3) at sites coords (M, 4) on a grid of spacing ``stride`` -> (M, C)."""
+    g = coords[:, 1:] // stride + size // 2
+    return dense.permute(0, 2, 3, 4, 1)[coords[:, 0], g[:, 0], g[:, 1], g[:, 2]]
+
+
+def dense_weight(conv: SparseConv3d) -> torch.Tensor:
+    """conv3d weight (Cout, Cin, K, K, K) or conv_transpose3d weight (Cin, Cout, K, K, K)."""
+    k = conv.kernel_size
+    w = conv.weight.detach().reshape(k, k, k, conv.in_channels, conv.out_channels)
+    perm = (3, 4, 0, 1, 2) if conv.transposed else (4, 3, 0, 1, 2)
+    return w.permute(*perm).contiguous().requires_grad_(True)
+
+
+def sparse_weight_grad(dense_grad: torch.Tensor, conv: SparseConv3d) -> torch.Tensor:
+    perm = (2, 3, 4, 0, 1) if conv.transposed else (2, 3, 4, 1, 0)
+    return dense_grad.permute(*perm).reshape(conv.weight.shape)
+
+
+def run_both(conv: SparseConv3d, x: SparseTensor, size: int, target: torch.Tensor | None = None):
+    """Sparse and dense outputs at the output sites and the gradients of a random loss."""
+    gen = torch.Generator().manual_seed(1)
+    feats = x.feats.detach().clone().requires_grad_(True)
+    out = conv(x.with_feats(feats), target=target)
+    grad_out = torch.randn(out.feats.shape, generator=gen, dtype=torch.float64)
+    (out.feats * grad_out).sum().backward()
+
+    w = dense_weight(conv)
+    dense_feats = x.feats.detach().clone().requires_grad_(True)
+    dense_in = densify(x.coords, dense_feats, x.tensor_stride, size)
+    k, s = conv.kernel_size, x.tensor_stride
+    if conv.stride == 1:
+        dense_out = functional.conv3d(dense_in, w, padding=k // 2)
+        out_spacing, out_size = s, size
+    elif not conv.transposed:
+        dense_out = functional.conv3d(dense_in, w, stride=2, padding=k // 2 if k % 2 else 0)
+        out_spacing, out_size = 2 * s, size // 2
+    else:
+        pad = k // 2 if k % 2 else 0
+        dense_out = functional.conv_transpose3d(dense_in, w, stride=2, padding=pad,
+                                                output_padding=2 * pad + 2 - k)
+        out_spacing, out_size = s // 2, 2 * size
+    if conv.bias is not None:
+        dense_out = dense_out + conv.bias.detach()[None, :, None, None, None]
+    ref = read_dense(dense_out, out.coords, out_spacing, out_size)
+    (ref * grad_out).sum().backward()
+    return out, ref, feats.grad, dense_feats.grad, conv.weight.grad, sparse_weight_grad(w.grad, conv)
+
+
+def assert_same(out, ref, g_feats, g_feats_ref, g_w, g_w_ref) -> None:
+    torch.testing.assert_close(out.feats, ref, rtol=1e-10, atol=1e-10)
+    torch.testing.assert_close(g_feats, g_feats_ref, rtol=1e-10, atol=1e-10)
+    torch.testing.assert_close(g_w, g_w_ref, rtol=1e-10, atol=1e-10)
+
+
+SIZES = [(8, 60, 3, 4), (12, 400, 5, 6)]  # grid size, sites per batch, Cin, Cout
+
+
+@pytest.mark.parametrize("size,per_batch,cin,cout", SIZES)
+@pytest.mark.parametrize("kernel", [1, 3, 5])
+@pytest.mark.parametrize("stride", [1, 4])
+def test_submanifold_matches_dense(size, per_batch, cin, cout, kernel, stride) -> None:
+    gen = torch.Generator().manual_seed(size * kernel + stride)
+    coords = random_coords(gen, size, per_batch, stride)
+    x = SparseTensor(coords, torch.randn(len(coords), cin, generator=gen, dtype=torch.float64), stride)
+    conv = SparseConv3d(cin, cout, kernel, bias=True).double()
+    torch.nn.init.normal_(conv.bias)
+    out, *rest = run_both(conv, x, size)
+    assert out.coords is x.coords and out.tensor_stride == stride
+    assert_same(out, *rest)
+
+
+@pytest.mark.parametrize("size,per_batch,cin,cout", SIZES)
+@pytest.mark.parametrize("kernel", [2, 3])
+@pytest.mark.parametrize("stride", [1, 2])
+def test_downsample_matches_dense(size, per_batch, cin, cout, kernel, stride) -> None:
+    gen = torch.Generator().manual_seed(size * kernel + stride)
+    coords = random_coords(gen, size, per_batch, stride)
+    x = SparseTensor(coords, torch.randn(len(coords), cin, generator=gen, dtype=torch.float64), stride)
+    conv = SparseConv3d(cin, cout, kernel, stride=2).double()
+    out, *rest = run_both(conv, x, size)
+    step = 2 * stride
+    expected = torch.unique(torch.cat([coords[:, :1], torch.div(coords[:, 1:], step, rounding_mode="floor")
+                                       * step], dim=1), dim=0)
+    assert out.tensor_stride == step
+    assert torch.equal(torch.unique(out.coords, dim=0), expected) and len(out.coords) == len(expected)
+    assert_same(out, *rest)
+
+
+@pytest.mark.parametrize("size,per_batch,cin,cout", SIZES)
+@pytest.mark.parametrize("kernel", [2, 3])
+@pytest.mark.parametrize("fine_stride", [1, 4])
+def test_transposed_matches_dense(size, per_batch, cin, cout, kernel, fine_stride) -> None:
+    """Upsampling from the downsampled sites of ``target`` back onto ``target`` (a UNet decoder)."""
+    gen = torch.Generator().manual_seed(size * kernel + fine_stride)
+    target = random_coords(gen, 2 * size, per_batch, fine_stride)
+    coarse = MapCache().coarse_coords(target, fine_stride)
+    coarse = coarse[torch.randperm(len(coarse), generator=gen)]
+    x = SparseTensor(coarse, torch.randn(len(coarse), cin, generator=gen, dtype=torch.float64),
+                     2 * fine_stride)
+    conv = SparseConv3d(cin, cout, kernel, stride=2, transposed=True).double()
+    out, *rest = run_both(conv, x, size, target=target)
+    assert out.coords is target and out.tensor_stride == fine_stride
+    assert_same(out, *rest)
+
+
+def test_transposed_target_as_sparse_tensor() -> None:
+    gen = torch.Generator().manual_seed(0)
+    fine = SparseTensor(random_coords(gen, 8, 50), torch.randn(100, 2, generator=gen))
+    down = SparseConv3d(2, 3, 2, stride=2)
+    up = SparseConv3d(3, 2, 2, stride=2, transposed=True)
+    coarse = down(fine)
+    by_tensor, by_coords = up(coarse, target=fine), up(coarse, target=fine.coords)
+    assert by_tensor.coords is fine.coords and torch.equal(by_tensor.feats, by_coords.feats)
+    with pytest.raises(ValueError, match="tensor_stride 1"):
+        up(coarse, target=coarse)
+    with pytest.raises(ValueError, match="target sites"):
+        up(coarse)
+
+
+def test_deterministic_and_cache_reuse() -> None:
+    gen = torch.Generator().manual_seed(3)
+    coords = random_coords(gen, 16, 800)
+    feats = torch.randn(len(coords), 8, generator=gen)
+    net = torch.nn.ModuleList([SparseConv3d(8, 8, 3), SparseConv3d(8, 8, 2, stride=2),
+                               SparseConv3d(8, 8, 3), SparseConv3d(8, 8, 2, stride=2, transposed=True)])
+
+    def run(x: SparseTensor) -> torch.Tensor:
+        a = net[0](x)
+        b = net[2](net[1](a))
+        return net[3](b, target=a).feats
+
+    first = run(SparseTensor(coords, feats))
+    second = run(SparseTensor(coords.clone(), feats.clone()))  # fresh coordinates, fresh cache
+    assert torch.equal(first, second)
+    x = SparseTensor(coords, feats)
+    cached_once = run(x)
+    entries = len(x.maps)
+    assert torch.equal(run(x), cached_once) and torch.equal(cached_once, first)
+    assert len(x.maps) == entries  # the second pass built nothing
+
+
+def test_keys_round_trip_and_order() -> None:
+    gen = torch.Generator().manual_seed(4)
+    xyz = torch.randint(-COORD_LIMIT, COORD_LIMIT, (500, 3), generator=gen)
+    coords = torch.cat([torch.randint(0, 5, (500, 1), generator=gen), xyz], dim=1)
+    keys = pack_keys(coords)
+    assert torch.equal(unpack_keys(keys), coords)
+    lexicographic = sorted(range(500), key=lambda i: tuple(coords[i].tolist()))
+    assert torch.equal(torch.argsort(keys), torch.tensor(lexicographic))
+
+
+def test_kernel_offsets_convention() -> None:
+    assert kernel_offsets(3)[0].tolist() == [-1, -1, -1] and kernel_offsets(3)[13].tolist() == [0, 0, 0]
+    assert kernel_offsets(3)[1].tolist() == [-1, -1, 0]  # z is the fastest index, as in conv3d's w[..., z]
+    assert kernel_offsets(2).tolist()[:2] == [[0, 0, 0], [0, 0, 1]] and len(kernel_offsets(5)) == 125
+
+
+def test_entry_point_validation() -> None:
+    feats = torch.ones(2, 1)
+    with pytest.raises(ValueError, match="duplicate"):
+        SparseTensor(torch.tensor([[0, 1, 2, 3], [0, 1, 2, 3]]), feats)
+    with pytest.raises(ValueError, match=r"x, y, z must be in .*got \[1, 16384\]"):
+        SparseTensor(torch.tensor([[0, 3, 3, 3], [0, 1, 2, COORD_LIMIT]]), feats)
+    with pytest.raises(ValueError, match="batch indices"):
+        SparseTensor(torch.tensor([[-1, 0, 0, 0], [0, 0, 0, 0]]), feats)
+    with pytest.raises(ValueError, match="multiples of 2"):
+        SparseTensor(torch.tensor([[0, 0, 0, 0], [0, 1, 0, 0]]), feats, tensor_stride=2)
+    with pytest.raises(ValueError, match="tensor_stride must be one of"):
+        SparseTensor(torch.tensor([[0, 0, 0, 0], [0, 3, 0, 0]]), feats, tensor_stride=3)
+    with pytest.raises(ValueError, match="int64"):
+        SparseTensor(torch.zeros(2, 4, dtype=torch.int32), feats)
+    with pytest.raises(ValueError, match="3 rows"):
+        SparseTensor(torch.tensor([[0, 0, 0, 0], [0, 1, 0, 0]]), torch.ones(3, 1))
+    with pytest.raises(ValueError, match="odd kernel_size"):
+        SparseConv3d(1, 1, 2)
+    with pytest.raises(ValueError, match="kernel_size 2 or 3"):
+        SparseConv3d(1, 1, 5, stride=2)
+    top = SparseTensor(torch.tensor([[0, 0, 0, 0]]), torch.ones(1, 1), tensor_stride=16)
+    with pytest.raises(ValueError, match="past tensor_stride 16"):
+        SparseConv3d(1, 1, 2, stride=2)(top)
+
+
+def test_norm_relu_cat() -> None:
+    gen = torch.Generator().manual_seed(5)
+    coords = random_coords(gen, 6, 30)
+    x = SparseTensor(coords, torch.randn(60, 4, generator=gen))
+    y = SparseReLU()(SparseBatchNorm(4)(x))
+    assert y.coords is coords and bool((y.feats >= 0).all())
+    expected = functional.batch_norm(x.feats, None, None, training=True).relu()
+    torch.testing.assert_close(y.feats, expected)
+    cat = sparse_cat(x, y)
+    assert cat.num_channels == 8 and torch.equal(cat.feats[:, 4:], y.feats)
+    with pytest.raises(ValueError, match="same sites"):
+        sparse_cat(x, SparseTensor(coords.flip(0), x.feats))
+
+
+def test_sparse_quantize_batches_of_different_sizes() -> None:
+    gen = torch.Generator().manual_seed(6)
+    clouds = [torch.rand(300, 3, generator=gen) * 0.1 - 0.05, torch.rand(200, 3, generator=gen) * 0.05]
+    voxel = 0.005
+    coords, inverse = sparse_quantize(clouds, voxel)
+    points = torch.cat(clouds)
+    batch = torch.cat([torch.zeros(300, dtype=torch.int64), torch.ones(200, dtype=torch.int64)])
+    expected = torch.cat([batch[:, None], torch.floor(points.double() / voxel).long()], dim=1)
+    assert torch.equal(coords[inverse], expected)
+    assert len(torch.unique(coords, dim=0)) == len(coords)
+    assert torch.equal(torch.argsort(pack_keys(coords)), torch.arange(len(coords)))  # sorted
+    same_size, inv = sparse_quantize(torch.stack([clouds[0], clouds[0]]), voxel)
+    assert len(same_size) == 2 * int((coords[:, 0] == 0).sum()) and len(inv) == 600
+    x = SparseTensor(coords, voxel_mean(points, inverse, len(coords)))
+    back = devoxelize(x, inverse)
+    assert back.shape == (500, 3) and bool(((back - points).abs() < voxel).all())
+    with pytest.raises(ValueError, match="voxel_size"):
+        sparse_quantize(clouds, 0.0)
+    with pytest.raises(ValueError, match="limit is"):
+        sparse_quantize([torch.tensor([[100.0, 0.0, 0.0]])], voxel)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
+def test_cuda_matches_cpu() -> None:
+    gen = torch.Generator().manual_seed(7)
+    coords = random_coords(gen, 24, 3000)
+    feats = torch.randn(len(coords), 16, generator=gen, dtype=torch.float64)
+    layers = [SparseConv3d(16, 16, 5), SparseConv3d(16, 32, 3, stride=2),
+              SparseConv3d(32, 16, 2, stride=2, transposed=True)]
+    results = []
+    for device in ("cpu", "cuda"):
+        nets = [layer.double().to(device) for layer in layers]
+        f = feats.to(device).requires_grad_(True)
+        x = SparseTensor(coords.to(device), f)
+        a = nets[0](x)
+        out = nets[2](nets[1](a), target=a)
+        out.feats.square().sum().backward()
+        results.append((out.feats.cpu(), f.grad.cpu(), [n.weight.grad.cpu() for n in nets]))
+        for n in nets:
+            n.weight.grad = None
+    (o_cpu, g_cpu, w_cpu), (o_gpu, g_gpu, w_gpu) = results
+    torch.testing.assert_close(o_gpu, o_cpu)
+    torch.testing.assert_close(g_gpu, g_cpu)
+    for a, b in zip(w_gpu, w_cpu, strict=True):
+        torch.testing.assert_close(a, b)

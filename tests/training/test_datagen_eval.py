@@ -1,0 +1,55 @@
+"""grasp-datagen output, its determinism and resumption; grasp-eval's sanity anchors on it."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+
+from graspd.sim_client.objects import object_set
+from graspd.training.datagen_cli import OBJECT_SET_SEED, DatagenConfig, generate_scene
+from graspd.training.dataset_format import DatasetInfo, FrameRecord, SceneRecord, frame_path, scene_dir
+from graspd.training.datasets import SampleConfig, SceneDataset
+from graspd.training.eval_cli import main as eval_main
+
+
+def test_dataset_layout_and_labels(tiny_dataset) -> None:
+    info = DatasetInfo.load(tiny_dataset)
+    assert info.split == "train" and info.num_scenes == 1 and info.views_per_scene == 2
+    assert (scene_dir(tiny_dataset, 0) / "COMPLETE").is_file()
+    scene = SceneRecord.load(scene_dir(tiny_dataset, 0))
+    assert 1 <= len(scene.objects) <= 10
+    frame = FrameRecord.load(frame_path(tiny_dataset, 0, 1))
+    assert frame.depth.dtype == np.uint16 and frame.depth.shape == (480, 640)
+    on = (frame.instance > 0) & (frame.depth > 0)  # dropped depth pixels have no point
+    assert on.any() and (frame.label_point[on] >= 0).all()
+    assert (frame.label_point[frame.instance == 0] == -1).all()
+    assert float(frame.graspness.max()) == 1.0
+    sample = SceneDataset(tiny_dataset, SampleConfig(num_points=2048))[0]
+    assert sample["points"].shape == (2048, 3) and sample["objectness"].any()
+
+
+def test_scene_generation_is_deterministic(tiny_dataset, tmp_path) -> None:
+    shutil.copytree(tiny_dataset / "objects", tmp_path / "objects")  # reuse the annotations
+    models = object_set("train", cache_dir=tmp_path / "objects" / "meshes", seed=OBJECT_SET_SEED, limit=3)
+    generate_scene(DatagenConfig(tmp_path, "train", 1, 2, 0), models, 0)
+    a = SceneRecord.load(scene_dir(tiny_dataset, 0))
+    b = SceneRecord.load(scene_dir(tmp_path, 0))
+    assert [o.name for o in a.objects] == [o.name for o in b.objects]
+    for oa, ob in zip(a.objects, b.objects, strict=True):
+        np.testing.assert_allclose(oa.T_world_obj, ob.T_world_obj, atol=1e-9)
+    fa, fb = FrameRecord.load(frame_path(tiny_dataset, 0, 0)), FrameRecord.load(frame_path(tmp_path, 0, 0))
+    np.testing.assert_array_equal(fa.depth, fb.depth)
+    # A COMPLETE scene is skipped on a rerun.
+    assert generate_scene(DatagenConfig(tmp_path, "train", 1, 2, 0), models, 0).skipped
+
+
+def test_oracle_scores_far_above_random(tiny_dataset, tmp_path) -> None:
+    assert eval_main(["--data", str(tiny_dataset), "--oracle", "--out", str(tmp_path / "o.json")]) == 0
+    assert eval_main(["--data", str(tiny_dataset), "--random", "--out", str(tmp_path / "r.json")]) == 0
+    oracle = json.loads((tmp_path / "o.json").read_text())
+    random = json.loads((tmp_path / "r.json").read_text())
+    assert oracle["frames"] == random["frames"] == 2
+    assert oracle["AP"] > 3 * random["AP"] and oracle["AP"] > 20
+    assert set(oracle["scale"]) == {"small", "medium", "large"}

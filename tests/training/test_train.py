@@ -1,0 +1,81 @@
+"""Training: a tiny network overfits one frame; grasp-train resumes; torchrun with 2 processes."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import sys
+
+import torch
+
+from graspd.models.backbone import ResUNetConfig
+from graspd.models.checkpoints import load_checkpoint
+from graspd.models.config import ModelConfig
+from graspd.models.grouping import GroupingConfig
+from graspd.models.network import GraspNetwork
+from graspd.training.datasets import SampleConfig, SceneDataset, collate
+from graspd.training.losses import grasp_losses
+from graspd.training.train_cli import main as train_main
+
+TINY = ModelConfig("tiny", backbone=ResUNetConfig(out_channels=32, planes=(16, 16, 32, 32, 32, 32, 16, 16),
+                                                  init_channels=16),
+                   grouping=GroupingConfig(seed_dim=32, nsample=8, group_widths=(32, 32)),
+                   num_seeds=128, num_points=4096)
+
+
+def test_tiny_network_overfits_one_frame(tiny_dataset) -> None:
+    torch.manual_seed(0)
+    batch = collate([SceneDataset(tiny_dataset, SampleConfig(num_points=TINY.num_points))[0]])
+    net = GraspNetwork(TINY)
+    optimizer = torch.optim.Adam(net.parameters(), lr=3e-3)
+
+    def loss(seed: int) -> torch.Tensor:
+        # Views are sampled in training mode: the same generator seed makes two passes comparable.
+        out = net(batch["points"], generator=torch.Generator().manual_seed(seed))
+        return grasp_losses(out, batch)["total"]
+
+    before = float(loss(0).detach())
+    for step in range(150):
+        total = loss(step + 1)
+        optimizer.zero_grad()
+        total.backward()
+        optimizer.step()
+    after = float(loss(0).detach())
+    assert after <= before / 10, (before, after)
+
+
+def tiny_config_file(tmp_path) -> str:
+    path = tmp_path / "tiny.json"
+    path.write_text(json.dumps(TINY.to_dict()))
+    return str(path)
+
+
+def test_grasp_train_resumes_and_writes_weights(tiny_dataset, tmp_path, capsys) -> None:
+    out = tmp_path / "run"
+    args = ["--data", str(tiny_dataset), "--config", tiny_config_file(tmp_path), "--out", str(out),
+            "--batch-size", "1"]
+    assert train_main([*args, "--max-steps", "1"]) == 0
+    assert train_main([*args, "--max-steps", "2"]) == 2  # last.pt exists and no --resume
+    assert "--resume" in capsys.readouterr().err
+    assert train_main([*args, "--max-steps", "2", "--resume"]) == 0
+    rows = list(csv.DictReader((out / "curves.csv").open()))
+    assert [int(r["step"]) for r in rows] == [1, 2]
+    weights = load_checkpoint(out / "tiny.pt", kind="grasp")
+    assert weights["metadata"]["steps"] == 2
+    assert all(v.dtype == torch.float16 for v in torch.load(out / "tiny.pt", weights_only=True)
+               ["state_dict"].values() if v.is_floating_point())
+    GraspNetwork(ModelConfig.from_dict(weights["config"])).load_state_dict(weights["state_dict"])
+
+
+def test_torchrun_two_processes_on_gloo(tiny_dataset, tmp_path) -> None:
+    out = tmp_path / "ddp"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-port", "29577",
+           "-m", "graspd.training.train_cli", "--data", str(tiny_dataset),
+           "--config", tiny_config_file(tmp_path), "--out", str(out), "--batch-size", "1", "--max-steps", "1"]
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    weights = load_checkpoint(out / "tiny.pt", kind="grasp")
+    assert weights["metadata"]["world_size"] == 2 and weights["metadata"]["steps"] == 1

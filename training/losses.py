@@ -1,0 +1,82 @@
+"""GSNet's training targets and losses (BRIEF.md "Training").
+
+Seeds take the labels of their point's nearest label point (datasets: label_index):
+- view target: per view, the share of its 12 x 4 grasps force-closure at mu <= 0.6 and
+  collision-free, min-max normalised over the 300 views of the seed;
+- at the view ApproachNet chose: score target log(mu_max / mu) / log(mu_max / mu_min) and
+  width target (metres, x 10 in the loss) per angle x depth bin.
+Seeds off any object have all-zero targets. Loss = objectness CE x 1 + graspness
+SmoothL1 (object points) x 10 + view x 100 + score x 15 + width (where the score target
+is > 0) x 10.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch.nn import functional as F  # noqa: N812 - the torch convention
+
+from graspd.client.gripper import GRASPNET_GRIPPER
+from graspd.models.decode import WIDTH_LABEL_SCALE
+from graspd.models.network import NetworkOutput
+from graspd.training.annotation import WIDTH_CODES
+from graspd.training.force_closure import MU_LABEL
+
+LOSS_WEIGHTS = {"objectness": 1.0, "graspness": 10.0, "view": 100.0, "score": 15.0, "width": 10.0}  # GSNet
+VIEW_MAX_MU = 0.6  # view graspness counts grasps with 0 < mu <= 0.6, BRIEF.md
+MU_MAX, MU_MIN = MU_LABEL[-1], MU_LABEL[0]
+WIDTH_QUANTUM = GRASPNET_GRIPPER.max_width / WIDTH_CODES  # metres per width code of the labels
+
+
+@dataclass
+class GraspTargets:
+    """view (B, M, 300); score, width (B, M, 12, 4) metres; has_label (B, M) bool."""
+
+    view: torch.Tensor
+    score: torch.Tensor
+    width: torch.Tensor
+    has_label: torch.Tensor
+
+
+def grasp_targets(out: NetworkOutput, batch: dict[str, torch.Tensor]) -> GraspTargets:
+    rows = torch.gather(batch["label_index"], 1, out.seed_index)  # (B, M)
+    has_label = rows >= 0
+    codes = batch["label_mu"].index_select(0, rows.clamp(min=0).reshape(-1))
+    codes = codes.view(*rows.shape, *codes.shape[1:])  # (B, M, V, A, D) uint8
+    codes = codes * has_label[..., None, None, None].to(codes.dtype)
+    view_code_max = MU_LABEL.index(VIEW_MAX_MU) + 1
+    good = ((codes > 0) & (codes <= view_code_max)).float().mean(dim=(-1, -2))  # (B, M, V)
+    lo, hi = good.amin(dim=-1, keepdim=True), good.amax(dim=-1, keepdim=True)
+    view = (good - lo) / (hi - lo).clamp(min=1e-8)
+    pick = out.view_index[..., None, None, None].expand(-1, -1, 1, *codes.shape[-2:])
+    chosen = torch.gather(codes, 2, pick).squeeze(2).long()  # (B, M, A, D)
+    levels = torch.tensor((0.0, *MU_LABEL), device=chosen.device)
+    mu = levels[chosen]
+    score_of_mu = torch.log(MU_MAX / mu.clamp(min=MU_MIN)) / float(np.log(MU_MAX / MU_MIN))
+    score = torch.where(chosen > 0, score_of_mu, torch.zeros_like(mu))
+    widths = batch["label_width"].index_select(0, rows.clamp(min=0).reshape(-1))
+    widths = widths.view(*rows.shape, *widths.shape[1:])
+    width = torch.gather(widths, 2, pick).squeeze(2).float() * WIDTH_QUANTUM
+    return GraspTargets(view, score, width, has_label)
+
+
+def grasp_losses(out: NetworkOutput, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """The weighted terms and their sum under "total"; each term already times its weight."""
+    targets = grasp_targets(out, batch)
+    objectness = batch["objectness"]
+    on_object = objectness == 1
+    terms = {
+        "objectness": F.cross_entropy(out.objectness_logits, objectness),
+        "graspness": F.smooth_l1_loss(out.graspness[on_object], batch["graspness"][on_object])
+        if bool(on_object.any()) else out.graspness.sum() * 0.0,
+        "view": F.smooth_l1_loss(out.view_score, targets.view),
+        "score": F.smooth_l1_loss(out.score, targets.score),
+    }
+    positive = targets.score > 0
+    terms["width"] = (F.smooth_l1_loss(out.width[positive], WIDTH_LABEL_SCALE * targets.width[positive])
+                      if bool(positive.any()) else out.width.sum() * 0.0)
+    weighted = {k: LOSS_WEIGHTS[k] * v for k, v in terms.items()}
+    weighted["total"] = sum(weighted.values())
+    return weighted

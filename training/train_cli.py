@@ -1,0 +1,61 @@
+"""grasp-train: train a grasp network on a graspd dataset.
+
+    grasp-train --data DIR --config NAME --out DIR [--resume] [--epochs E] [--max-steps S]
+                [--batch-size B] [--seed S] [--loader-workers W] [--device cpu|cuda]
+
+Data-parallel: torchrun --nproc-per-node 2 -m graspd.training.train_cli ... (gloo on CPU).
+Configs: graspd.models.config (gsnet, erf, erf-no-pa, erf-no-mrcg and their -cpu variants).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from graspd.models.config import MODEL_CONFIGS, model_config
+from graspd.training.train_loop import LEARNING_RATE, TrainConfig, train
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="grasp-train", description=__doc__.split("\n")[0])
+    parser.add_argument("--data", type=Path, required=True)
+    parser.add_argument("--config", required=True,
+                        help=f"one of {', '.join(sorted(MODEL_CONFIGS))}, or a ModelConfig .json")
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    parser.add_argument("--epochs", type=int, default=13)
+    parser.add_argument("--max-steps", type=int, default=None)
+    parser.add_argument("--batch-size", type=int, default=4)
+    parser.add_argument("--lr", type=float, default=LEARNING_RATE)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--loader-workers", type=int, default=0)
+    parser.add_argument("--checkpoint-every", type=int, default=100)
+    parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    return parser.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    if (args.out / "last.pt").is_file() and not args.resume:
+        print(f"grasp-train: {args.out}/last.pt exists: pass --resume to continue it, or another --out",
+              file=sys.stderr)
+        return 2
+    try:
+        model_config(args.config)  # fail early with the list of names
+        cfg = TrainConfig(args.data, args.config, args.out, epochs=args.epochs,
+                          batch_size=args.batch_size, lr=args.lr, seed=args.seed,
+                          loader_workers=args.loader_workers, max_steps=args.max_steps,
+                          checkpoint_every=args.checkpoint_every, device=args.device)
+        result = train(cfg)
+    except (ValueError, FileNotFoundError) as err:
+        print(f"grasp-train: {err}", file=sys.stderr)
+        return 2
+    print(f"trained {args.config}: {result['steps']} steps, {result['epoch']} epochs, "
+          f"{result['wall_seconds']:.0f} s, last loss {result['losses'].get('total', float('nan')):.4f} "
+          f"-> {args.out / (model_config(args.config).name + '.pt')}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
