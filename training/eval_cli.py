@@ -1,10 +1,12 @@
 """grasp-eval: score grasps on a graspd dataset split with the GraspNet protocol.
 
-    grasp-eval --data DIR --split S (--predictions DIR | --oracle | --random) --out report.json
-               [--ycb DIR] [--max-frames N] [--seed S]
+    grasp-eval --data DIR --split S (--predictions DIR | --checkpoint CKPT | --oracle | --random)
+               --out report.json [--ycb DIR] [--max-frames N] [--seed S] [--no-collision]
 
 --predictions DIR reads DIR/scene_XXXX/XXXX.npy (graspnetAPI GraspGroup arrays, camera
-frame), so any detector's output can be scored. --oracle scores the best annotated grasps of
+frame), so any detector's output can be scored; --checkpoint runs graspd's detector on each
+frame's cloud (cropped to the objects' box + 2 cm, GSNet's test-time workspace) with its
+collision check on, as the paper evaluates. --oracle scores the best annotated grasps of
 the frame's visible objects that are collision-free in the scene; --random scores random
 grasps on the frame's cloud: the two sanity anchors. The report has AP, AP0.8, AP0.4 and the
 scale-balanced AP_S / AP_M / AP_L (Ma et al.: widths < 4 cm, 4-7 cm, >= 7 cm).
@@ -37,7 +39,7 @@ from graspd.training.dataset_format import (
     resolve_mesh_uri,
     scene_dir,
 )
-from graspd.training.datasets import intrinsics_from_matrix
+from graspd.training.datasets import crop_to_objects, intrinsics_from_matrix
 from graspd.training.evaluation import (
     EVAL_CONFIG,
     SCALE_EVAL,
@@ -147,6 +149,23 @@ def prediction_source(pred_dir: Path) -> Callable[[LabelledFrame], GraspSet]:
     return load
 
 
+def detector_source(checkpoint: Path, collision_check: bool = True) -> Callable[[LabelledFrame], GraspSet]:
+    from graspd.models.detector import DetectOptions, GraspDetector
+
+    detector = GraspDetector.from_checkpoint(checkpoint)
+    options = DetectOptions(max_grasps=RANDOM_GRASPS, collision_check=collision_check)
+
+    def detect(frame: LabelledFrame) -> GraspSet:
+        record = frame.record
+        intrinsics = intrinsics_from_matrix(record.K, record.depth.shape)
+        points, pixels = depth_to_points(record.depth_m, intrinsics)
+        points, _ = crop_to_objects(points, pixels, record.instance.astype(np.int64),
+                                    np.asarray(record.T_world_cam))
+        return detector.detect(points, options).grasps
+
+    return detect
+
+
 def evaluate_split(reader: SplitReader, grasps_of: Callable[[LabelledFrame], GraspSet],
                    max_frames: int | None = None) -> dict:
     """Run the protocol (and its scale-balanced variant) over the split; returns the report."""
@@ -178,12 +197,14 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--split", help="expected split of the dataset (checked)")
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument("--predictions", type=Path, help="folder of scene_XXXX/XXXX.npy grasp files")
+    source.add_argument("--checkpoint", type=Path, help="run graspd's detector from this checkpoint")
     source.add_argument("--oracle", action="store_true", help="score the best label grasps")
     source.add_argument("--random", action="store_true", help="score random grasps")
     parser.add_argument("--out", type=Path, required=True, help="report.json")
     parser.add_argument("--ycb", type=Path, default=None, help="YCB folder for novel-split meshes")
     parser.add_argument("--max-frames", type=int, default=None)
     parser.add_argument("--seed", type=int, default=0, help="seed of --random")
+    parser.add_argument("--no-collision", action="store_true", help="--checkpoint without collision check")
     return parser.parse_args(argv)
 
 
@@ -203,6 +224,9 @@ def main(argv: list[str] | None = None) -> int:
     elif args.random:
         rng = np.random.default_rng(args.seed)
         source, grasps_of = "random", functools.partial(random_grasps, rng=rng)
+    elif args.checkpoint:
+        source = f"checkpoint:{args.checkpoint}"
+        grasps_of = detector_source(args.checkpoint, collision_check=not args.no_collision)
     else:
         source, grasps_of = f"predictions:{args.predictions}", prediction_source(args.predictions)
     try:

@@ -1,0 +1,115 @@
+"""The grasp detector: a cloud in, ranked collision-free 6-DoF grasps out, timed per stage.
+
+Stages: preprocess (workspace crop, sampling) -> backbone + heads (the network) -> decode
+-> model-free collision check against the full cloud -> grasp NMS -> top k. With
+``balanced=True`` and an instance segmentation, seeds come from graspable balance sampling
+(paper Algorithm 1) instead of FPS.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from graspd.client.grasp_set import GraspSet
+from graspd.models.checkpoints import load_checkpoint
+from graspd.models.collision_detector import CollisionConfig, ModelFreeCollisionDetector
+from graspd.models.config import ModelConfig
+from graspd.models.decode import decode_grasps
+from graspd.models.network import GraspNetwork
+
+
+@dataclass(frozen=True)
+class DetectOptions:
+    """max_grasps: top k after NMS; min_score: drop weaker grasps; max_width: clamp widths
+    (a narrower gripper); collision_check: the model-free detector; balanced: GBS (needs an
+    instance segmentation); workspace: (2, 3) min/max corners in the cloud's frame, or None."""
+
+    max_grasps: int = 100
+    min_score: float = 0.0
+    max_width: float | None = None
+    collision_check: bool = True
+    balanced: bool = False
+    workspace: np.ndarray | None = None
+    seed: int = 0
+
+
+@dataclass
+class Detection:
+    grasps: GraspSet
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+
+class GraspDetector:
+    """A trained GraspNetwork in eval mode with the inference pipeline around it."""
+
+    def __init__(self, network: GraspNetwork, device: str | torch.device = "cpu",
+                 collision: CollisionConfig | None = None, metadata: dict | None = None) -> None:
+        self.network = network.to(device).eval()
+        self.config: ModelConfig = network.config
+        self.device = torch.device(device)
+        self.collision = collision or CollisionConfig()
+        self.metadata = metadata or {}
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu") -> GraspDetector:
+        state = load_checkpoint(path, kind="grasp", map_location=device)
+        network = GraspNetwork(ModelConfig.from_dict(state["config"]))
+        network.load_state_dict(state["state_dict"])
+        return cls(network, device, metadata=state["metadata"])
+
+    @torch.no_grad()
+    def detect(self, points: np.ndarray, options: DetectOptions = DetectOptions(),
+               instance: np.ndarray | None = None) -> Detection:
+        """points: (N, 3) float32 cloud (camera frame, metres), finite; instance: (N,) int64
+        segmentation for GBS (0 = background). Returns grasps ranked by score."""
+        timings: dict[str, float] = {}
+        clock = time.perf_counter()
+
+        def lap(name: str) -> None:
+            nonlocal clock
+            now = time.perf_counter()
+            timings[name] = 1e3 * (now - clock)
+            clock = now
+
+        cloud = np.asarray(points, dtype=np.float32)
+        keep = np.ones(len(cloud), dtype=bool)
+        if options.workspace is not None:
+            lo, hi = np.asarray(options.workspace, dtype=np.float32)
+            keep = ((cloud >= lo) & (cloud <= hi)).all(axis=1)
+        idx = np.flatnonzero(keep)
+        if not len(idx):
+            return Detection(GraspSet(), timings)
+        rng = np.random.default_rng(options.seed)
+        n = self.config.num_points
+        sample = idx[rng.choice(len(idx), n, replace=len(idx) < n)]
+        xyz = torch.from_numpy(cloud[sample]).to(self.device)[None]
+        inst = None
+        if options.balanced:
+            if instance is None:
+                raise ValueError("balanced sampling needs an instance segmentation of the cloud")
+            inst = torch.from_numpy(np.asarray(instance, dtype=np.int64)[sample]).to(self.device)[None]
+        lap("preprocess")
+        out = self.network(xyz, instance=inst)
+        lap("network")
+        object_ids = None
+        if inst is not None:
+            object_ids = torch.gather(inst, 1, out.seed_index)
+        grasps = decode_grasps(out.seed_xyz, out.view_index, out.score, out.width, object_ids=object_ids)[0]
+        if options.max_width is not None:
+            arr = grasps.array.copy()
+            arr[:, 1] = np.minimum(arr[:, 1], options.max_width)
+            grasps = GraspSet(arr)
+        grasps = grasps[grasps.scores > options.min_score]
+        lap("decode")
+        if options.collision_check and len(grasps):
+            result = ModelFreeCollisionDetector(cloud[keep], self.collision, self.device).detect(grasps)
+            grasps = grasps[~result.collision]
+        lap("collision")
+        grasps = grasps.nms()
+        lap("nms")
+        return Detection(grasps.top_k(options.max_grasps), timings)

@@ -1,0 +1,72 @@
+"""The detector pipeline end to end on a rendered frame, from a checkpoint file."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from graspd.client.camera import depth_to_points
+from graspd.models.backbone import ResUNetConfig
+from graspd.models.checkpoints import CheckpointError, save_checkpoint
+from graspd.models.config import ModelConfig
+from graspd.models.detector import DetectOptions, GraspDetector
+from graspd.models.grouping import GroupingConfig
+from graspd.models.network import GraspNetwork
+from graspd.training.dataset_format import FrameRecord, frame_path
+from graspd.training.datasets import intrinsics_from_matrix
+
+SMALL = ModelConfig("small", backbone=ResUNetConfig(out_channels=32, planes=(16, 16, 32, 32, 32, 32, 16, 16),
+                                                    init_channels=16),
+                    grouping=GroupingConfig(seed_dim=32, nsample=8, group_widths=(32, 32)),
+                    num_seeds=64, num_points=4096)
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("ckpt") / "small.pt"
+    save_checkpoint(path, "grasp", SMALL.to_dict(), GraspNetwork(SMALL).state_dict(), {"note": "untrained"},
+                    half=True)
+    return path
+
+
+def frame_cloud(root) -> np.ndarray:
+    record = FrameRecord.load(frame_path(root, 0, 0))
+    return depth_to_points(record.depth_m, intrinsics_from_matrix(record.K, record.depth.shape))[0]
+
+
+def test_detects_ranked_grasps_with_stage_timings(checkpoint, tiny_dataset) -> None:
+    detector = GraspDetector.from_checkpoint(checkpoint)
+    points = frame_cloud(tiny_dataset)
+    result = detector.detect(points, DetectOptions(max_grasps=20, collision_check=False))
+    assert 0 < len(result.grasps) <= 20
+    assert (np.diff(result.grasps.scores) <= 0).all()
+    assert set(result.timings_ms) == {"preprocess", "network", "decode", "collision", "nms"}
+    assert (result.grasps.widths >= 0).all() and (result.grasps.widths <= 0.1 + 1e-6).all()
+    checked = detector.detect(points, DetectOptions(max_grasps=1000))
+    assert len(checked.grasps) <= len(detector.detect(points, DetectOptions(max_grasps=1000,
+                                                                            collision_check=False)).grasps)
+
+
+def test_empty_workspace_and_balanced_without_segmentation(checkpoint, tiny_dataset) -> None:
+    detector = GraspDetector.from_checkpoint(checkpoint)
+    points = frame_cloud(tiny_dataset)
+    far = np.array([[10.0, 10.0, 10.0], [11.0, 11.0, 11.0]])
+    assert len(detector.detect(points, DetectOptions(workspace=far)).grasps) == 0
+    with pytest.raises(ValueError, match="segmentation"):
+        detector.detect(points, DetectOptions(balanced=True))
+    instance = np.ones(len(points), dtype=np.int64)
+    assert len(detector.detect(points, DetectOptions(balanced=True, collision_check=False), instance).grasps)
+
+
+def test_corrupt_or_foreign_checkpoint_fails_with_one_line(tmp_path) -> None:
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="not a readable checkpoint"):
+        GraspDetector.from_checkpoint(bad)
+    torch.save({"format": "other"}, tmp_path / "other.pt")
+    with pytest.raises(CheckpointError, match="not a graspd checkpoint"):
+        GraspDetector.from_checkpoint(tmp_path / "other.pt")
+    with pytest.raises(FileNotFoundError):
+        GraspDetector.from_checkpoint(tmp_path / "missing.pt")
