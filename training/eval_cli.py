@@ -54,7 +54,7 @@ from graspd.training.evaluation import (
 from graspd.training.object_mesh import ObjectMesh, load_object_mesh
 
 SCALES = ("small", "medium", "large")
-ORACLE_GRASPS = 1000  # graspnetAPI's oracle keeps the best label grasps; detectors emit ~1k
+ORACLE_CANDIDATES = 2000  # label grasps drawn per object before NMS: NMS is O(n^2)
 RANDOM_GRASPS = 1024  # as many as GSNet's seeds
 
 
@@ -105,17 +105,24 @@ class SplitReader:
                 count += 1
 
 
-def oracle_grasps(frame: LabelledFrame, limit: int = ORACLE_GRASPS) -> GraspSet:
-    """The best label grasps of the visible objects, collision-free in the scene, camera frame."""
+def oracle_grasps(frame: LabelledFrame, per_object: int = EVAL_CONFIG.max_per_object,
+                  candidates: int = ORACLE_CANDIDATES, seed: int = 0) -> GraspSet:
+    """The best label grasps of each visible object, collision-free in the scene, camera frame:
+    per object, a random draw of its lowest-mu grasps, grasp NMS, then the protocol's cap."""
+    rng = np.random.default_rng(seed)
     visible = set(np.unique(frame.record.instance)) - {0}
     sets = []
     for obj in frame.eval_frame.objects:
         if obj.instance_id not in visible:
             continue
         ann = frame.annotations[obj.instance_id]
-        grasps_obj = _label_grasps(ann, frame.scene_collision[obj.instance_id], obj.instance_id)
-        sets.append(grasps_obj.transformed(obj.T_cam_obj))
-    return GraspSet.concatenate(sets).top_k(limit)
+        grasps = _label_grasps(ann, frame.scene_collision[obj.instance_id], obj.instance_id)
+        if not len(grasps):
+            continue
+        best = grasps[grasps.scores >= grasps.scores.max() - 1e-6]  # ties at the lowest mu
+        draw = best[rng.permutation(len(best))[:candidates]] if len(best) > candidates else best
+        sets.append(draw.nms().top_k(per_object).transformed(obj.T_cam_obj))
+    return GraspSet.concatenate(sets)
 
 
 def _label_grasps(ann: ObjectAnnotation, scene_collision: np.ndarray, instance_id: int) -> GraspSet:
