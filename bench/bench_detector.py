@@ -1,0 +1,108 @@
+"""Detection latency per stage on one 640 x 480 frame, FLOPs and achieved FLOP/s.
+
+    python bench/bench_detector.py (--checkpoint CKPT | --config NAME) [--data DIR] [--runs 20]
+                                   [--threads 2]
+
+The frame is a rendered cluttered scene from a graspd dataset (default data/seen) or, with no
+dataset, one built here with sim_client. Prints the median of each stage over the runs, its
+share of the total, the network's FLOPs (torch's FlopCounterMode: the matmuls of the sparse
+convs and MLPs) and the FLOP/s achieved against a plain float32 matmul on this machine.
+Target (issue 4): p50 <= 300 ms for the shipped CPU model on 2 threads.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+
+from graspd.client.camera import REALSENSE_D435, depth_to_points
+from graspd.models.config import model_config
+from graspd.models.detector import DetectOptions, GraspDetector
+from graspd.models.network import GraspNetwork
+
+
+def frame_points(data: Path | None) -> np.ndarray:
+    if data is not None and (data / "dataset.json").is_file():
+        from graspd.training.dataset_format import FrameRecord, frame_path
+        from graspd.training.datasets import intrinsics_from_matrix
+
+        record = FrameRecord.load(frame_path(data, 0, 0))
+        depth, intrinsics = record.depth_m, intrinsics_from_matrix(record.K, record.depth.shape)
+    else:
+        import tempfile
+
+        from graspd.sim_client.objects import object_set
+        from graspd.sim_client.rendering import render_frame, sample_camera_poses
+        from graspd.sim_client.scene import build_scene
+
+        with tempfile.TemporaryDirectory() as tmp:
+            models = object_set("train", cache_dir=Path(tmp), limit=12)
+            with build_scene(models, seed=3) as scene:
+                pose = sample_camera_poses(1, np.random.default_rng(0))[0]
+                depth = render_frame(scene, REALSENSE_D435, pose).depth
+        intrinsics = REALSENSE_D435
+    points, _ = depth_to_points(depth, intrinsics)
+    return points[points[:, 2] < 1.2]  # the table region in front of the camera
+
+
+def matmul_gflops(n: int = 1024, repeats: int = 20) -> float:
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    a @ b
+    start = time.perf_counter()
+    for _ in range(repeats):
+        a @ b
+    return 2 * n**3 * repeats / (time.perf_counter() - start) / 1e9
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--checkpoint", type=Path)
+    source.add_argument("--config", help="untrained network of this config (latency only)")
+    parser.add_argument("--data", type=Path, default=Path("data/seen"))
+    parser.add_argument("--runs", type=int, default=20)
+    parser.add_argument("--threads", type=int, default=2)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    detector = (GraspDetector.from_checkpoint(args.checkpoint) if args.checkpoint
+                else GraspDetector(GraspNetwork(model_config(args.config))))
+    points = frame_points(args.data)
+    options = DetectOptions(max_grasps=100)
+    detector.detect(points, options)  # warm-up
+    stages: dict[str, list[float]] = {}
+    totals = []
+    for run in range(args.runs):
+        result = detector.detect(points, DetectOptions(max_grasps=100, seed=run))
+        for k, v in result.timings_ms.items():
+            stages.setdefault(k, []).append(v)
+        totals.append(sum(result.timings_ms.values()))
+    pick = np.random.default_rng(0).choice(len(points), detector.config.num_points)
+    xyz = torch.from_numpy(points[pick])[None]
+    with FlopCounterMode(display=False) as counter, torch.no_grad():
+        detector.network(xyz)
+    flops = counter.get_total_flops()
+    net_ms = statistics.median(stages["network"])
+    params = sum(p.numel() for p in detector.network.parameters()) / 1e6
+    print(f"model {detector.config.name}: {params:.2f} M parameters, {detector.config.num_points} points, "
+          f"{detector.config.num_seeds} seeds, "
+          f"{args.threads} threads, {len(points)} cloud points, {args.runs} runs")
+    total = statistics.median(totals)
+    for k, v in stages.items():
+        share = 100 * statistics.median(v) / total
+        print(f"  {k:<11} median {statistics.median(v):8.1f} ms  ({share:4.1f} %)")
+    print(f"  total       median {total:8.1f} ms  (p90 {np.percentile(totals, 90):.1f} ms)")
+    gflops = matmul_gflops()
+    print(f"network FLOPs {flops / 1e9:.2f} G -> {flops / net_ms / 1e6:.1f} GFLOP/s achieved; "
+          f"plain 1024^3 matmul {gflops:.1f} GFLOP/s ({100 * flops / net_ms / 1e6 / gflops:.0f} %)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
