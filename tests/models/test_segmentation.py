@@ -1,0 +1,243 @@
+"""Instance segmentation for GBS: the plane + DBSCAN fallback, UOIS metrics, the learned
+segmenter (shapes, a tiny training run, checkpoints) and its training CLI."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import open3d as o3d
+import pytest
+import torch
+
+from graspd.models.checkpoints import CheckpointError, save_checkpoint
+from graspd.models.segmentation import (
+    PlaneDBSCANSegmenter,
+    PointSegmenter,
+    Segmenter,
+    SegmenterConfig,
+    instance_metrics,
+    load_segmenter,
+    save_segmenter,
+)
+from graspd.training.datasets import SampleConfig, SceneDataset
+from graspd.training.segmentation_train import (
+    FINAL_WEIGHTS,
+    METRIC_KEYS,
+    SegmentationDataset,
+    centre_offsets,
+    evaluate_segmenter,
+    segmentation_losses,
+)
+from graspd.training.segmentation_train import main as segtrain_main
+
+TABLE_DEPTH = 0.6  # metres from the camera, which looks straight down at the table
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    """This suite shares 2 cores with other jobs, where 2 OpenMP threads stall up to 20x."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def synthetic_scene(num_table: int = 12000, num_object: int = 2500, seed: int = 0,
+                    camera_frame: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """A 0.4 m table (1 mm noise) with a box, a sphere and a cylinder 10+ cm apart.
+
+    Returns points (N, 3) float32 and instance (N,) int64: 0 table, 1 box, 2 sphere,
+    3 cylinder. camera_frame: OpenCV camera TABLE_DEPTH above the table looking down, else
+    the table frame (z up, top at z = 0). Object points within 3 mm of the table (their
+    bottoms, which a camera cannot see) are left out.
+    """
+    rng = np.random.default_rng(seed)
+    o3d.utility.random.seed(seed)
+    table = np.c_[rng.uniform(-0.2, 0.2, (num_table, 2)), rng.normal(0.0, 0.001, num_table)]
+    meshes = [o3d.geometry.TriangleMesh.create_box(0.06, 0.04, 0.05).translate((-0.13, -0.07, 0.0)),
+              o3d.geometry.TriangleMesh.create_sphere(0.03).translate((0.1, -0.05, 0.03)),
+              o3d.geometry.TriangleMesh.create_cylinder(0.025, 0.08).translate((0.0, 0.1, 0.04))]
+    clouds, labels = [table], [np.zeros(num_table, dtype=np.int64)]
+    for k, mesh in enumerate(meshes):
+        pts = np.asarray(mesh.sample_points_uniformly(num_object).points)
+        pts = pts[pts[:, 2] > 0.003]
+        clouds.append(pts)
+        labels.append(np.full(len(pts), k + 1, dtype=np.int64))
+    world = np.concatenate(clouds)
+    if camera_frame:  # 180 degrees about x, then TABLE_DEPTH along the optical axis
+        world = np.c_[world[:, 0], -world[:, 1], TABLE_DEPTH - world[:, 2]]
+    return world.astype(np.float32), np.concatenate(labels)
+
+
+# -- fallback --------------------------------------------------------------------------------
+@pytest.mark.parametrize("camera_frame", [True, False])
+def test_fallback_separates_the_objects_and_drops_the_table(camera_frame: bool) -> None:
+    points, gt = synthetic_scene(camera_frame=camera_frame)
+    pred = PlaneDBSCANSegmenter().segment(points)
+    assert pred.shape == gt.shape and pred.dtype == np.int64
+    assert (pred[gt == 0] == 0).mean() > 0.995
+    metrics = instance_metrics(pred, gt)
+    assert metrics["num_pred"] == 3 and metrics["objects_075"] == 1.0
+    assert metrics["overlap_precision"] > 0.99 and metrics["overlap_f"] > 0.95, metrics
+    assert list(np.unique(pred)) == [0, 1, 2, 3]
+
+
+def test_fallback_edge_cases() -> None:
+    seg = PlaneDBSCANSegmenter()
+    assert seg.segment(np.zeros((0, 3), np.float32)).shape == (0,)
+    points, gt = synthetic_scene(num_table=3000, num_object=10)
+    assert not seg.segment(points[gt == 0]).any()  # a bare table
+    with pytest.raises(ValueError, match="finite"):
+        seg.segment(np.full((10, 3), np.nan, np.float32))
+    with pytest.raises(ValueError, match=r"\(N, 3\)"):
+        seg.segment(np.zeros((10, 2), np.float32))
+
+
+# -- metrics ---------------------------------------------------------------------------------
+def test_instance_metrics_match_a_hand_computation() -> None:
+    #        points:  0  1  2  3  4  5  6  7  8  9
+    gt = np.array([0, 0, 1, 1, 1, 1, 2, 2, 0, 0])  # A = 2..5, B = 6..7
+    pred = np.array([0, 7, 7, 7, 7, 3, 3, 3, 3, 0])  # X = 1..4 (3 of A), Y = 5..8 (1 of A, 2 of B)
+    # F(A, X) = 3/4, F(A, Y) = 1/4, F(B, X) = 0, F(B, Y) = 2 (1/2)(1) / (3/2) = 2/3:
+    # Hungarian: A-X, B-Y. Matched overlap 3 + 2 of 8 predicted and 6 ground-truth points.
+    m = instance_metrics(pred, gt)
+    p, r = 5 / 8, 5 / 6
+    assert m["overlap_precision"] == pytest.approx(p)
+    assert m["overlap_recall"] == pytest.approx(r)
+    assert m["overlap_f"] == pytest.approx(2 * p * r / (p + r))
+    assert m["mean_iou"] == pytest.approx((3 / 5 + 2 / 4) / 2)
+    assert m["objects_075"] == 0.0  # neither F exceeds 0.75
+    assert (m["num_gt"], m["num_pred"], m["num_matched"]) == (2, 2, 2)
+    # Ids are names only: renaming the predicted objects changes nothing.
+    assert instance_metrics(np.where(pred == 7, 1, np.where(pred == 3, 2, 0)), gt) == m
+    # A perfect segmentation with other ids, and the edge cases as UOIS scores them.
+    perfect = instance_metrics(np.where(gt > 0, gt + 10, 0), gt)
+    assert perfect["overlap_f"] == perfect["mean_iou"] == perfect["objects_075"] == 1.0
+    none = np.zeros_like(gt)
+    assert instance_metrics(none, gt)["overlap_precision"] == 1.0
+    assert instance_metrics(none, gt)["overlap_recall"] == instance_metrics(none, gt)["overlap_f"] == 0.0
+    assert instance_metrics(gt, none)["overlap_precision"] == instance_metrics(gt, none)["overlap_f"] == 0.0
+    assert instance_metrics(none, none)["overlap_f"] == 1.0
+    with pytest.raises(ValueError, match="same points"):
+        instance_metrics(gt[:5], gt)
+
+
+# -- learned segmenter -----------------------------------------------------------------------
+def test_config_validation_names_the_bad_value() -> None:
+    with pytest.raises(ValueError, match="cluster_eps must be > 0, got -0.01"):
+        SegmenterConfig(cluster_eps=-0.01)
+    with pytest.raises(ValueError, match="foreground_threshold must be in \\(0, 1\\), got 1.5"):
+        SegmenterConfig(foreground_threshold=1.5)
+    config = SegmenterConfig(num_points=2048)
+    assert SegmenterConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config
+
+
+def test_forward_shapes() -> None:
+    torch.manual_seed(0)
+    points = torch.from_numpy(np.stack([synthetic_scene(1000, 300, seed=s)[0][:1500] for s in (0, 1)]))
+    out = PointSegmenter(SegmenterConfig(num_points=1500))(points)
+    assert out.foreground_logits.shape == (2, 2, 1500) and out.offsets.shape == (2, 3, 1500)
+    assert bool(torch.isfinite(out.foreground_logits).all() & torch.isfinite(out.offsets).all())
+
+
+def test_centre_offsets_point_to_the_sampled_centroid() -> None:
+    points = torch.tensor([[[0.0, 0, 0], [0.2, 0, 0], [0.4, 0, 0], [1.0, 1, 1]],
+                           [[0.0, 0, 0], [0.0, 0.3, 0], [5.0, 5, 5], [6.0, 5, 5]]])
+    instance = torch.tensor([[1, 1, 1, 0], [2, 2, 1, 1]])
+    expected = torch.tensor([[[0.2, 0, 0], [0.0, 0, 0], [-0.2, 0, 0], [0, 0, 0]],
+                             [[0.0, 0.15, 0], [0.0, -0.15, 0], [0.5, 0, 0], [-0.5, 0, 0]]])
+    assert torch.allclose(centre_offsets(points, instance), expected, atol=1e-6)
+
+
+def test_tiny_training_makes_the_loss_fall_and_segments_the_scene() -> None:
+    torch.manual_seed(0)
+    points, gt = synthetic_scene(num_table=3000, num_object=800)
+    n = 2000
+    model = PointSegmenter(SegmenterConfig(num_points=n))
+    optimizer = torch.optim.Adam(model.parameters(), lr=3e-3)
+    rng = np.random.default_rng(0)
+
+    def batch() -> tuple[torch.Tensor, torch.Tensor]:
+        # A fresh subset each step, as SceneDataset samples: segment() sees the same density.
+        s = rng.choice(len(points), n, replace=False)
+        return torch.from_numpy(points[s])[None], torch.from_numpy(gt[s])[None]
+
+    fixed = batch()
+    with torch.no_grad():
+        before = float(segmentation_losses(model(fixed[0]), *fixed)["total"])
+    for _ in range(60):
+        xyz, inst = batch()
+        terms = segmentation_losses(model(xyz), xyz, inst)
+        optimizer.zero_grad()
+        terms["total"].backward()
+        optimizer.step()
+    model.eval()
+    with torch.no_grad():
+        after = float(segmentation_losses(model(fixed[0]), *fixed)["total"])
+    assert after < before / 3, (before, after)
+    pred = model.segment(points)  # 2000 of the ~5000 points, labels propagated to all
+    assert pred.shape == gt.shape and pred.dtype == np.int64 and pred.min() >= 0
+    assert instance_metrics(pred, gt)["overlap_f"] > 0.8
+
+
+def test_checkpoint_round_trip_and_kind_check(tmp_path) -> None:
+    torch.manual_seed(0)
+    model = PointSegmenter(SegmenterConfig(num_points=1000)).eval()
+    path = tmp_path / "seg.pt"
+    save_segmenter(path, model, {"note": "test"}, half=True)
+    loaded = load_segmenter(path)
+    assert isinstance(loaded, PointSegmenter) and isinstance(loaded, Segmenter) and not loaded.training
+    assert loaded.config == model.config and loaded.metadata == {"note": "test"}
+    for name, value in loaded.state_dict().items():
+        ref = model.state_dict()[name]
+        expected = ref.half().to(ref.dtype) if ref.is_floating_point() else ref
+        assert torch.equal(value, expected), name
+    points = synthetic_scene(1000, 300)[0]
+    assert loaded.segment(points).shape == (len(points),)
+    grasp = tmp_path / "grasp.pt"
+    save_checkpoint(grasp, "grasp", {"name": "tiny"}, {})
+    with pytest.raises(CheckpointError, match="'grasp' model, expected 'segmentation'"):
+        load_segmenter(grasp)
+    fallback = load_segmenter(None)
+    assert isinstance(fallback, PlaneDBSCANSegmenter) and isinstance(fallback, Segmenter)
+
+
+# -- training CLI on a real dataset ----------------------------------------------------------
+def test_training_cli_resumes_writes_weights_and_evaluates(tiny_dataset, tmp_path, capsys) -> None:
+    out = tmp_path / "run"
+    config = tmp_path / "seg.json"
+    config.write_text(json.dumps(SegmenterConfig(num_points=2048).to_dict()))
+    args = ["--data", str(tiny_dataset), "--out", str(out), "--batch-size", "1", "--config", str(config)]
+    assert segtrain_main([*args, "--max-steps", "1"]) == 0
+    assert segtrain_main([*args, "--max-steps", "2"]) == 2  # last.pt exists and no --resume
+    assert "--resume" in capsys.readouterr().err
+    assert segtrain_main([*args, "--max-steps", "2", "--resume", "--eval-data", str(tiny_dataset),
+                          "--eval-frames", "1"]) == 0
+    rows = list(csv.DictReader((out / "curves.csv").open()))
+    assert [int(r["step"]) for r in rows] == [1, 2]
+    assert all(float(r["total"]) > 0 for r in rows)
+    stored = torch.load(out / FINAL_WEIGHTS, weights_only=True)["state_dict"]
+    assert all(v.dtype == torch.float16 for v in stored.values() if v.is_floating_point())
+    model = load_segmenter(out / FINAL_WEIGHTS)
+    assert model.metadata["steps"] == 2 and model.config.num_points == 2048
+    report = json.loads((out / "eval.json").read_text())
+    assert report["frames"] == 1 and all(0.0 <= report[k] <= 1.0 for k in METRIC_KEYS)
+    fallback = evaluate_segmenter(load_segmenter(None), tiny_dataset, max_frames=2)
+    assert fallback["frames"] == 2 and all(0.0 <= fallback[k] <= 1.0 for k in METRIC_KEYS)
+
+
+def test_segmentation_dataset_draws_scene_dataset_samples(tiny_dataset) -> None:
+    config = SampleConfig(num_points=2048, augment=True)
+    light = SegmentationDataset(tiny_dataset, config, seed=3)
+    full = SceneDataset(tiny_dataset, config, seed=3)
+    for dataset in (light, full):
+        dataset.set_epoch(2)
+    for index in range(len(full)):
+        a, b = light[index], full[index]
+        assert set(a) == {"points", "instance"} and a["instance"].dtype == np.int64
+        np.testing.assert_array_equal(a["points"], b["points"])
+        labelled = b["instance"] > 0  # SceneDataset zeroes object points without a label point
+        np.testing.assert_array_equal(a["instance"][labelled], b["instance"][labelled])
+        assert (a["instance"] > 0).sum() >= labelled.sum() > 0

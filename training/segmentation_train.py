@@ -1,0 +1,349 @@
+"""Training and evaluation of the instance segmenter that GBS needs (models/segmentation.py).
+
+    python -m graspd.training.segmentation_train --data DIR --out DIR [--resume] [--epochs E]
+        [--max-steps S] [--batch-size B] [--lr LR] [--seed S] [--config JSON] [--device cpu|cuda]
+        [--eval-data DIR] [--eval-frames N]
+
+The grasp network's recipe and conventions (training/train_loop.py), single process: Adam at
+lr 0.001 x 0.95 per epoch, batch 4, SceneDataset's samples (points and instances only) with
+GSNet's flip and tilt.
+Losses (UOIS-style): foreground cross-entropy + SmoothL1 of the centre offsets on object
+points, the target being the centroid of the object's sampled points minus the point.
+out/last.pt resumes (model, optimizer, epoch, step, RNG), out/curves.csv gets a row per
+logged step, out/segmenter.pt is the final float16 weights (``load_segmenter`` reads it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.nn import functional as F  # noqa: N812 - the torch convention
+from torch.utils.data import DataLoader, Sampler
+from tqdm import tqdm
+
+from graspd.client.camera import depth_to_points
+from graspd.models.checkpoints import load_checkpoint
+from graspd.models.segmentation import (
+    CHECKPOINT_KIND,
+    OFFSET_UNIT,
+    PointSegmenter,
+    Segmenter,
+    SegmenterConfig,
+    SegmenterOutput,
+    instance_metrics,
+    save_segmenter,
+)
+from graspd.training.dataset_format import DatasetInfo, FrameRecord, SceneRecord, frame_path, scene_dir
+from graspd.training.datasets import (
+    FLIP_PROBABILITY,
+    MAX_TILT,
+    SampleConfig,
+    SceneDataset,
+    crop_to_objects,
+    intrinsics_from_matrix,
+)
+
+LEARNING_RATE = 1e-3  # the grasp network's (GSNet, train_loop.py)
+LR_DECAY = 0.95  # per epoch
+BATCH_SIZE = 4
+EPOCHS = 10
+LOSS_WEIGHTS = {"foreground": 1.0, "offset": 1.0}  # both terms are O(1) at the start
+FINAL_WEIGHTS = "segmenter.pt"
+
+
+@dataclass(frozen=True)
+class SegTrainConfig:
+    data: Path
+    out: Path
+    segmenter: SegmenterConfig = field(default_factory=SegmenterConfig)
+    epochs: int = EPOCHS
+    batch_size: int = BATCH_SIZE
+    lr: float = LEARNING_RATE
+    seed: int = 0
+    loader_workers: int = 0
+    max_steps: int | None = None  # stop early (smoke tests)
+    checkpoint_every: int = 100
+    log_every: int = 1
+    device: str = "cpu"
+
+    def __post_init__(self) -> None:
+        for name in ("epochs", "batch_size", "checkpoint_every", "log_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not self.lr > 0:
+            raise ValueError(f"lr must be > 0, got {self.lr}")
+        if self.max_steps is not None and self.max_steps < 1:
+            raise ValueError(f"max_steps must be >= 1 or None, got {self.max_steps}")
+        if self.loader_workers < 0:
+            raise ValueError(f"loader_workers must be >= 0, got {self.loader_workers}")
+
+
+# -- losses ----------------------------------------------------------------------------------
+def centre_offsets(points: torch.Tensor, instance: torch.Tensor) -> torch.Tensor:
+    """Offset targets: points (B, N, 3) float, instance (B, N) int64 (0 background, k + 1
+    object k) -> (B, N, 3): the centroid of the point's object (its points in this sample)
+    minus the point; 0 on background."""
+    B, N, _ = points.shape
+    ids = int(instance.max()) + 1 if instance.numel() else 1
+    key = (torch.arange(B, device=points.device)[:, None] * ids + instance).reshape(-1)
+    sums = points.new_zeros((B * ids, 3)).index_add_(0, key, points.reshape(-1, 3))
+    counts = torch.bincount(key, minlength=B * ids).clamp_(min=1).to(points.dtype)
+    centres = (sums / counts[:, None]).index_select(0, key).view(B, N, 3)
+    return torch.where((instance > 0)[..., None], centres - points, torch.zeros_like(points))
+
+
+def segmentation_losses(out: SegmenterOutput, points: torch.Tensor,
+                        instance: torch.Tensor) -> dict[str, torch.Tensor]:
+    """out: the segmenter on points (B, N, 3); instance (B, N) int64. Returns scalar tensors
+    "foreground" (cross-entropy), "offset" (SmoothL1 in OFFSET_UNIT units, object points;
+    0 when the batch has none) and "total" (weighted by LOSS_WEIGHTS)."""
+    on_object = instance > 0
+    terms = {"foreground": F.cross_entropy(out.foreground_logits, on_object.long())}
+    pred = out.offsets.transpose(1, 2)[on_object]
+    if len(pred):
+        target = centre_offsets(points, instance)[on_object]
+        terms["offset"] = F.smooth_l1_loss(pred / OFFSET_UNIT, target / OFFSET_UNIT)
+    else:
+        terms["offset"] = out.offsets.sum() * 0.0  # keeps the graph for backward
+    terms["total"] = sum(LOSS_WEIGHTS[k] * terms[k] for k in LOSS_WEIGHTS)
+    return terms
+
+
+class SegmentationDataset(SceneDataset):
+    """SceneDataset's frames and samples, only "points" (N, 3) float32 and "instance" (N,)
+    int64: the same random draws (sampling, flip, tilt), so the same points, without the
+    grasp labels, whose loading and bin remapping cost 0.25-1.5 s a frame (10-50x the
+    segmenter's training step). Instance ids are SceneDataset's (k + 1 = the frame's k-th
+    object by instance id) on every object pixel."""
+
+    def __getitem__(self, index: int) -> dict[str, np.ndarray]:
+        rng = np.random.default_rng([self.seed, self.epoch, index])  # SceneDataset's stream
+        scene_index, frame_index = self.frames[index]
+        scene = SceneRecord.load(scene_dir(self.root, scene_index))
+        frame = FrameRecord.load(frame_path(self.root, scene_index, frame_index))
+        instance = np.zeros_like(frame.instance, dtype=np.int64)
+        for row, obj in enumerate(sorted(scene.objects, key=lambda o: o.instance_id)):
+            instance[frame.instance == obj.instance_id] = row + 1
+        points, pixels = depth_to_points(frame.depth_m, intrinsics_from_matrix(frame.K, instance.shape))
+        points, pixels = crop_to_objects(points, pixels, instance, frame.T_world_cam)
+        if not len(points):
+            raise ValueError(f"frame {index} has no points in the workspace")
+        n = self.config.num_points
+        choice = rng.choice(len(points), n, replace=len(points) < n)
+        M = np.eye(3)
+        if self.config.augment:  # datasets.py's augmentation, draw for draw
+            if rng.random() < FLIP_PROBABILITY:
+                M = np.diag([-1.0, 1.0, 1.0]) @ M
+            angle = rng.uniform(-MAX_TILT, MAX_TILT)
+            c, s = np.cos(angle), np.sin(angle)
+            M = np.array([[1.0, 0, 0], [0, c, -s], [0, s, c]]) @ M
+        return {"points": (points[choice] @ M.T).astype(np.float32),
+                "instance": instance.reshape(-1)[pixels[choice]]}
+
+
+def collate_points(samples: list[dict[str, np.ndarray]]) -> dict[str, torch.Tensor]:
+    """Stack samples' points (B, N, 3) float32 and instance (B, N) int64 (other keys, such as
+    SceneDataset's grasp labels, are left behind)."""
+    return {key: torch.from_numpy(np.stack([s[key] for s in samples])) for key in ("points", "instance")}
+
+
+# -- training --------------------------------------------------------------------------------
+def train_segmenter(cfg: SegTrainConfig) -> dict:
+    """Train (or resume from out/last.pt) and return the last losses and the totals."""
+    torch.manual_seed(cfg.seed)
+    device = torch.device(cfg.device)
+    seg = cfg.segmenter
+    dataset = SegmentationDataset(cfg.data, SampleConfig(num_points=seg.num_points, voxel_size=seg.voxel_size,
+                                                  augment=True), seed=cfg.seed)
+    steps_per_epoch = len(dataset) // cfg.batch_size
+    if steps_per_epoch == 0:
+        raise ValueError(f"{cfg.data} has {len(dataset)} frames: fewer than one batch of {cfg.batch_size}")
+    sampler = _EpochSampler(len(dataset), cfg.seed)
+    loader = DataLoader(dataset, batch_size=cfg.batch_size, sampler=sampler, collate_fn=collate_points,
+                        num_workers=cfg.loader_workers, drop_last=True)
+    model = PointSegmenter(seg).to(device)
+    optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=LR_DECAY)
+    cfg.out.mkdir(parents=True, exist_ok=True)
+    last = cfg.out / "last.pt"
+    epoch, step, wall = 0, 0, 0.0
+    if last.is_file():
+        state = load_checkpoint(last, kind=CHECKPOINT_KIND)
+        if SegmenterConfig.from_dict(state["config"]) != seg:
+            raise ValueError(f"{last} was trained with another SegmenterConfig: {state['config']}")
+        model.load_state_dict(state["state_dict"])
+        extra = state["extra"]
+        optimizer.load_state_dict(extra["optimizer"])
+        scheduler.load_state_dict(extra["scheduler"])
+        epoch, step, wall = int(extra["epoch"]), int(extra["step"]), float(extra["wall_seconds"])
+        torch.set_rng_state(extra["torch_rng"])
+    curves = cfg.out / "curves.csv"
+    new_curve = not curves.is_file()
+    losses: dict[str, float] = {}
+    done = cfg.max_steps is not None and step >= cfg.max_steps
+    with curves.open("a", newline="") as log:
+        writer = csv.DictWriter(log, fieldnames=["step", "epoch", "lr", "seconds", *LOSS_WEIGHTS, "total"])
+        if new_curve:
+            writer.writeheader()
+        while epoch < cfg.epochs and not done:
+            # Steps of this epoch done before a resume are skipped without loading their data.
+            skip = max(step - epoch * steps_per_epoch, 0)
+            sampler.set_epoch(epoch, skip * cfg.batch_size)
+            dataset.set_epoch(epoch)
+            model.train()
+            with tqdm(total=steps_per_epoch, initial=skip, desc=f"epoch {epoch}", unit="step") as bar:
+                for batch in loader:
+                    start = time.perf_counter()
+                    points, instance = batch["points"].to(device), batch["instance"].to(device)
+                    terms = segmentation_losses(model(points), points, instance)
+                    optimizer.zero_grad(set_to_none=True)
+                    terms["total"].backward()
+                    optimizer.step()
+                    step += 1
+                    wall += time.perf_counter() - start
+                    losses = {k: float(v.detach()) for k, v in terms.items()}
+                    if step % cfg.log_every == 0:
+                        writer.writerow({"step": step, "epoch": epoch, "lr": optimizer.param_groups[0]["lr"],
+                                         "seconds": round(wall, 2),
+                                         **{k: round(v, 6) for k, v in losses.items()}})
+                        log.flush()
+                    bar.update(1)
+                    bar.set_postfix(loss=f"{losses['total']:.3f}")
+                    if step % cfg.checkpoint_every == 0:
+                        _save_resume(last, model, optimizer, scheduler, epoch, step, wall, cfg)
+                    if cfg.max_steps is not None and step >= cfg.max_steps:
+                        done = True
+                        break
+            if not done:
+                epoch += 1
+                scheduler.step()
+            _save_resume(last, model, optimizer, scheduler, epoch, step, wall, cfg)
+    metadata = {"data": str(cfg.data), "frames": len(dataset), "steps": step, "epochs_completed": epoch,
+                "wall_seconds": round(wall, 1), "train_config": _jsonable(cfg), "final_losses": losses}
+    save_segmenter(cfg.out / FINAL_WEIGHTS, model, metadata, half=True)
+    return {"steps": step, "epoch": epoch, "losses": losses, "wall_seconds": wall, "model": model.eval()}
+
+
+class _EpochSampler(Sampler[int]):
+    """A seeded permutation of the frames per epoch, optionally without its first ``skip``."""
+
+    def __init__(self, size: int, seed: int) -> None:
+        self.size, self.seed, self.epoch, self.skip = size, seed, 0, 0
+
+    def set_epoch(self, epoch: int, skip: int = 0) -> None:
+        self.epoch, self.skip = epoch, skip
+
+    def __iter__(self):
+        order = torch.randperm(self.size, generator=torch.Generator().manual_seed(self.seed + self.epoch))
+        return iter(order[self.skip:].tolist())
+
+    def __len__(self) -> int:
+        return self.size - self.skip
+
+
+def _save_resume(path: Path, model: PointSegmenter, optimizer, scheduler, epoch: int, step: int,
+                 wall: float, cfg: SegTrainConfig) -> None:
+    extra = {"optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "epoch": epoch,
+             "step": step, "wall_seconds": wall, "torch_rng": torch.get_rng_state()}
+    save_segmenter(path, model, {"train_config": _jsonable(cfg)}, half=False, extra=extra)
+
+
+def _jsonable(cfg: SegTrainConfig) -> dict:
+    return {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()}
+
+
+# -- evaluation ------------------------------------------------------------------------------
+METRIC_KEYS = ("overlap_precision", "overlap_recall", "overlap_f", "mean_iou", "objects_075")
+
+
+def evaluate_segmenter(segmenter: Segmenter, dataset_root: str | Path, max_frames: int | None = None) -> dict:
+    """Average ``instance_metrics`` over the frames of a graspd dataset (complete scenes in
+    order, at most max_frames). Each frame's cloud is its depth back-projected and cropped
+    to the objects' box + 2 cm (crop_to_objects, the detector's test-time workspace); the
+    ground truth is the frame's instance image. Returns the mean of each metric, "frames"
+    and "seconds_per_frame_median" (segment alone)."""
+    root = Path(dataset_root)
+    info = DatasetInfo.load(root)
+    per_frame: list[dict[str, float]] = []
+    seconds: list[float] = []
+    for s in range(info.num_scenes):
+        if not (scene_dir(root, s) / "COMPLETE").is_file():
+            continue
+        for f in range(info.views_per_scene):
+            if max_frames is not None and len(per_frame) >= max_frames:
+                break
+            record = FrameRecord.load(frame_path(root, s, f))
+            instance = record.instance.astype(np.int64)
+            points, pixels = depth_to_points(record.depth_m, intrinsics_from_matrix(record.K, instance.shape))
+            points, pixels = crop_to_objects(points, pixels, instance, np.asarray(record.T_world_cam))
+            start = time.perf_counter()
+            pred = segmenter.segment(points)
+            seconds.append(time.perf_counter() - start)
+            per_frame.append(instance_metrics(pred, instance.reshape(-1)[pixels]))
+    if not per_frame:
+        raise ValueError(f"{root} has no complete scene to evaluate")
+    report: dict = {k: float(np.mean([m[k] for m in per_frame])) for k in METRIC_KEYS}
+    report["frames"] = len(per_frame)
+    report["seconds_per_frame_median"] = float(np.median(seconds))
+    return report
+
+
+# -- command line ----------------------------------------------------------------------------
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="segmentation_train", description=__doc__.split("\n")[0])
+    parser.add_argument("--data", type=Path, required=True, help="graspd dataset folder")
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    parser.add_argument("--epochs", type=int, default=EPOCHS)
+    parser.add_argument("--max-steps", type=int, default=None)
+    parser.add_argument("--batch-size", type=int, default=BATCH_SIZE)
+    parser.add_argument("--lr", type=float, default=LEARNING_RATE)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--loader-workers", type=int, default=0)
+    parser.add_argument("--checkpoint-every", type=int, default=100)
+    parser.add_argument("--config", type=Path, default=None, help="a SegmenterConfig .json (to_dict)")
+    parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    parser.add_argument("--eval-data", type=Path, default=None,
+                        help="after training, score the segmenter on this dataset (OUT/eval.json)")
+    parser.add_argument("--eval-frames", type=int, default=None)
+    return parser.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    prog = "segmentation_train"
+    if (args.out / "last.pt").is_file() and not args.resume:
+        print(f"{prog}: {args.out}/last.pt exists: pass --resume to continue it, or another --out",
+              file=sys.stderr)
+        return 2
+    try:
+        seg = SegmenterConfig() if args.config is None else \
+            SegmenterConfig.from_dict(json.loads(args.config.read_text()))
+        cfg = SegTrainConfig(args.data, args.out, seg, epochs=args.epochs, batch_size=args.batch_size,
+                             lr=args.lr, seed=args.seed, loader_workers=args.loader_workers,
+                             max_steps=args.max_steps, checkpoint_every=args.checkpoint_every,
+                             device=args.device)
+        result = train_segmenter(cfg)
+        if args.eval_data is not None:
+            report = evaluate_segmenter(result["model"], args.eval_data, args.eval_frames)
+            (args.out / "eval.json").write_text(json.dumps(report, indent=2))
+            print(json.dumps(report))
+    except (ValueError, FileNotFoundError, TypeError, json.JSONDecodeError) as err:
+        print(f"{prog}: {err}", file=sys.stderr)
+        return 2
+    print(f"trained segmenter: {result['steps']} steps, {result['epoch']} epochs, "
+          f"{result['wall_seconds']:.0f} s, last loss {result['losses'].get('total', float('nan')):.4f} "
+          f"-> {args.out / FINAL_WEIGHTS}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
