@@ -52,6 +52,7 @@ class SampleConfig:
     num_points: int = NUM_POINTS
     voxel_size: float = VOXEL_SIZE
     augment: bool = False
+    grasp_labels: bool = True  # False: points and instance ids only (segmentation), 10-50x faster
 
     def __post_init__(self) -> None:
         if self.num_points < 1 or self.voxel_size <= 0:
@@ -98,6 +99,16 @@ class _FrameDataset(Dataset):
         choice = rng.choice(len(points), n, replace=len(points) < n)
         points, pixels = points[choice], pixels[choice]
         inst = instance.reshape(-1)[pixels].astype(np.int64)
+        M = np.eye(3)
+        if self.config.augment:
+            if rng.random() < FLIP_PROBABILITY:
+                M = np.diag([-1.0, 1.0, 1.0]) @ M
+            angle = rng.uniform(-MAX_TILT, MAX_TILT)
+            c, s = np.cos(angle), np.sin(angle)
+            M = np.array([[1.0, 0, 0], [0, c, -s], [0, s, c]]) @ M
+        points = (points @ M.T).astype(np.float32)
+        if not self.config.grasp_labels:
+            return {"points": points, "instance": inst}
         # Label rows: objects in order, each object's label points.
         offsets = np.cumsum([0] + [len(obj.points) for obj in objects])
         if pix_label is not None:
@@ -110,15 +121,6 @@ class _FrameDataset(Dataset):
             sel = (inst == row + 1) & (local >= 0)
             label_index[sel] = offsets[row] + local[sel]
         graspness = np.where(label_index >= 0, graspness, 0.0).astype(np.float32)
-
-        M = np.eye(3)
-        if self.config.augment:
-            if rng.random() < FLIP_PROBABILITY:
-                M = np.diag([-1.0, 1.0, 1.0]) @ M
-            angle = rng.uniform(-MAX_TILT, MAX_TILT)
-            c, s = np.cos(angle), np.sin(angle)
-            M = np.array([[1.0, 0, 0], [0, c, -s], [0, s, c]]) @ M
-        points = (points @ M.T).astype(np.float32)
         label_points, label_mu, label_width = [], [], []
         for obj in objects:
             R = M @ obj.T_cam_obj[:3, :3]
@@ -193,11 +195,13 @@ class SceneDataset(_FrameDataset):
         objects = []
         instance = np.zeros_like(frame.instance, dtype=np.int64)
         for row, obj in enumerate(sorted(scene.objects, key=lambda o: o.instance_id)):
+            instance[frame.instance == obj.instance_id] = row + 1
+            if not self.config.grasp_labels:
+                continue
             ann = self._annotation(obj.name)
             collides = ann.collision | load_collision(sdir / "collision.npz", obj.instance_id)
             objects.append(FrameObject(ann.points, np.where(collides, 0, ann.mu_code).astype(np.uint8),
                                        ann.width_code, T_cam_world @ obj.T_world_obj))
-            instance[frame.instance == obj.instance_id] = row + 1
         intrinsics = intrinsics_from_matrix(frame.K, frame.depth.shape)
         return (frame.depth_m, instance, intrinsics, frame.T_world_cam, objects,
                 frame.graspness, frame.label_point)

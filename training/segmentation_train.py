@@ -41,10 +41,8 @@ from graspd.models.segmentation import (
     instance_metrics,
     save_segmenter,
 )
-from graspd.training.dataset_format import DatasetInfo, FrameRecord, SceneRecord, frame_path, scene_dir
+from graspd.training.dataset_format import DatasetInfo, FrameRecord, frame_path, scene_dir
 from graspd.training.datasets import (
-    FLIP_PROBABILITY,
-    MAX_TILT,
     SampleConfig,
     SceneDataset,
     crop_to_objects,
@@ -117,38 +115,6 @@ def segmentation_losses(out: SegmenterOutput, points: torch.Tensor,
     return terms
 
 
-class SegmentationDataset(SceneDataset):
-    """SceneDataset's frames and samples, only "points" (N, 3) float32 and "instance" (N,)
-    int64: the same random draws (sampling, flip, tilt), so the same points, without the
-    grasp labels, whose loading and bin remapping cost 0.25-1.5 s a frame (10-50x the
-    segmenter's training step). Instance ids are SceneDataset's (k + 1 = the frame's k-th
-    object by instance id) on every object pixel."""
-
-    def __getitem__(self, index: int) -> dict[str, np.ndarray]:
-        rng = np.random.default_rng([self.seed, self.epoch, index])  # SceneDataset's stream
-        scene_index, frame_index = self.frames[index]
-        scene = SceneRecord.load(scene_dir(self.root, scene_index))
-        frame = FrameRecord.load(frame_path(self.root, scene_index, frame_index))
-        instance = np.zeros_like(frame.instance, dtype=np.int64)
-        for row, obj in enumerate(sorted(scene.objects, key=lambda o: o.instance_id)):
-            instance[frame.instance == obj.instance_id] = row + 1
-        points, pixels = depth_to_points(frame.depth_m, intrinsics_from_matrix(frame.K, instance.shape))
-        points, pixels = crop_to_objects(points, pixels, instance, frame.T_world_cam)
-        if not len(points):
-            raise ValueError(f"frame {index} has no points in the workspace")
-        n = self.config.num_points
-        choice = rng.choice(len(points), n, replace=len(points) < n)
-        M = np.eye(3)
-        if self.config.augment:  # datasets.py's augmentation, draw for draw
-            if rng.random() < FLIP_PROBABILITY:
-                M = np.diag([-1.0, 1.0, 1.0]) @ M
-            angle = rng.uniform(-MAX_TILT, MAX_TILT)
-            c, s = np.cos(angle), np.sin(angle)
-            M = np.array([[1.0, 0, 0], [0, c, -s], [0, s, c]]) @ M
-        return {"points": (points[choice] @ M.T).astype(np.float32),
-                "instance": instance.reshape(-1)[pixels[choice]]}
-
-
 def collate_points(samples: list[dict[str, np.ndarray]]) -> dict[str, torch.Tensor]:
     """Stack samples' points (B, N, 3) float32 and instance (B, N) int64 (other keys, such as
     SceneDataset's grasp labels, are left behind)."""
@@ -161,8 +127,9 @@ def train_segmenter(cfg: SegTrainConfig) -> dict:
     torch.manual_seed(cfg.seed)
     device = torch.device(cfg.device)
     seg = cfg.segmenter
-    dataset = SegmentationDataset(cfg.data, SampleConfig(num_points=seg.num_points, voxel_size=seg.voxel_size,
-                                                  augment=True), seed=cfg.seed)
+    sample = SampleConfig(num_points=seg.num_points, voxel_size=seg.voxel_size, augment=True,
+                          grasp_labels=False)
+    dataset = SceneDataset(cfg.data, sample, seed=cfg.seed)
     steps_per_epoch = len(dataset) // cfg.batch_size
     if steps_per_epoch == 0:
         raise ValueError(f"{cfg.data} has {len(dataset)} frames: fewer than one batch of {cfg.batch_size}")

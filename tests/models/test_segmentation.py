@@ -4,6 +4,7 @@ segmenter (shapes, a tiny training run, checkpoints) and its training CLI."""
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 
 import numpy as np
@@ -25,7 +26,6 @@ from graspd.training.datasets import SampleConfig, SceneDataset
 from graspd.training.segmentation_train import (
     FINAL_WEIGHTS,
     METRIC_KEYS,
-    SegmentationDataset,
     centre_offsets,
     evaluate_segmenter,
     segmentation_losses,
@@ -228,9 +228,9 @@ def test_training_cli_resumes_writes_weights_and_evaluates(tiny_dataset, tmp_pat
     assert fallback["frames"] == 2 and all(0.0 <= fallback[k] <= 1.0 for k in METRIC_KEYS)
 
 
-def test_segmentation_dataset_draws_scene_dataset_samples(tiny_dataset) -> None:
+def test_samples_without_grasp_labels_are_the_same_draws(tiny_dataset) -> None:
     config = SampleConfig(num_points=2048, augment=True)
-    light = SegmentationDataset(tiny_dataset, config, seed=3)
+    light = SceneDataset(tiny_dataset, dataclasses.replace(config, grasp_labels=False), seed=3)
     full = SceneDataset(tiny_dataset, config, seed=3)
     for dataset in (light, full):
         dataset.set_epoch(2)
