@@ -16,21 +16,17 @@ logged step, out/segmenter.pt is the final float16 weights (``load_segmenter`` r
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
 from torch.nn import functional as F  # noqa: N812 - the torch convention
-from torch.utils.data import DataLoader, Sampler
-from tqdm import tqdm
 
 from graspd.client.camera import depth_to_points
-from graspd.models.checkpoints import load_checkpoint
 from graspd.models.segmentation import (
     CHECKPOINT_KIND,
     OFFSET_UNIT,
@@ -39,7 +35,6 @@ from graspd.models.segmentation import (
     SegmenterConfig,
     SegmenterOutput,
     instance_metrics,
-    save_segmenter,
 )
 from graspd.training.dataset_format import DatasetInfo, FrameRecord, frame_path, scene_dir
 from graspd.training.datasets import (
@@ -48,10 +43,14 @@ from graspd.training.datasets import (
     crop_to_objects,
     intrinsics_from_matrix,
 )
+from graspd.training.loop import (  # the grasp network's recipe (GSNet, train_loop.py)
+    BATCH_SIZE,
+    LEARNING_RATE,
+    LR_DECAY,  # noqa: F401 - part of this module's recipe
+    run_training,
+    validate_loop_config,
+)
 
-LEARNING_RATE = 1e-3  # the grasp network's (GSNet, train_loop.py)
-LR_DECAY = 0.95  # per epoch
-BATCH_SIZE = 4
 EPOCHS = 10
 LOSS_WEIGHTS = {"foreground": 1.0, "offset": 1.0}  # both terms are O(1) at the start
 FINAL_WEIGHTS = "segmenter.pt"
@@ -73,15 +72,7 @@ class SegTrainConfig:
     device: str = "cpu"
 
     def __post_init__(self) -> None:
-        for name in ("epochs", "batch_size", "checkpoint_every", "log_every"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if not self.lr > 0:
-            raise ValueError(f"lr must be > 0, got {self.lr}")
-        if self.max_steps is not None and self.max_steps < 1:
-            raise ValueError(f"max_steps must be >= 1 or None, got {self.max_steps}")
-        if self.loader_workers < 0:
-            raise ValueError(f"loader_workers must be >= 0, got {self.loader_workers}")
+        validate_loop_config(self)
 
 
 # -- losses ----------------------------------------------------------------------------------
@@ -125,106 +116,23 @@ def collate_points(samples: list[dict[str, np.ndarray]]) -> dict[str, torch.Tens
 def train_segmenter(cfg: SegTrainConfig) -> dict:
     """Train (or resume from out/last.pt) and return the last losses and the totals."""
     torch.manual_seed(cfg.seed)
-    device = torch.device(cfg.device)
     seg = cfg.segmenter
     sample = SampleConfig(num_points=seg.num_points, voxel_size=seg.voxel_size, augment=True,
                           grasp_labels=False)
     dataset = SceneDataset(cfg.data, sample, seed=cfg.seed)
-    steps_per_epoch = len(dataset) // cfg.batch_size
-    if steps_per_epoch == 0:
-        raise ValueError(f"{cfg.data} has {len(dataset)} frames: fewer than one batch of {cfg.batch_size}")
-    sampler = _EpochSampler(len(dataset), cfg.seed)
-    loader = DataLoader(dataset, batch_size=cfg.batch_size, sampler=sampler, collate_fn=collate_points,
-                        num_workers=cfg.loader_workers, drop_last=True)
-    model = PointSegmenter(seg).to(device)
-    optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-    scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=LR_DECAY)
-    cfg.out.mkdir(parents=True, exist_ok=True)
-    last = cfg.out / "last.pt"
-    epoch, step, wall = 0, 0, 0.0
-    if last.is_file():
-        state = load_checkpoint(last, kind=CHECKPOINT_KIND)
-        if SegmenterConfig.from_dict(state["config"]) != seg:
-            raise ValueError(f"{last} was trained with another SegmenterConfig: {state['config']}")
-        model.load_state_dict(state["state_dict"])
-        extra = state["extra"]
-        optimizer.load_state_dict(extra["optimizer"])
-        scheduler.load_state_dict(extra["scheduler"])
-        epoch, step, wall = int(extra["epoch"]), int(extra["step"]), float(extra["wall_seconds"])
-        torch.set_rng_state(extra["torch_rng"])
-    curves = cfg.out / "curves.csv"
-    new_curve = not curves.is_file()
-    losses: dict[str, float] = {}
-    done = cfg.max_steps is not None and step >= cfg.max_steps
-    with curves.open("a", newline="") as log:
-        writer = csv.DictWriter(log, fieldnames=["step", "epoch", "lr", "seconds", *LOSS_WEIGHTS, "total"])
-        if new_curve:
-            writer.writeheader()
-        while epoch < cfg.epochs and not done:
-            # Steps of this epoch done before a resume are skipped without loading their data.
-            skip = max(step - epoch * steps_per_epoch, 0)
-            sampler.set_epoch(epoch, skip * cfg.batch_size)
-            dataset.set_epoch(epoch)
-            model.train()
-            with tqdm(total=steps_per_epoch, initial=skip, desc=f"epoch {epoch}", unit="step") as bar:
-                for batch in loader:
-                    start = time.perf_counter()
-                    points, instance = batch["points"].to(device), batch["instance"].to(device)
-                    terms = segmentation_losses(model(points), points, instance)
-                    optimizer.zero_grad(set_to_none=True)
-                    terms["total"].backward()
-                    optimizer.step()
-                    step += 1
-                    wall += time.perf_counter() - start
-                    losses = {k: float(v.detach()) for k, v in terms.items()}
-                    if step % cfg.log_every == 0:
-                        writer.writerow({"step": step, "epoch": epoch, "lr": optimizer.param_groups[0]["lr"],
-                                         "seconds": round(wall, 2),
-                                         **{k: round(v, 6) for k, v in losses.items()}})
-                        log.flush()
-                    bar.update(1)
-                    bar.set_postfix(loss=f"{losses['total']:.3f}")
-                    if step % cfg.checkpoint_every == 0:
-                        _save_resume(last, model, optimizer, scheduler, epoch, step, wall, cfg)
-                    if cfg.max_steps is not None and step >= cfg.max_steps:
-                        done = True
-                        break
-            if not done:
-                epoch += 1
-                scheduler.step()
-            _save_resume(last, model, optimizer, scheduler, epoch, step, wall, cfg)
-    metadata = {"data": str(cfg.data), "frames": len(dataset), "steps": step, "epochs_completed": epoch,
-                "wall_seconds": round(wall, 1), "train_config": _jsonable(cfg), "final_losses": losses}
-    save_segmenter(cfg.out / FINAL_WEIGHTS, model, metadata, half=True)
-    return {"steps": step, "epoch": epoch, "losses": losses, "wall_seconds": wall, "model": model.eval()}
+    model = PointSegmenter(seg).to(torch.device(cfg.device))
 
+    def loss(net, batch):
+        return segmentation_losses(net(batch["points"]), batch["points"], batch["instance"])
 
-class _EpochSampler(Sampler[int]):
-    """A seeded permutation of the frames per epoch, optionally without its first ``skip``."""
+    def check_config(stored: dict) -> None:
+        if SegmenterConfig.from_dict(stored) != seg:
+            raise ValueError(f"{cfg.out / 'last.pt'} was trained with another SegmenterConfig: {stored}")
 
-    def __init__(self, size: int, seed: int) -> None:
-        self.size, self.seed, self.epoch, self.skip = size, seed, 0, 0
-
-    def set_epoch(self, epoch: int, skip: int = 0) -> None:
-        self.epoch, self.skip = epoch, skip
-
-    def __iter__(self):
-        order = torch.randperm(self.size, generator=torch.Generator().manual_seed(self.seed + self.epoch))
-        return iter(order[self.skip:].tolist())
-
-    def __len__(self) -> int:
-        return self.size - self.skip
-
-
-def _save_resume(path: Path, model: PointSegmenter, optimizer, scheduler, epoch: int, step: int,
-                 wall: float, cfg: SegTrainConfig) -> None:
-    extra = {"optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "epoch": epoch,
-             "step": step, "wall_seconds": wall, "torch_rng": torch.get_rng_state()}
-    save_segmenter(path, model, {"train_config": _jsonable(cfg)}, half=False, extra=extra)
-
-
-def _jsonable(cfg: SegTrainConfig) -> dict:
-    return {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()}
+    result = run_training(cfg, dataset=dataset, collate_fn=collate_points, model=model, loss=loss,
+                          kind=CHECKPOINT_KIND, model_config=seg.to_dict(), loss_names=LOSS_WEIGHTS,
+                          final_name=FINAL_WEIGHTS, check_config=check_config)
+    return {**result, "model": model.eval()}
 
 
 # -- evaluation ------------------------------------------------------------------------------

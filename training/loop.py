@@ -1,0 +1,185 @@
+"""The training loop that the grasp network (train_loop.py) and the segmenter
+(segmentation_train.py) share: deterministic, resumable, data-parallel under ``torchrun``.
+
+Adam at ``cfg.lr`` x LR_DECAY per epoch. Each process trains on its shard of a seeded
+per-epoch permutation (DistributedDataParallel when the world has several). out/last.pt
+holds everything needed to resume (model, optimizer, scheduler, epoch, step, wall time,
+RNG) and is rewritten every ``checkpoint_every`` steps and at each epoch end; out/curves.csv
+gets one row per logged step; the final float16 weights go to ``out/<final_name>``.
+The model-specific part is ``loss(net, batch) -> {name: scalar tensor, ..., "total"}``.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import torch
+import torch.distributed as dist
+from torch import nn
+from torch.nn.parallel import DistributedDataParallel
+from torch.utils.data import DataLoader, Dataset, DistributedSampler, Sampler
+from tqdm import tqdm
+
+from graspd.models.checkpoints import load_checkpoint, save_checkpoint
+
+LEARNING_RATE = 1e-3  # GSNet / paper Sec. IV-A
+LR_DECAY = 0.95  # per epoch
+BATCH_SIZE = 4
+
+LossFn = Callable[[nn.Module, dict[str, torch.Tensor]], dict[str, torch.Tensor]]
+
+
+def validate_loop_config(cfg: Any) -> None:
+    """Check the loop's fields of a training config (called from its ``__post_init__``)."""
+    for name in ("epochs", "batch_size", "checkpoint_every", "log_every"):
+        if getattr(cfg, name) < 1:
+            raise ValueError(f"{name} must be >= 1, got {getattr(cfg, name)}")
+    if not cfg.lr > 0:
+        raise ValueError(f"lr must be > 0, got {cfg.lr}")
+    if cfg.max_steps is not None and cfg.max_steps < 1:
+        raise ValueError(f"max_steps must be >= 1 or None, got {cfg.max_steps}")
+    if cfg.loader_workers < 0:
+        raise ValueError(f"loader_workers must be >= 0, got {cfg.loader_workers}")
+
+
+def distributed() -> tuple[int, int]:
+    """(rank, world size), initialising the process group under ``torchrun``."""
+    if "WORLD_SIZE" in os.environ and int(os.environ["WORLD_SIZE"]) > 1 and not dist.is_initialized():
+        dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+    if dist.is_initialized():
+        return dist.get_rank(), dist.get_world_size()
+    return 0, 1
+
+
+def finish_distributed() -> None:
+    if dist.is_initialized():
+        dist.barrier()
+        dist.destroy_process_group()
+
+
+class ResumableSampler(Sampler[int]):
+    """A DistributedSampler's epoch order, optionally without its first ``skip`` indices."""
+
+    def __init__(self, shard: DistributedSampler) -> None:
+        self.shard, self.skip = shard, 0
+
+    def set_epoch(self, epoch: int, skip: int = 0) -> None:
+        self.shard.set_epoch(epoch)
+        self.skip = skip
+
+    def __iter__(self):
+        return iter(list(self.shard)[self.skip:])
+
+    def __len__(self) -> int:
+        return len(self.shard) - self.skip
+
+
+def jsonable(cfg: Any) -> dict:
+    return {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()}
+
+
+def _save_resume(path: Path, kind: str, model_config: dict, model: nn.Module, optimizer, scheduler,
+                 epoch: int, step: int, wall: float, cfg: Any) -> None:
+    extra = {"optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "epoch": epoch,
+             "step": step, "wall_seconds": wall, "torch_rng": torch.get_rng_state()}
+    save_checkpoint(path, kind, model_config, model.state_dict(), {"train_config": jsonable(cfg)},
+                    extra=extra)
+
+
+def run_training(cfg: Any, *, dataset: Dataset, collate_fn: Callable, model: nn.Module, loss: LossFn,
+                 kind: str, model_config: dict, loss_names: Iterable[str], final_name: str,
+                 rank: int = 0, world: int = 1, metadata: dict[str, Any] | None = None,
+                 check_config: Callable[[dict], None] | None = None) -> dict:
+    """Train ``model`` (or resume it from cfg.out/last.pt) on ``dataset`` and return the last
+    logged losses and the totals. ``cfg`` has the fields that validate_loop_config checks plus
+    data, out, seed and device; ``dataset`` has ``set_epoch``. ``check_config`` may reject
+    last.pt's stored model config (raise ValueError). Rank 0 writes the files."""
+    device = torch.device(cfg.device)
+    shard = DistributedSampler(dataset, num_replicas=world, rank=rank, shuffle=True, seed=cfg.seed,
+                               drop_last=True)
+    steps_per_epoch = len(shard) // cfg.batch_size
+    if steps_per_epoch == 0:
+        raise ValueError(f"{cfg.data} has {len(dataset)} frames: fewer than one batch of "
+                         f"{cfg.batch_size} per process")
+    sampler = ResumableSampler(shard)
+    loader = DataLoader(dataset, batch_size=cfg.batch_size, sampler=sampler, collate_fn=collate_fn,
+                        num_workers=cfg.loader_workers, drop_last=True)
+    optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=LR_DECAY)
+    cfg.out.mkdir(parents=True, exist_ok=True)
+    last = cfg.out / "last.pt"
+    epoch, step, wall = 0, 0, 0.0
+    if last.is_file():
+        state = load_checkpoint(last, kind=kind)
+        if check_config is not None:
+            check_config(state["config"])
+        model.load_state_dict(state["state_dict"])
+        extra = state["extra"]
+        optimizer.load_state_dict(extra["optimizer"])
+        scheduler.load_state_dict(extra["scheduler"])
+        epoch, step, wall = int(extra["epoch"]), int(extra["step"]), float(extra["wall_seconds"])
+        torch.set_rng_state(extra["torch_rng"])
+    net = DistributedDataParallel(model) if world > 1 else model
+
+    def save_resume() -> None:
+        _save_resume(last, kind, model_config, model, optimizer, scheduler, epoch, step, wall, cfg)
+
+    curves = cfg.out / "curves.csv"
+    new_curve = rank == 0 and not curves.is_file()
+    log = open(curves, "a", newline="") if rank == 0 else None  # noqa: SIM115 - closed below
+    writer = csv.DictWriter(log, fieldnames=["step", "epoch", "lr", "seconds", *loss_names, "total"]) \
+        if log else None
+    if new_curve:
+        writer.writeheader()
+    losses: dict[str, float] = {}
+    done = cfg.max_steps is not None and step >= cfg.max_steps
+    try:
+        while epoch < cfg.epochs and not done:
+            # Steps of this epoch done before a resume are skipped without loading their data.
+            skip = max(step - epoch * steps_per_epoch, 0)
+            sampler.set_epoch(epoch, skip * cfg.batch_size)
+            dataset.set_epoch(epoch)
+            model.train()
+            with tqdm(total=steps_per_epoch, initial=skip, desc=f"epoch {epoch}", unit="step",
+                      disable=rank != 0) as bar:
+                for batch in loader:
+                    start = time.perf_counter()
+                    terms = loss(net, {k: v.to(device) for k, v in batch.items()})
+                    optimizer.zero_grad(set_to_none=True)
+                    terms["total"].backward()
+                    optimizer.step()
+                    step += 1
+                    wall += time.perf_counter() - start
+                    losses = {k: float(v.detach()) for k, v in terms.items()}
+                    if writer and step % cfg.log_every == 0:
+                        writer.writerow({"step": step, "epoch": epoch, "lr": optimizer.param_groups[0]["lr"],
+                                         "seconds": round(wall, 2),
+                                         **{k: round(v, 6) for k, v in losses.items()}})
+                        log.flush()
+                    bar.update(1)
+                    bar.set_postfix(loss=f"{losses['total']:.3f}")
+                    if rank == 0 and step % cfg.checkpoint_every == 0:
+                        save_resume()
+                    if cfg.max_steps is not None and step >= cfg.max_steps:
+                        done = True
+                        break
+            if not done:
+                epoch += 1
+                scheduler.step()
+            if rank == 0:
+                save_resume()
+    finally:
+        if log:
+            log.close()
+    if rank == 0:
+        final = {"data": str(cfg.data), "frames": len(dataset), "steps": step, "epochs_completed": epoch,
+                 "wall_seconds": round(wall, 1), **(metadata or {}), "train_config": jsonable(cfg),
+                 "final_losses": losses}
+        save_checkpoint(cfg.out / final_name, kind, model_config, model.state_dict(), final, half=True)
+    return {"steps": step, "epoch": epoch, "losses": losses, "wall_seconds": wall}
