@@ -1,0 +1,1 @@
+"""protoc layout: the proto package graspd.v1 lives in graspd.client.proto.graspd.v1."""

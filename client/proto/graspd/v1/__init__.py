@@ -1,0 +1,1 @@
+"""Generated code for graspd/v1/graspd.proto (tools/gen_protos.sh); do not edit."""
