@@ -15,13 +15,13 @@ import resource
 import sys
 import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import torch
 
 from graspd.training.annotation import AnnotationConfig, annotate_object
 from graspd.training.object_mesh import load_object_mesh
+from graspd.training.processes import spawn_pool
 
 DEFAULT_OBJECTS = ("011_banana", "006_mustard_bottle", "035_power_drill")
 
@@ -55,7 +55,7 @@ def main() -> int:
     print(f"{'object':<22} {'seconds':>8} {'MB on disk':>11} {'peak RSS MB':>12} {'valid@0.8':>10}")
     for name in args.objects:
         mesh_path = args.ycb / name / "google_16k" / "textured.obj"
-        with ProcessPoolExecutor(max_workers=1) as pool:
+        with spawn_pool(1) as pool:
             obj, seconds, mb, peak, valid = pool.submit(annotate_one, mesh_path, args.points).result()
         print(f"{obj:<22} {seconds:>8.1f} {mb:>11.2f} {peak:>12.0f} {100 * valid:>9.2f}%")
     return 0

@@ -16,10 +16,11 @@ import statistics
 import sys
 import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
+
+from graspd.training.processes import spawn_pool
 
 
 def generate(root: Path, scenes: int, views: int, objects: int, points: int) -> None:
@@ -73,7 +74,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         generate(root, args.scenes, args.views, args.objects, args.points)
-        with ProcessPoolExecutor(max_workers=1) as pool:  # a fresh process: its own peak RSS
+        with spawn_pool(1) as pool:  # a fresh process: its own peak RSS
             job = pool.submit(scene_timings, root, args.scenes, args.views, args.objects)
             labels, totals, peak = job.result()
         evals = eval_timings(root)

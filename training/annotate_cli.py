@@ -13,7 +13,7 @@ import argparse
 import os
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,6 +25,7 @@ from graspd.client.gripper import GRIPPERS
 from graspd.client.render import render_grasps
 from graspd.training.annotation import AnnotationConfig, ObjectAnnotation, annotate_object
 from graspd.training.object_mesh import ObjectMesh, load_object_mesh
+from graspd.training.processes import spawn_pool
 
 
 @dataclass(frozen=True)
@@ -135,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
         _report(results)
         return 1 if failures else 0
     results = []
-    with ProcessPoolExecutor(max_workers=args.workers) as pool:
+    with spawn_pool(args.workers) as pool:
         futures = {pool.submit(run_job, job): job for job in jobs}
         for future in tqdm(as_completed(futures), total=len(jobs), desc="objects", unit="obj"):
             try:

@@ -15,7 +15,6 @@ import dataclasses
 import os
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -41,6 +40,7 @@ from graspd.training.dataset_format import (
     scene_dir,
 )
 from graspd.training.object_mesh import ObjectMesh, load_object_mesh
+from graspd.training.processes import run_jobs
 from graspd.training.scene_labels import frame_labels, point_graspness, scene_collision_masks
 
 PACKED_FRACTION = 0.3  # share of "packed" (placed upright) scenes; the rest are piles
@@ -161,10 +161,9 @@ def main(argv: list[str] | None = None) -> int:
     annotation = AnnotationConfig(num_points=args.points)
     threads = 0 if args.workers == 1 else max(1, (os.cpu_count() or 1) // args.workers)
     jobs = [AnnotateJob(m.mesh, root / "objects", m.scale, annotation, threads, name=m.name) for m in models]
-    with ProcessPoolExecutor(max_workers=args.workers) as pool:
-        for future in tqdm(as_completed([pool.submit(run_job, j) for j in jobs]), total=len(jobs),
-                           desc="annotating objects", unit="obj"):
-            future.result()
+    for _ in tqdm(run_jobs(run_job, [(j,) for j in jobs], args.workers), total=len(jobs),
+                  desc="annotating objects", unit="obj"):
+        pass
     noise = DepthNoise(enabled=not args.no_noise)
     config = DatagenConfig(root, args.split, args.scenes, args.views, args.seed, noise=noise)
     DatasetInfo(
@@ -173,11 +172,9 @@ def main(argv: list[str] | None = None) -> int:
         objects={m.name: ObjectEntry(mesh_uri(m.mesh, root, args.ycb), m.scale, m.source,
                                      str(output_path(Path("objects"), m.name))) for m in models},
         num_scenes=args.scenes).save(root)
-    timings: list[SceneTiming] = []
-    with ProcessPoolExecutor(max_workers=args.workers) as pool:
-        futures = [pool.submit(generate_scene, config, models, i) for i in range(args.scenes)]
-        for future in tqdm(as_completed(futures), total=len(futures), desc="scenes", unit="scene"):
-            timings.append(future.result())
+    scenes = [(config, models, i) for i in range(args.scenes)]
+    timings: list[SceneTiming] = list(tqdm(run_jobs(generate_scene, scenes, args.workers), total=len(scenes),
+                                           desc="scenes", unit="scene"))
     done = [t for t in timings if not t.skipped]
     frames = sum(t.frames for t in done)
     if frames:
