@@ -30,6 +30,17 @@ def ycb_mesh_path(ycb: Path, name: str) -> Path:
     return ycb / name / "google_16k" / "textured.obj"
 
 
+def tiny_model_config(name: str = "tiny", num_seeds: int = 128, num_points: int = 4096):
+    """A grasp network small enough to train in a test: a 32-d ResUNet, 8-sample grouping."""
+    from graspd.models.backbone import ResUNetConfig
+    from graspd.models.config import ModelConfig
+    from graspd.models.grouping import GroupingConfig
+
+    backbone = ResUNetConfig(out_channels=32, planes=(16, 16, 32, 32, 32, 32, 16, 16), init_channels=16)
+    grouping = GroupingConfig(seed_dim=32, nsample=8, group_widths=(32, 32))
+    return ModelConfig(name, backbone=backbone, grouping=grouping, num_seeds=num_seeds, num_points=num_points)
+
+
 @pytest.fixture(scope="session")
 def tiny_dataset(tmp_path_factory) -> Path:
     """A real grasp-datagen run: 1 scene x 2 views of 3 train objects at 30 label points."""

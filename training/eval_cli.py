@@ -2,6 +2,7 @@
 
     grasp-eval --data DIR --split S (--predictions DIR | --checkpoint CKPT | --oracle | --random)
                --out report.json [--ycb DIR] [--max-frames N] [--seed S] [--no-collision]
+               [--balanced [--segmentation SEG_CKPT]]
 
 --predictions DIR reads DIR/scene_XXXX/XXXX.npy (graspnetAPI GraspGroup arrays, camera
 frame), so any detector's output can be scored; --checkpoint runs graspd's detector on each
@@ -156,11 +157,17 @@ def prediction_source(pred_dir: Path) -> Callable[[LabelledFrame], GraspSet]:
     return load
 
 
-def detector_source(checkpoint: Path, collision_check: bool = True) -> Callable[[LabelledFrame], GraspSet]:
+def detector_source(checkpoint: Path, collision_check: bool = True, balanced: bool = False,
+                    segmentation: Path | None = None) -> Callable[[LabelledFrame], GraspSet]:
+    """graspd's detector on each frame; with ``balanced``, GBS seeds over the instances of
+    the segmentation checkpoint (or the plane + DBSCAN fallback when None), never the
+    ground-truth masks."""
     from graspd.models.detector import DetectOptions, GraspDetector
+    from graspd.models.segmentation import load_segmenter
 
     detector = GraspDetector.from_checkpoint(checkpoint)
-    options = DetectOptions(max_grasps=RANDOM_GRASPS, collision_check=collision_check)
+    segmenter = load_segmenter(segmentation) if balanced else None
+    options = DetectOptions(max_grasps=RANDOM_GRASPS, collision_check=collision_check, balanced=balanced)
 
     def detect(frame: LabelledFrame) -> GraspSet:
         record = frame.record
@@ -168,7 +175,8 @@ def detector_source(checkpoint: Path, collision_check: bool = True) -> Callable[
         points, pixels = depth_to_points(record.depth_m, intrinsics)
         points, _ = crop_to_objects(points, pixels, record.instance.astype(np.int64),
                                     np.asarray(record.T_world_cam))
-        return detector.detect(points, options).grasps
+        instance = segmenter.segment(points) if segmenter is not None else None
+        return detector.detect(points, options, instance).grasps
 
     return detect
 
@@ -212,6 +220,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--max-frames", type=int, default=None)
     parser.add_argument("--seed", type=int, default=0, help="seed of --random")
     parser.add_argument("--no-collision", action="store_true", help="--checkpoint without collision check")
+    parser.add_argument("--balanced", action="store_true",
+                        help="--checkpoint with graspable balance sampling (GBS)")
+    parser.add_argument("--segmentation", type=Path, default=None,
+                        help="segmentation checkpoint for --balanced (default: plane + DBSCAN)")
     return parser.parse_args(argv)
 
 
@@ -232,8 +244,9 @@ def main(argv: list[str] | None = None) -> int:
         rng = np.random.default_rng(args.seed)
         source, grasps_of = "random", functools.partial(random_grasps, rng=rng)
     elif args.checkpoint:
-        source = f"checkpoint:{args.checkpoint}"
-        grasps_of = detector_source(args.checkpoint, collision_check=not args.no_collision)
+        source = f"checkpoint:{args.checkpoint}" + (" +GBS" if args.balanced else "")
+        grasps_of = detector_source(args.checkpoint, collision_check=not args.no_collision,
+                                    balanced=args.balanced, segmentation=args.segmentation)
     else:
         source, grasps_of = f"predictions:{args.predictions}", prediction_source(args.predictions)
     try:

@@ -7,19 +7,15 @@ import pytest
 import torch
 
 from graspd.client.camera import depth_to_points
-from graspd.models.backbone import ResUNetConfig
 from graspd.models.checkpoints import CheckpointError, save_checkpoint
-from graspd.models.config import ModelConfig
 from graspd.models.detector import DetectOptions, GraspDetector
-from graspd.models.grouping import GroupingConfig
 from graspd.models.network import GraspNetwork
 from graspd.training.dataset_format import FrameRecord, frame_path
 from graspd.training.datasets import intrinsics_from_matrix
 
-SMALL = ModelConfig("small", backbone=ResUNetConfig(out_channels=32, planes=(16, 16, 32, 32, 32, 32, 16, 16),
-                                                    init_channels=16),
-                    grouping=GroupingConfig(seed_dim=32, nsample=8, group_widths=(32, 32)),
-                    num_seeds=64, num_points=4096)
+from ..conftest import tiny_model_config
+
+SMALL = tiny_model_config("small", num_seeds=64)
 
 
 @pytest.fixture(scope="module")

@@ -13,6 +13,8 @@ from graspd.training.dataset_format import DatasetInfo, FrameRecord, SceneRecord
 from graspd.training.datasets import SampleConfig, SceneDataset
 from graspd.training.eval_cli import main as eval_main
 
+from ..conftest import tiny_model_config
+
 
 def test_dataset_layout_and_labels(tiny_dataset) -> None:
     info = DatasetInfo.load(tiny_dataset)
@@ -53,3 +55,22 @@ def test_oracle_scores_far_above_random(tiny_dataset, tmp_path) -> None:
     assert oracle["frames"] == random["frames"] == 2
     assert oracle["AP"] > 3 * random["AP"] and oracle["AP"] > 20
     assert set(oracle["scale"]) == {"small", "medium", "large"}
+
+
+def test_grasp_eval_runs_a_checkpoint_with_and_without_gbs(tiny_dataset, tmp_path) -> None:
+    import torch
+
+    from graspd.models.checkpoints import save_checkpoint
+    from graspd.models.network import GraspNetwork
+
+    config = tiny_model_config("small", num_seeds=64)
+    torch.manual_seed(0)
+    ckpt = tmp_path / "small.pt"
+    save_checkpoint(ckpt, "grasp", config.to_dict(), GraspNetwork(config).state_dict())
+    for extra in ([], ["--balanced"]):
+        out = tmp_path / f"report{len(extra)}.json"
+        args = ["--data", str(tiny_dataset), "--checkpoint", str(ckpt), "--out", str(out), *extra]
+        assert eval_main(args) == 0
+        report = json.loads(out.read_text())
+        assert report["frames"] == 2 and 0.0 <= report["AP"] <= 100.0
+        assert report["source"].endswith("+GBS") == bool(extra)

@@ -10,19 +10,16 @@ import sys
 
 import torch
 
-from graspd.models.backbone import ResUNetConfig
 from graspd.models.checkpoints import load_checkpoint
 from graspd.models.config import ModelConfig
-from graspd.models.grouping import GroupingConfig
 from graspd.models.network import GraspNetwork
 from graspd.training.datasets import SampleConfig, SceneDataset, collate
 from graspd.training.losses import grasp_losses
 from graspd.training.train_cli import main as train_main
 
-TINY = ModelConfig("tiny", backbone=ResUNetConfig(out_channels=32, planes=(16, 16, 32, 32, 32, 32, 16, 16),
-                                                  init_channels=16),
-                   grouping=GroupingConfig(seed_dim=32, nsample=8, group_widths=(32, 32)),
-                   num_seeds=128, num_points=4096)
+from ..conftest import tiny_model_config
+
+TINY = tiny_model_config()
 
 
 def test_tiny_network_overfits_one_frame(tiny_dataset) -> None:
