@@ -88,7 +88,8 @@ def main() -> int:
     with FlopCounterMode(display=False) as counter, torch.no_grad():
         detector.network(xyz)
     flops = counter.get_total_flops()
-    net_ms = statistics.median(stages["network"])
+    network_stages = ("backbone", "seeding", "approach", "grouping", "swadnet")
+    net_ms = statistics.median([sum(v) for v in zip(*(stages[s] for s in network_stages), strict=True)])
     params = sum(p.numel() for p in detector.network.parameters()) / 1e6
     print(f"model {detector.config.name}: {params:.2f} M parameters, {detector.config.num_points} points, "
           f"{detector.config.num_seeds} seeds, "

@@ -1,6 +1,7 @@
 """The grasp detector: a cloud in, ranked collision-free 6-DoF grasps out, timed per stage.
 
-Stages: preprocess (workspace crop, sampling) -> backbone + heads (the network) -> decode
+Stages: preprocess (workspace crop, sampling) -> the network (backbone, seeding, approach,
+grouping, swadnet) -> decode
 -> model-free collision check against the full cloud -> grasp NMS -> top k. With
 ``balanced=True`` and an instance segmentation, seeds come from graspable balance sampling
 (paper Algorithm 1) instead of FPS.
@@ -8,7 +9,6 @@ Stages: preprocess (workspace crop, sampling) -> backbone + heads (the network) 
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -21,6 +21,7 @@ from graspd.models.collision_detector import CollisionConfig, ModelFreeCollision
 from graspd.models.config import ModelConfig
 from graspd.models.decode import decode_grasps
 from graspd.models.network import GraspNetwork
+from graspd.models.timing import StageTimer
 
 
 @dataclass(frozen=True)
@@ -67,15 +68,8 @@ class GraspDetector:
                instance: np.ndarray | None = None) -> Detection:
         """points: (N, 3) float32 cloud (camera frame, metres), finite; instance: (N,) int64
         segmentation for GBS (0 = background). Returns grasps ranked by score."""
-        timings: dict[str, float] = {}
-        clock = time.perf_counter()
-
-        def lap(name: str) -> None:
-            nonlocal clock
-            now = time.perf_counter()
-            timings[name] = 1e3 * (now - clock)
-            clock = now
-
+        timer = StageTimer()
+        lap = timer.lap
         cloud = np.asarray(points, dtype=np.float32)
         keep = np.ones(len(cloud), dtype=bool)
         if options.workspace is not None:
@@ -83,7 +77,7 @@ class GraspDetector:
             keep = ((cloud >= lo) & (cloud <= hi)).all(axis=1)
         idx = np.flatnonzero(keep)
         if not len(idx):
-            return Detection(GraspSet(), timings)
+            return Detection(GraspSet(), timer.ms)
         rng = np.random.default_rng(options.seed)
         n = self.config.num_points
         sample = idx[rng.choice(len(idx), n, replace=len(idx) < n)]
@@ -94,8 +88,7 @@ class GraspDetector:
                 raise ValueError("balanced sampling needs an instance segmentation of the cloud")
             inst = torch.from_numpy(np.asarray(instance, dtype=np.int64)[sample]).to(self.device)[None]
         lap("preprocess")
-        out = self.network(xyz, instance=inst)
-        lap("network")
+        out = self.network(xyz, instance=inst, timer=timer)
         object_ids = None
         if inst is not None:
             object_ids = torch.gather(inst, 1, out.seed_index)
@@ -112,4 +105,4 @@ class GraspDetector:
         lap("collision")
         grasps = grasps.nms()
         lap("nms")
-        return Detection(grasps.top_k(options.max_grasps), timings)
+        return Detection(grasps.top_k(options.max_grasps), timer.ms)

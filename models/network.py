@@ -19,6 +19,7 @@ from graspd.models.grasp_heads import ApproachNet, SWADNet
 from graspd.models.grouping import GraspGrouping
 from graspd.models.sampling import balanced_sample_batch, farthest_point_sample, graspable_mask
 from graspd.models.sparse_conv import SparseTensor, devoxelize, sparse_quantize
+from graspd.models.timing import StageTimer
 
 
 @dataclass
@@ -57,10 +58,13 @@ class GraspNetwork(nn.Module):
         return devoxelize(voxel_features, inverse).view(B, N, -1).transpose(1, 2)
 
     def forward(self, points: torch.Tensor, instance: torch.Tensor | None = None,
-                generator: torch.Generator | None = None) -> NetworkOutput:
+                generator: torch.Generator | None = None, timer: StageTimer | None = None) -> NetworkOutput:
         """points (B, N, 3) camera frame. instance (B, N) int64 (0 = background), when given,
-        switches seeding to graspable balance sampling (GBS, paper Algorithm 1)."""
+        switches seeding to graspable balance sampling (GBS, paper Algorithm 1). ``timer``
+        records backbone / seeding / approach / grouping / swadnet."""
+        lap = timer.lap if timer is not None else (lambda name: None)
         features = self.point_features(points)
+        lap("backbone")
         head = self.graspable(features)
         objectness_logits, graspness = head[:, :2], head[:, 2]
         mask = graspable_mask(objectness_logits, graspness, self.config.graspness_threshold)
@@ -73,9 +77,13 @@ class GraspNetwork(nn.Module):
                 seed_index = balanced_sample_batch(points, mask, instance, m)
         seed_xyz = torch.gather(points, 1, seed_index[..., None].expand(-1, -1, 3))
         seed_features = torch.gather(features, 2, seed_index[:, None, :].expand(-1, features.shape[1], -1))
+        lap("seeding")
         approach = self.approach(seed_features, generator=generator)
+        lap("approach")
         grouped = self.grouping(seed_xyz, approach.features, approach.view_rot)
+        lap("grouping")
         score, width = self.swad(grouped)
+        lap("swadnet")
         return NetworkOutput(objectness_logits, graspness, seed_index, seed_xyz, approach.view_score,
                              approach.view_index, score, width)
 

@@ -38,7 +38,8 @@ def test_detects_ranked_grasps_with_stage_timings(checkpoint, tiny_dataset) -> N
     result = detector.detect(points, DetectOptions(max_grasps=20, collision_check=False))
     assert 0 < len(result.grasps) <= 20
     assert (np.diff(result.grasps.scores) <= 0).all()
-    assert set(result.timings_ms) == {"preprocess", "network", "decode", "collision", "nms"}
+    assert set(result.timings_ms) == {"preprocess", "backbone", "seeding", "approach", "grouping", "swadnet",
+                                      "decode", "collision", "nms"}
     assert (result.grasps.widths >= 0).all() and (result.grasps.widths <= 0.1 + 1e-6).all()
     checked = detector.detect(points, DetectOptions(max_grasps=1000))
     assert len(checked.grasps) <= len(detector.detect(points, DetectOptions(max_grasps=1000,
