@@ -44,6 +44,11 @@ class ResUNetConfig:
         if self.conv1_kernel < 1 or self.conv1_kernel % 2 == 0:
             raise ValueError(f"conv1_kernel must be odd and >= 1, got {self.conv1_kernel}")
 
+    @classmethod
+    def from_dict(cls, values: dict) -> ResUNetConfig:
+        """Inverse of dataclasses.asdict, also after JSON (lists back to tuples)."""
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
+
 
 # GSNet's backbone: MinkUNet14D with 512-d point features (BRIEF.md "Network").
 RESUNET_PAPER = ResUNetConfig(out_channels=512, planes=(32, 64, 128, 256, 192, 192, 192, 192))

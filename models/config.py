@@ -52,9 +52,9 @@ class ModelConfig:
     @classmethod
     def from_dict(cls, values: dict) -> ModelConfig:
         values = dict(values)
-        backbone = {k: tuple(v) if isinstance(v, list) else v for k, v in values.pop("backbone").items()}
+        backbone = ResUNetConfig.from_dict(values.pop("backbone"))
         grouping = {k: tuple(v) if isinstance(v, list) else v for k, v in values.pop("grouping").items()}
-        return cls(backbone=ResUNetConfig(**backbone), grouping=GroupingConfig(**grouping), **values)
+        return cls(backbone=backbone, grouping=GroupingConfig(**grouping), **values)
 
 
 def _cpu(grouping: GroupingConfig) -> GroupingConfig:

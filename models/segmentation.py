@@ -95,8 +95,7 @@ class SegmenterConfig:
     @classmethod
     def from_dict(cls, values: dict) -> SegmenterConfig:
         values = dict(values)
-        backbone = {k: tuple(v) if isinstance(v, list) else v for k, v in values.pop("backbone").items()}
-        return cls(backbone=ResUNetConfig(**backbone), **values)
+        return cls(backbone=ResUNetConfig.from_dict(values.pop("backbone")), **values)
 
 
 @runtime_checkable
