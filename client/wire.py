@@ -29,6 +29,8 @@ DEFAULT_DEPTH_SCALE = 1000.0  # uint16 depth units per metre: millimetres, as Re
 
 __all__ = [
     "DEFAULT_DEPTH_SCALE",
+    "box_from_proto",
+    "box_to_proto",
     "depth_from_proto",
     "depth_to_proto",
     "grasps_from_proto",
@@ -221,7 +223,7 @@ def _intrinsics_from_proto(image: pb.DepthImage, field: str) -> CameraIntrinsics
         raise ValueError(f"{path}: {reason}") from err
 
 
-# -- instance masks and poses ----------------------------------------------------------------
+# -- instance masks, boxes and poses --------------------------------------------------------
 def mask_to_proto(mask: np.ndarray) -> bytes:
     """(H, W) instance ids 0..255 (0 = background) -> DetectGraspsRequest.instance_mask."""
     mask = np.asarray(mask)
@@ -242,6 +244,29 @@ def mask_from_proto(data: bytes, shape: tuple[int, int], field: str = "instance_
     if len(data) != h * w:
         raise ValueError(f"{field}: {len(data)} bytes is not height x width = {h * w}")
     return np.frombuffer(data, dtype=np.uint8).reshape(h, w).copy()
+
+
+def box_to_proto(box: np.ndarray) -> pb.Box:
+    """(2, 3) metres, rows min and max corner -> Box."""
+    b = np.asarray(box, dtype=np.float64)
+    if b.shape != (2, 3):
+        raise ValueError(f"workspace: box must be (2, 3), rows min and max, got {b.shape}")
+    (x0, y0, z0), (x1, y1, z1) = _check_box(b, "workspace").tolist()
+    return pb.Box(min=pb.Vec3(x=x0, y=y0, z=z0), max=pb.Vec3(x=x1, y=y1, z=z1))
+
+
+def box_from_proto(box: pb.Box, field: str = "workspace") -> np.ndarray:
+    """Box -> (2, 3) float64 min and max corners, validated."""
+    return _check_box(np.array([[box.min.x, box.min.y, box.min.z], [box.max.x, box.max.y, box.max.z]]), field)
+
+
+def _check_box(b: np.ndarray, field: str) -> np.ndarray:
+    if not np.isfinite(b).all():
+        raise ValueError(f"{field}: NaN or infinite corner")
+    if (b[0] > b[1]).any():
+        axis = "xyz"[int(np.flatnonzero(b[0] > b[1])[0])]
+        raise ValueError(f"{field}: min.{axis} > max.{axis}: the box is empty")
+    return b
 
 
 def pose_to_proto(T: np.ndarray) -> pb.Pose:

@@ -9,6 +9,7 @@ grouping, swadnet) -> decode
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -16,7 +17,7 @@ import numpy as np
 import torch
 
 from graspd.client.grasp_set import GraspSet
-from graspd.models.checkpoints import load_checkpoint
+from graspd.models.checkpoint_io import load_checkpoint
 from graspd.models.collision_detector import CollisionConfig, ModelFreeCollisionDetector
 from graspd.models.config import ModelConfig
 from graspd.models.decode import decode_grasps
@@ -26,8 +27,8 @@ from graspd.models.timing import StageTimer
 
 @dataclass(frozen=True)
 class DetectOptions:
-    """max_grasps: top k after NMS; min_score: drop weaker grasps; max_width: clamp widths
-    (a narrower gripper); collision_check: the model-free detector; balanced: GBS (needs an
+    """max_grasps: top k after NMS; min_score: drop weaker grasps; max_width: drop grasps
+    wider than this (a narrower gripper); collision_check: the model-free detector; balanced: GBS (needs an
     instance segmentation); workspace: (2, 3) min/max corners in the cloud's frame, or None."""
 
     max_grasps: int = 100
@@ -65,10 +66,13 @@ class GraspDetector:
 
     @torch.no_grad()
     def detect(self, points: np.ndarray, options: DetectOptions = DetectOptions(),
-               instance: np.ndarray | None = None) -> Detection:
+               instance: np.ndarray | None = None,
+               between_stages: Callable[[], None] | None = None) -> Detection:
         """points: (N, 3) float32 cloud (camera frame, metres), finite; instance: (N,) int64
-        segmentation for GBS (0 = background). Returns grasps ranked by score."""
-        timer = StageTimer()
+        segmentation (0 = background): grasps get its ids as object_id, and GBS (balanced)
+        samples seeds over it. ``between_stages`` runs after every stage; an exception it
+        raises (a cancelled request) stops the detection there. Returns grasps ranked by score."""
+        timer = StageTimer(between_stages)
         lap = timer.lap
         cloud = np.asarray(points, dtype=np.float32)
         keep = np.ones(len(cloud), dtype=bool)
@@ -82,22 +86,21 @@ class GraspDetector:
         n = self.config.num_points
         sample = idx[rng.choice(len(idx), n, replace=len(idx) < n)]
         xyz = torch.from_numpy(cloud[sample]).to(self.device)[None]
+        if options.balanced and instance is None:
+            raise ValueError("balanced sampling needs an instance segmentation of the cloud")
         inst = None
-        if options.balanced:
-            if instance is None:
-                raise ValueError("balanced sampling needs an instance segmentation of the cloud")
+        if instance is not None:
             inst = torch.from_numpy(np.asarray(instance, dtype=np.int64)[sample]).to(self.device)[None]
         lap("preprocess")
-        out = self.network(xyz, instance=inst, timer=timer)
+        out = self.network(xyz, instance=inst if options.balanced else None, timer=timer)
         object_ids = None
         if inst is not None:
             object_ids = torch.gather(inst, 1, out.seed_index)
         grasps = decode_grasps(out.seed_xyz, out.view_index, out.score, out.width, object_ids=object_ids)[0]
-        if options.max_width is not None:
-            arr = grasps.array.copy()
-            arr[:, 1] = np.minimum(arr[:, 1], options.max_width)
-            grasps = GraspSet(arr)
-        grasps = grasps[grasps.scores > options.min_score]
+        passing = grasps.scores > options.min_score
+        if options.max_width is not None:  # a narrower gripper cannot execute wider grasps
+            passing &= grasps.widths <= options.max_width
+        grasps = grasps[passing]
         lap("decode")
         if options.collision_check and len(grasps):
             result = ModelFreeCollisionDetector(cloud[keep], self.collision, self.device).detect(grasps)

@@ -10,7 +10,7 @@ points that were clustered: voxels for the fallback, sampled points for the netw
 - ``PlaneDBSCANSegmenter``: the fallback without a checkpoint: RANSAC drops the table plane,
   DBSCAN splits the rest by proximity (objects that touch merge).
 ``load_segmenter(None)`` gives the fallback, ``load_segmenter(path)`` a trained network
-(checkpoint kind "segmentation", models/checkpoints.py). ``instance_metrics`` scores a
+(checkpoint kind "segmentation", models/checkpoint_io.py). ``instance_metrics`` scores a
 segmentation with UOIS's overlap precision / recall / F-measure.
 """
 
@@ -27,10 +27,10 @@ import torch
 from torch import nn
 
 from graspd.models.backbone import ResUNet, ResUNetConfig
-from graspd.models.checkpoints import load_checkpoint, save_checkpoint
+from graspd.models.checkpoint_io import load_checkpoint, save_checkpoint
 from graspd.models.sparse_conv import SparseTensor, devoxelize, sparse_quantize
 
-CHECKPOINT_KIND = "segmentation"  # models/checkpoints.py
+CHECKPOINT_KIND = "segmentation"  # models/checkpoint_io.py
 VOXEL_SIZE = 0.005  # metres, GSNet's (the grasp network's) voxel
 NUM_POINTS = 15000  # BRIEF: 15,000-20,000 points; the CPU grasp configs sample 15,000
 # The tiny ResUNet of tests/training/test_train.py: a segmenter only needs coarse geometry,

@@ -26,7 +26,7 @@ from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader, Dataset, DistributedSampler, Sampler
 from tqdm import tqdm
 
-from graspd.models.checkpoints import load_checkpoint, save_checkpoint
+from graspd.models.checkpoint_io import load_checkpoint, save_checkpoint
 
 LEARNING_RATE = 1e-3  # GSNet / paper Sec. IV-A
 LR_DECAY = 0.95  # per epoch

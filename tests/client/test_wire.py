@@ -16,6 +16,7 @@ from graspd.client.camera import REALSENSE_D435, CameraIntrinsics
 from graspd.client.grasp_set import GraspSet, quaternion_xyzw_to_rotation
 from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
 from graspd.client.wire import (
+    box_to_proto,
     depth_from_proto,
     depth_to_proto,
     grasps_from_proto,
@@ -214,6 +215,19 @@ def test_mask_and_pose_round_trip():
     bad.orientation.CopyFrom(pb.Quaternion())
     with pytest.raises(ValueError, match="^camera_to_world.orientation: zero quaternion"):
         pose_from_proto(bad)
+
+
+@pytest.mark.parametrize("box, message", [
+    (np.zeros(3), r"^workspace: box must be \(2, 3\)"),
+    ([[0, 0, 0], [1, np.nan, 1]], "^workspace: NaN or infinite corner"),
+    ([[0, 0.5, 0], [1, 0.4, 1]], r"^workspace: min.y > max.y"),
+])
+def test_box_to_proto_keeps_the_corners_and_names_bad_boxes(box, message):
+    msg = box_to_proto([[-0.2, -0.1, 0.3], [0.2, 0.1, 0.9]])
+    corners = (msg.min.x, msg.min.y, msg.min.z, msg.max.x, msg.max.y, msg.max.z)
+    assert corners == (-0.2, -0.1, 0.3, 0.2, 0.1, 0.9)
+    with pytest.raises(ValueError, match=message):
+        box_to_proto(box)
 
 
 def test_request_defaults_mean_collision_detection_on_and_no_optional_fields():

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from graspd.client.camera import depth_to_points
-from graspd.models.checkpoints import CheckpointError, save_checkpoint
+from graspd.models.checkpoint_io import CheckpointError, save_checkpoint
 from graspd.models.detector import DetectOptions, GraspDetector
 from graspd.models.network import GraspNetwork
 from graspd.training.dataset_format import FrameRecord, frame_path

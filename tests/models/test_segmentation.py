@@ -12,7 +12,7 @@ import open3d as o3d
 import pytest
 import torch
 
-from graspd.models.checkpoints import CheckpointError, save_checkpoint
+from graspd.models.checkpoint_io import CheckpointError, save_checkpoint
 from graspd.models.segmentation import (
     PlaneDBSCANSegmenter,
     PointSegmenter,

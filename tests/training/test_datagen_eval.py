@@ -60,7 +60,7 @@ def test_oracle_scores_far_above_random(tiny_dataset, tmp_path) -> None:
 def test_grasp_eval_runs_a_checkpoint_with_and_without_gbs(tiny_dataset, tmp_path) -> None:
     import torch
 
-    from graspd.models.checkpoints import save_checkpoint
+    from graspd.models.checkpoint_io import save_checkpoint
     from graspd.models.network import GraspNetwork
 
     config = tiny_model_config("small", num_seeds=64)

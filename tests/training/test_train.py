@@ -10,7 +10,7 @@ import sys
 
 import torch
 
-from graspd.models.checkpoints import load_checkpoint
+from graspd.models.checkpoint_io import load_checkpoint
 from graspd.models.config import ModelConfig
 from graspd.models.network import GraspNetwork
 from graspd.training.datasets import SampleConfig, SceneDataset, collate

@@ -1,0 +1,324 @@
+"""grasp-client: detect grasps in a point cloud or depth image on a graspd server.
+
+    grasp-client detect scene.ply --top-k 10 --json grasps.json --render grasps.png
+    grasp-client detect depth.png --intrinsics camera.json --depth-scale 1000
+    grasp-client info
+    grasp-client health
+
+Exit codes: 0 ok, 2 usage or bad input (a local check or the server's INVALID_ARGUMENT),
+3 server unreachable (UNAVAILABLE, DEADLINE_EXCEEDED), 1 anything else; errors are one
+line on stderr, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import grpc
+import numpy as np
+from google.protobuf import json_format
+
+from graspd.client.camera import CameraIntrinsics, depth_to_points
+from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
+from graspd.client.render import render_grasps
+from graspd.client.sdk import DEFAULT_TARGET, Detection, GraspClient, GraspdError
+
+PROG = "grasp-client"
+EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_UNREACHABLE = 0, 1, 2, 3
+_EXIT_BY_CODE = {grpc.StatusCode.INVALID_ARGUMENT: EXIT_USAGE, grpc.StatusCode.UNAVAILABLE: EXIT_UNREACHABLE,
+                 grpc.StatusCode.DEADLINE_EXCEEDED: EXIT_UNREACHABLE}
+SHOWN_GRASPS = 10  # rows printed and grippers drawn: more hides the scene
+
+
+class InputError(Exception):
+    """A missing or unreadable input file, or a missing optional reader: exit 2."""
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A loaded input: camera-frame points (N, 3) metres, or a raw depth image and its camera."""
+
+    points: np.ndarray | None = None
+    rgb: np.ndarray | None = None
+    depth: np.ndarray | None = None
+    intrinsics: CameraIntrinsics | None = None
+
+    def cloud(self, depth_scale: float) -> np.ndarray:
+        """Camera-frame points (N, 3) metres, back-projecting a depth image."""
+        if self.points is not None:
+            return self.points
+        depth_m = self.depth / depth_scale if self.depth.dtype == np.uint16 else self.depth
+        return depth_to_points(depth_m, self.intrinsics)[0]
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    # gRPC core logs failed handshakes at INFO on stderr, around our one-line error; it reads
+    # this when the first channel opens.
+    os.environ.setdefault("GRPC_VERBOSITY", "ERROR")
+    try:
+        args = _parser().parse_args(argv)
+    except SystemExit as exit_:  # argparse has printed usage or help; callers of main() get a code
+        return int(exit_.code or 0)
+    try:
+        return args.run(args)
+    except InputError as err:
+        return _fail(str(err), EXIT_USAGE)
+    except GraspdError as err:
+        return _fail(f"{args.server}: {err}", _EXIT_BY_CODE.get(err.code, EXIT_ERROR))
+    except ValueError as err:  # a bad option value the SDK rejects
+        return _fail(str(err), EXIT_USAGE)
+    except KeyboardInterrupt:
+        return _fail("interrupted", 130)
+    except BrokenPipeError:  # stdout closed early (| head); silence the flush at exit too
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_ERROR
+    except Exception as err:  # the CLI promises one line, never a traceback
+        return _fail(f"{type(err).__name__}: {err}", EXIT_ERROR)
+
+
+def _parser() -> argparse.ArgumentParser:
+    connection = argparse.ArgumentParser(add_help=False)
+    connection.add_argument("--server", default=os.environ.get("GRASPD_SERVER", DEFAULT_TARGET),
+                            help="gRPC target HOST:PORT (default: $GRASPD_SERVER or %(default)s)")
+    connection.add_argument("--timeout", type=float, default=30.0, help="deadline per call, seconds")
+    connection.add_argument("--tls", nargs="?", const=True, default=False, metavar="CA.pem",
+                            help="use TLS, trusting the system roots or the given PEM root certificate")
+    connection.add_argument("--token-file", type=Path, help="file holding the bearer token")
+    parser = argparse.ArgumentParser(prog=PROG, description="Client of a graspd grasp detection server.")
+    commands = parser.add_subparsers(dest="command", required=True)
+
+    detect = commands.add_parser("detect", parents=[connection], help="detect grasps in a file",
+                                 description="FILE: a .ply/.pcd cloud, an (N, 3) .npy of camera-frame "
+                                             "points in metres, or a 16-bit depth .png with --intrinsics.")
+    detect.add_argument("file", type=Path, metavar="FILE")
+    detect.add_argument("--top-k", type=_non_negative(int), default=0,
+                        help="most grasps (0 = server default)")
+    detect.add_argument("--min-score", type=_non_negative(float), default=0.0)
+    detect.add_argument("--max-width", type=_non_negative(float), default=0.0,
+                        help="widest gripper opening, metres (0 = the server gripper's)")
+    detect.add_argument("--no-collision", action="store_true", help="skip the server's collision check")
+    detect.add_argument("--balanced", action="store_true", help="graspable balance sampling")
+    detect.add_argument("--intrinsics", type=Path, metavar="JSON",
+                        help="camera intrinsics of a depth .png: width, height, fx, fy, cx, cy")
+    detect.add_argument("--depth-scale", type=float, default=1000.0, help="depth .png units per metre")
+    detect.add_argument("--json", type=Path, metavar="OUT", help="write the grasps as JSON ('-' = stdout)")
+    detect.add_argument("--npy", type=Path, metavar="OUT", help="write the grasps as a graspnetAPI .npy")
+    detect.add_argument("--render", type=Path, metavar="OUT.png", help="draw the cloud and the top grasps")
+    detect.set_defaults(run=_detect)
+
+    info = commands.add_parser("info", parents=[connection], help="describe the server's models")
+    info.add_argument("--json", type=Path, metavar="OUT", help="write the model info as JSON ('-' = stdout)")
+    info.set_defaults(run=_info)
+
+    health = commands.add_parser("health", parents=[connection],
+                                 help="exit 0 only when the server is SERVING")
+    health.add_argument("--service", default="", help="service name (default: the whole server)")
+    health.set_defaults(run=_health)
+    return parser
+
+
+def _non_negative(kind: type) -> Any:
+    def parse(text: str) -> Any:
+        value = kind(text)
+        if not value >= 0:
+            raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
+        return value
+    return parse
+
+
+# -- commands --------------------------------------------------------------------------------
+def _detect(args: argparse.Namespace) -> int:
+    scene = load_scene(args.file, args.intrinsics)
+    options = {"top_k": args.top_k, "min_score": args.min_score, "max_width": args.max_width,
+               "collision": not args.no_collision, "balanced": args.balanced, "request_id": args.file.name}
+    with _client(args) as client:
+        try:
+            if scene.points is not None:
+                detection = client.detect_points(scene.points, scene.rgb, **options)
+            else:
+                detection = client.detect_depth(scene.depth, scene.intrinsics, depth_scale=args.depth_scale,
+                                                **options)
+        except ValueError as err:  # wire.py's local check of the file's contents, before any call
+            raise InputError(f"{args.file}: {err}") from None
+    if args.json is not None:
+        _write_json(args.json, detection.to_json_dict())
+    if args.npy is not None:
+        detection.grasps.save_npy(args.npy)
+    if args.render is not None:
+        render_grasps(scene.cloud(args.depth_scale), detection.grasps[:SHOWN_GRASPS], args.render)
+    if str(args.json) != "-":
+        print(_table(detection))
+    return EXIT_OK
+
+
+def _info(args: argparse.Namespace) -> int:
+    with _client(args) as client:
+        info = client.model_info()
+    if args.json is not None:
+        _write_json(args.json, json_format.MessageToDict(info, preserving_proto_field_name=True,
+                                                         always_print_fields_with_no_presence=True))
+    if str(args.json) != "-":
+        print(_describe(info))
+    return EXIT_OK
+
+
+def _health(args: argparse.Namespace) -> int:
+    with _client(args) as client:
+        status = client.health(args.service)
+    print(status)
+    return EXIT_OK if status == "SERVING" else EXIT_ERROR
+
+
+def _client(args: argparse.Namespace) -> GraspClient:
+    token = None
+    if args.token_file is not None:
+        token = _read_text(args.token_file, "--token-file").strip()
+        if not token:
+            raise InputError(f"--token-file {args.token_file}: the file is empty")
+    tls = args.tls
+    if tls is not True and tls is not False:
+        tls = Path(tls)
+        if not tls.is_file():
+            raise InputError(f"--tls {tls}: no such file")
+    return GraspClient(args.server, timeout=args.timeout, tls=tls, token=token)
+
+
+# -- input files -----------------------------------------------------------------------------
+def load_scene(path: Path, intrinsics_path: Path | None = None) -> Scene:
+    """Read FILE: .ply/.pcd (open3d), .npy (N, 3) metres, or a 16-bit depth .png (+ intrinsics)."""
+    if not path.is_file():
+        raise InputError(f"{path}: no such file")
+    suffix = path.suffix.lower()
+    if (suffix == ".png") != (intrinsics_path is not None):
+        raise InputError(f"{path}: a depth .png needs --intrinsics, and --intrinsics needs a depth .png")
+    if suffix in (".ply", ".pcd"):
+        return _read_cloud(path)
+    if suffix == ".npy":
+        return Scene(points=_read_npy(path))
+    if suffix == ".png":
+        intrinsics = _read_intrinsics(intrinsics_path)
+        depth = _read_depth_png(path)
+        if depth.shape != intrinsics.shape:
+            raise InputError(f"{path}: depth image is {depth.shape[1]} x {depth.shape[0]} pixels, "
+                             f"--intrinsics says {intrinsics.width} x {intrinsics.height}")
+        return Scene(depth=depth, intrinsics=intrinsics)
+    raise InputError(f"{path}: unknown input type {suffix!r}; expected .ply, .pcd, .npy or a depth .png")
+
+
+def _read_cloud(path: Path) -> Scene:
+    try:
+        import open3d as o3d
+    except ImportError:
+        raise InputError(f"{path}: reading {path.suffix} files needs open3d (pip install open3d)") from None
+    cloud = o3d.io.read_point_cloud(str(path))
+    if not cloud.has_points():
+        raise InputError(f"{path}: no points (not a readable point cloud?)")
+    rgb = None
+    if cloud.has_colors():
+        rgb = np.clip(np.round(np.asarray(cloud.colors) * 255.0), 0, 255).astype(np.uint8)
+    return Scene(points=np.asarray(cloud.points, dtype=np.float32), rgb=rgb)
+
+
+def _read_npy(path: Path) -> np.ndarray:
+    try:
+        points = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as err:
+        raise InputError(f"{path}: not a readable .npy array ({err})") from None
+    if points.ndim != 2 or points.shape[1] != 3 or not np.issubdtype(points.dtype, np.number):
+        raise InputError(f"{path}: expected an (N, 3) array of points in metres, got {points.dtype} "
+                         f"{points.shape}")
+    return points
+
+
+def _read_intrinsics(path: Path) -> CameraIntrinsics:
+    try:
+        return CameraIntrinsics.from_dict(json.loads(_read_text(path, "--intrinsics")))
+    except (ValueError, KeyError, TypeError) as err:
+        raise InputError(f"--intrinsics {path}: expected JSON with width, height, fx, fy, cx, cy "
+                         f"({err})") from None
+
+
+def _read_depth_png(path: Path) -> np.ndarray:
+    """(H, W) uint16 raw depth, read with open3d if installed, else pillow."""
+    try:
+        import open3d as o3d
+    except ImportError:
+        o3d = None
+    if o3d is not None:
+        depth = np.asarray(o3d.io.read_image(str(path)))
+    else:
+        try:
+            from PIL import Image
+        except ImportError:
+            raise InputError(f"{path}: reading a depth .png needs open3d or pillow "
+                             "(pip install pillow)") from None
+        try:
+            with Image.open(path) as image:
+                depth = np.asarray(image)
+        except OSError as err:
+            raise InputError(f"{path}: not a readable PNG ({err})") from None
+    # Older pillow opens 16-bit greyscale as 32-bit mode "I"; the values still fit.
+    if depth.dtype == np.int32 and depth.size and depth.min() >= 0 and depth.max() < 2**16:
+        depth = depth.astype(np.uint16)
+    if depth.ndim != 2 or depth.dtype != np.uint16:
+        raise InputError(f"{path}: expected a 16-bit single-channel depth PNG, got {depth.dtype} "
+                         f"{depth.shape}")
+    return depth
+
+
+def _read_text(path: Path, option: str) -> str:
+    try:
+        return path.read_text()
+    except OSError as err:
+        raise InputError(f"{option} {path}: {err.strerror or err}") from None
+
+
+# -- output ----------------------------------------------------------------------------------
+def _write_json(path: Path, data: dict[str, Any]) -> None:
+    text = json.dumps(data, indent=2)
+    if str(path) == "-":
+        print(text)
+    else:
+        path.write_text(text + "\n")
+
+
+def _table(detection: Detection) -> str:
+    g = detection.grasps
+    total = detection.timings_ms.get("total")
+    timing = f", {total:.1f} ms" if total is not None else ""
+    lines = [f"{len(g)} grasps from {detection.model_name} {detection.model_version} "
+             f"in the {detection.frame_id} frame{timing}"]
+    if len(g):
+        lines.append(f"{'rank':>4} {'score':>6} {'width':>6}  {'position (m)':<26} approach")
+    for i in range(min(len(g), SHOWN_GRASPS)):
+        position = " ".join(f"{v:+.3f}" for v in g.translations[i])
+        approach = " ".join(f"{v:+.2f}" for v in g.approaches[i])
+        lines.append(f"{i + 1:>4} {g.scores[i]:6.3f} {g.widths[i]:6.3f}  {position:<26} {approach}")
+    return "\n".join(lines)
+
+
+def _describe(info: pb.ModelInfo) -> str:
+    g, limits = info.gripper, info.limits
+    lines = [f"server   {info.server_version or '?'}"]
+    lines += [f"model    {m.kind or '?'}: {m.name} {m.version}" for m in info.models]
+    lines.append(f"gripper  {g.name}: max_width {g.max_width:.3f} m, height {g.height:.3f} m, "
+                 f"finger_width {g.finger_width:.3f} m, depth_base {g.depth_base:.3f} m")
+    lines.append(f"limits   max_points {limits.max_points}, max_depth_pixels {limits.max_depth_pixels}, "
+                 f"max_grasps {limits.max_grasps} (default {limits.default_max_grasps})")
+    return "\n".join(lines)
+
+
+def _fail(message: str, code: int) -> int:
+    print(f"{PROG}: {' '.join(message.split())}", file=sys.stderr)
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,217 @@
+"""The graspd client SDK: one gRPC channel to a graspd server, numpy in, GraspSet out.
+
+Needs numpy, grpcio, protobuf and grpcio-health-checking only. Inputs are in the
+OpenCV camera frame, metres; the returned grasps are in ``Detection.frame_id``: "camera",
+or "world" when the request carried camera_to_world (protos/graspd/v1/graspd.proto).
+
+    with GraspClient("localhost:50051") as client:
+        detection = client.detect_points(points, top_k=10)
+        best = detection.grasps[0]
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import grpc
+import numpy as np
+from grpc_health.v1 import health_pb2, health_pb2_grpc
+
+from graspd.client import wire
+from graspd.client.camera import CameraIntrinsics
+from graspd.client.grasp_set import GraspSet
+from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
+from graspd.client.proto.graspd.v1 import graspd_pb2_grpc as pb_grpc
+
+DEFAULT_TARGET = "localhost:50051"
+DEFAULT_MAX_MESSAGE_BYTES = 64 * 1024 * 1024  # a 640 x 480 float32 cloud is 3.7 MB; leave room
+MAX_RETRIES = 4  # gRPC caps a retry policy at 5 attempts
+LOAD_BALANCING_POLICIES = ("pick_first", "round_robin")
+RETRIED_SERVICES = ("graspd.v1.GraspDetector", "grpc.health.v1.Health")
+
+__all__ = ["DEFAULT_TARGET", "Detection", "GraspClient", "GraspdError", "service_config"]
+
+
+class GraspdError(RuntimeError):
+    """A failed call: the gRPC status code and the server's message (which names the field)."""
+
+    def __init__(self, code: grpc.StatusCode, details: str) -> None:
+        self.code = code
+        self.details = details
+        super().__init__(f"{code.name}: {' '.join(details.split())}")
+
+    @classmethod
+    def from_rpc_error(cls, err: grpc.RpcError) -> GraspdError:
+        # Every RpcError raised by a unary call is also a grpc.Call carrying code() and details().
+        return cls(err.code(), err.details() or "")
+
+
+@dataclass(frozen=True)
+class Detection:
+    """One DetectGrasps response.
+
+    grasps: ranked best first, positions in metres in ``frame_id`` ("camera" or "world").
+    timings_ms: server stage durations in milliseconds, e.g. "inference", "total".
+    """
+
+    grasps: GraspSet
+    frame_id: str
+    model_name: str
+    model_version: str
+    timings_ms: dict[str, float]
+    request_id: str
+
+    @classmethod
+    def from_proto(cls, response: pb.DetectGraspsResponse) -> Detection:
+        return cls(grasps=wire.grasps_from_proto(response.grasps), frame_id=response.frame_id,
+                   model_name=response.model_name, model_version=response.model_version,
+                   timings_ms=dict(response.timings_ms), request_id=response.request_id)
+
+    def to_json_dict(self) -> dict[str, Any]:
+        """Plain JSON types; lengths in metres, rotation row-major (columns: approach, closing, z)."""
+        g = self.grasps
+        columns = (g.scores, g.widths, g.heights, g.depths, g.translations, g.quaternions_xyzw,
+                   g.rotations, g.approaches, g.object_ids)
+        keys = ("score", "width", "height", "depth", "position", "quaternion_xyzw", "rotation", "approach",
+                "object_id")
+        rows = zip(*(c.tolist() for c in columns), strict=True)
+        return {"grasps": [dict(zip(keys, row, strict=True)) for row in rows],
+                "model": {"name": self.model_name, "version": self.model_version},
+                "timing_ms": dict(self.timings_ms), "frame_id": self.frame_id, "request_id": self.request_id}
+
+
+def service_config(retries: int = MAX_RETRIES, load_balancing: str = "pick_first") -> str:
+    """The channel's service config JSON: retry UNAVAILABLE with backoff, and the LB policy.
+
+    Only UNAVAILABLE is retried: the call never reached a server, and detection is
+    idempotent anyway. round_robin spreads calls over every resolved address (an
+    ``ipv4:a,b`` list or a headless Kubernetes ``dns:///`` name).
+    """
+    if not 0 <= retries <= MAX_RETRIES:
+        raise ValueError(f"retries must lie in 0..{MAX_RETRIES}, got {retries}")
+    if load_balancing not in LOAD_BALANCING_POLICIES:
+        raise ValueError(f"load_balancing must be one of {LOAD_BALANCING_POLICIES}, got {load_balancing!r}")
+    method: dict[str, Any] = {"name": [{"service": s} for s in RETRIED_SERVICES]}
+    if retries:  # a retryPolicy with maxAttempts < 2 makes gRPC reject the whole config
+        method["retryPolicy"] = {"maxAttempts": retries + 1, "initialBackoff": "0.1s", "maxBackoff": "1s",
+                                 "backoffMultiplier": 2, "retryableStatusCodes": ["UNAVAILABLE"]}
+    return json.dumps({"methodConfig": [method], "loadBalancingConfig": [{load_balancing: {}}]})
+
+
+class GraspClient:
+    """A channel to one graspd server (or several, with load_balancing="round_robin").
+
+    target: a gRPC target, e.g. "host:50051", "ipv4:10.0.0.1:50051,10.0.0.2:50051",
+    "dns:///graspd.default.svc.cluster.local:50051".
+    timeout: the default deadline of each call, seconds (retries included).
+    tls: False = plaintext, True = TLS with the system roots, a path = TLS trusting that PEM root.
+    token: sent as "authorization: Bearer <token>" on every call.
+    retries: extra attempts on UNAVAILABLE (0..4), by gRPC's retry policy.
+    """
+
+    def __init__(self, target: str = DEFAULT_TARGET, *, timeout: float = 30.0, tls: bool | str | Path = False,
+                 token: str | None = None, retries: int = MAX_RETRIES, load_balancing: str = "pick_first",
+                 max_message_bytes: int = DEFAULT_MAX_MESSAGE_BYTES) -> None:
+        options = [("grpc.service_config", service_config(retries, load_balancing)),
+                   ("grpc.enable_retries", 1),
+                   ("grpc.max_send_message_length", max_message_bytes),
+                   ("grpc.max_receive_message_length", max_message_bytes)]
+        if tls is False:
+            self._channel = grpc.insecure_channel(target, options=options)
+        else:
+            roots = None if tls is True else Path(tls).read_bytes()
+            self._channel = grpc.secure_channel(target, grpc.ssl_channel_credentials(roots), options=options)
+        self.target = target
+        self.timeout = timeout
+        self._metadata = (("authorization", f"Bearer {token}"),) if token else ()
+        self._stub = pb_grpc.GraspDetectorStub(self._channel)
+
+    def __enter__(self) -> GraspClient:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self._channel.close()
+
+    # -- calls -----------------------------------------------------------------------------
+    def detect_points(self, points: np.ndarray, rgb: np.ndarray | None = None, *, top_k: int = 0,
+                      min_score: float = 0.0, max_width: float = 0.0, collision: bool = True,
+                      balanced: bool = False, workspace: np.ndarray | None = None,
+                      camera_to_world: np.ndarray | None = None, request_id: str = "",
+                      timeout: float | None = None) -> Detection:
+        """Grasps in a point cloud.
+
+        points: (N, 3) camera-frame metres, finite; rgb: optional (N, 3) uint8.
+        top_k: most grasps returned (0 = server default); min_score: drop grasps below it;
+        max_width: widest opening, metres (0 = the gripper's); collision: run the server's
+        collision check; balanced: graspable balance sampling of seeds;
+        workspace: (2, 3) camera-frame box (rows min, max), metres; points outside are dropped;
+        camera_to_world: 4x4 world <- camera; the grasps then come back in the world frame.
+        """
+        request = self._request(top_k, min_score, max_width, collision, balanced, workspace,
+                                camera_to_world, request_id)
+        request.point_cloud.CopyFrom(wire.points_to_proto(points, rgb))
+        return self.detect(request, timeout=timeout)
+
+    def detect_depth(self, depth: np.ndarray, intrinsics: CameraIntrinsics, *,
+                     depth_scale: float = wire.DEFAULT_DEPTH_SCALE, instance_mask: np.ndarray | None = None,
+                     keep_instance_ids: Iterable[int] = (), top_k: int = 0, min_score: float = 0.0,
+                     max_width: float = 0.0, collision: bool = True, balanced: bool = False,
+                     workspace: np.ndarray | None = None, camera_to_world: np.ndarray | None = None,
+                     request_id: str = "", timeout: float | None = None) -> Detection:
+        """Grasps in a depth image, back-projected by the server.
+
+        depth: (H, W) uint16 raw (``depth_scale`` units per metre) or float32 metres along z,
+        0 = no return; instance_mask: optional (H, W) ids 0..255, 0 = background;
+        keep_instance_ids: only return grasps on these instances. Other options: detect_points.
+        """
+        request = self._request(top_k, min_score, max_width, collision, balanced, workspace,
+                                camera_to_world, request_id)
+        request.depth_image.CopyFrom(wire.depth_to_proto(depth, intrinsics, depth_scale))
+        if instance_mask is not None:
+            request.instance_mask = wire.mask_to_proto(instance_mask)
+        request.keep_instance_ids.extend(int(i) for i in keep_instance_ids)
+        return self.detect(request, timeout=timeout)
+
+    def detect(self, request: pb.DetectGraspsRequest, *, timeout: float | None = None) -> Detection:
+        """Send a prepared request as is, without local validation."""
+        return Detection.from_proto(self._call(self._stub.DetectGrasps, request, timeout))
+
+    def model_info(self, *, timeout: float | None = None) -> pb.ModelInfo:
+        """The loaded models, the gripper (metres) and the input limits."""
+        return self._call(self._stub.GetModelInfo, pb.GetModelInfoRequest(), timeout)
+
+    def health(self, service: str = "", *, timeout: float | None = None) -> str:
+        """The standard grpc.health.v1 status name of ``service`` ("" = the whole server): "SERVING", ..."""
+        stub = health_pb2_grpc.HealthStub(self._channel)
+        response = self._call(stub.Check, health_pb2.HealthCheckRequest(service=service), timeout)
+        return health_pb2.HealthCheckResponse.ServingStatus.Name(response.status)
+
+    # -- helpers ---------------------------------------------------------------------------
+    def _call(self, method: grpc.UnaryUnaryMultiCallable, request: Any, timeout: float | None) -> Any:
+        try:
+            return method(request, timeout=self.timeout if timeout is None else timeout,
+                          metadata=self._metadata)
+        except grpc.RpcError as err:
+            raise GraspdError.from_rpc_error(err) from None
+
+    @staticmethod
+    def _request(top_k: int, min_score: float, max_width: float, collision: bool, balanced: bool,
+                 workspace: np.ndarray | None, camera_to_world: np.ndarray | None,
+                 request_id: str) -> pb.DetectGraspsRequest:
+        request = pb.DetectGraspsRequest(max_grasps=top_k, min_score=min_score, max_gripper_width=max_width,
+                                         disable_collision_detection=not collision,
+                                         balanced_sampling=balanced, request_id=request_id)
+        if workspace is not None:
+            request.workspace.CopyFrom(wire.box_to_proto(workspace))
+        if camera_to_world is not None:
+            request.camera_to_world.CopyFrom(wire.pose_to_proto(camera_to_world))
+        return request

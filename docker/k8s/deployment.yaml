@@ -1,0 +1,93 @@
+# kubectl create secret generic graspd-token --from-file=token=./token   (see docs/DEPLOY.md)
+# kubectl apply -f docker/k8s/
+apiVersion: apps/v1
+kind: Deployment
+metadata:
+  name: graspd
+  labels:
+    app.kubernetes.io/name: graspd
+    app.kubernetes.io/component: grasp-server
+spec:
+  replicas: 3
+  selector:
+    matchLabels:
+      app.kubernetes.io/name: graspd
+      app.kubernetes.io/component: grasp-server
+  template:
+    metadata:
+      labels:
+        app.kubernetes.io/name: graspd
+        app.kubernetes.io/component: grasp-server
+    spec:
+      # More than preStop (5 s) + GRASPD_GRACE_SECONDS (10 s): the kubelet's SIGKILL must not
+      # cut the drain short.
+      terminationGracePeriodSeconds: 30
+      securityContext:
+        runAsNonRoot: true
+      containers:
+        - name: graspd
+          image: graspd:cpu
+          ports:
+            - name: grpc
+              containerPort: 50051
+            - name: metrics
+              containerPort: 9100
+          env:
+            # torch sizes its thread pool by the node's cores, not by the CPU limit; and one
+            # inference at a time on both threads, since more would oversubscribe the 2 CPUs.
+            - name: GRASPD_TORCH_THREADS
+              value: "2"
+            - name: GRASPD_MAX_CONCURRENCY
+              value: "1"
+            - name: GRASPD_GRACE_SECONDS
+              value: "10"
+            - name: GRASPD_TOKEN_FILE
+              value: /var/run/secrets/graspd/token
+          resources:
+            requests:
+              cpu: "2"
+              memory: 2Gi
+            limits:
+              cpu: "2"
+              memory: 4Gi
+          # The health service says SERVING only once the models are loaded and warm; the
+          # startup probe gives that up to 5 minutes before liveness may restart the pod.
+          startupProbe:
+            grpc:
+              port: 50051
+            periodSeconds: 5
+            failureThreshold: 60
+          readinessProbe:
+            grpc:
+              port: 50051
+            periodSeconds: 5
+            failureThreshold: 2
+          livenessProbe:
+            grpc:
+              port: 50051
+            periodSeconds: 10
+            timeoutSeconds: 5
+            failureThreshold: 3
+          lifecycle:
+            # Endpoints and DNS drop a terminating pod while the kubelet signals it, and
+            # reach clients late: the pause keeps it serving until they have stopped picking it.
+            preStop:
+              exec:
+                command: ["sleep", "5"]
+          securityContext:
+            allowPrivilegeEscalation: false
+            capabilities:
+              drop: ["ALL"]
+          volumeMounts:
+            - name: token
+              mountPath: /var/run/secrets/graspd
+              readOnly: true
+      volumes:
+        # Without auth, delete this volume, its mount and GRASPD_TOKEN_FILE. The Secret is
+        # not optional: a pod that expects a token must not start without one.
+        - name: token
+          secret:
+            secretName: graspd-token
+            items:
+              - key: token
+                path: token

@@ -1,0 +1,147 @@
+"""The models behind the service and the admission control in front of them.
+
+``DetectionEngine`` owns the grasp detector and the segmenter, runs at most
+``max_concurrency`` detections at once, lets ``max_queue`` more wait, and turns away the
+rest (``OverloadedError`` -> RESOURCE_EXHAUSTED): a CPU server that queued without bound would
+answer every request late instead of some requests now.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from graspd.client.grasp_set import GraspSet
+from graspd.models.detector import DetectOptions, GraspDetector
+from graspd.models.segmentation import PlaneDBSCANSegmenter, PointSegmenter, Segmenter, load_segmenter
+from graspd.server.requests import DetectInput
+
+
+class OverloadedError(Exception):
+    """Every detection slot and queue place is taken."""
+
+
+class CancelledError(Exception):
+    """The client cancelled or its deadline passed; the detection stopped."""
+
+    def __init__(self, message: str, deadline: bool) -> None:
+        super().__init__(message)
+        self.deadline = deadline  # True: the deadline passed; False: the client cancelled
+
+
+@dataclass(frozen=True)
+class ModelDescription:
+    kind: str  # "grasp" or "segmentation"
+    name: str
+    version: str  # the first 12 hex digits of the checkpoint's SHA-256, or "builtin"
+    config: dict
+
+
+@dataclass(frozen=True)
+class EngineResult:
+    grasps: GraspSet
+    frame_id: str
+    timings_ms: dict[str, float]
+
+
+def file_version(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()[:12]
+
+
+class DetectionEngine:
+    def __init__(self, detector: GraspDetector, segmenter: Segmenter, models: tuple[ModelDescription, ...],
+                 max_concurrency: int = 1, max_queue: int = 8) -> None:
+        self.detector = detector
+        self.segmenter = segmenter
+        self.models = models
+        self._slots = threading.Semaphore(max_concurrency)
+        self._admitted = threading.BoundedSemaphore(max_concurrency + max_queue)
+
+    @classmethod
+    def load(cls, checkpoint: Path, segmentation: Path | None, device: str = "cpu",
+             max_concurrency: int = 1, max_queue: int = 8) -> DetectionEngine:
+        """Raises FileNotFoundError / CheckpointError (one line each) for a bad checkpoint."""
+        detector = GraspDetector.from_checkpoint(checkpoint, device=device)
+        segmenter = load_segmenter(segmentation, device=device)
+        grasp = ModelDescription("grasp", detector.config.name, file_version(checkpoint),
+                                 detector.config.to_dict())
+        if isinstance(segmenter, PointSegmenter):
+            seg = ModelDescription("segmentation", "point-segmenter", file_version(segmentation),
+                                   segmenter.config.to_dict())
+        else:
+            assert isinstance(segmenter, PlaneDBSCANSegmenter)
+            seg = ModelDescription("segmentation", "plane-dbscan", "builtin", asdict(segmenter.config))
+        return cls(detector, segmenter, (grasp, seg), max_concurrency, max_queue)
+
+    def detect(self, request: DetectInput, time_remaining: Callable[[], float | None],
+               is_active: Callable[[], bool]) -> EngineResult:
+        """Run one request. ``time_remaining`` (seconds, None = no deadline) bounds the wait
+        for a slot; ``is_active`` is polled between stages. Raises OverloadedError or CancelledError."""
+        start = time.perf_counter()
+        if not self._admitted.acquire(blocking=False):
+            raise OverloadedError("all detection slots and queue places are busy")
+        try:
+            remaining = time_remaining()
+            if not self._slots.acquire(timeout=None if remaining is None else max(remaining, 0.0)):
+                raise CancelledError("the deadline passed while the request was queued", deadline=True)
+            try:
+                return self._run(request, time_remaining, is_active,
+                                 queued_ms=1e3 * (time.perf_counter() - start))
+            finally:
+                self._slots.release()
+        finally:
+            self._admitted.release()
+
+    def _run(self, request: DetectInput, time_remaining: Callable[[], float | None],
+             is_active: Callable[[], bool], queued_ms: float) -> EngineResult:
+        def check() -> None:
+            if not is_active():
+                remaining = time_remaining()
+                expired = remaining is not None and remaining <= 0
+                raise CancelledError("the deadline passed" if expired else "the client cancelled",
+                                     deadline=expired)
+
+        check()
+        timings = {"queue": queued_ms}
+        instance = request.instance
+        if instance is None and (request.balanced or request.keep_ids):
+            t0 = time.perf_counter()
+            instance = self.segmenter.segment(request.points)
+            timings["segmentation"] = 1e3 * (time.perf_counter() - t0)
+            check()
+        options = DetectOptions(max_grasps=request.max_grasps, min_score=request.min_score,
+                                max_width=request.max_width, collision_check=request.collision_check,
+                                balanced=request.balanced)
+        detection = self.detector.detect(request.points, options, instance=instance, between_stages=check)
+        grasps = detection.grasps
+        if request.keep_ids:
+            grasps = grasps[np.isin(grasps.object_ids, np.asarray(request.keep_ids))]
+        frame_id = "camera"
+        if request.camera_to_world is not None:
+            grasps, frame_id = grasps.transformed(request.camera_to_world), "world"
+        timings.update(detection.timings_ms)
+        return EngineResult(grasps, frame_id, timings)
+
+    def warm_up(self) -> None:
+        """One detection (with segmentation and GBS) on a synthetic box on a table, so the
+        first client request does not pay for lazy initialisation."""
+        rng = np.random.default_rng(0)
+        table = np.c_[rng.uniform(-0.2, 0.2, (4000, 2)), np.full(4000, 0.6)]
+        box = rng.uniform((-0.03, -0.03, 0.55), (0.03, 0.03, 0.6), (2000, 3))
+        points = np.concatenate([table, box]).astype(np.float32)
+        request = DetectInput(points=points, instance=None, max_grasps=10, min_score=0.0, max_width=None,
+                              collision_check=True, balanced=True, keep_ids=(), camera_to_world=None,
+                              request_id="warm-up", input_points=len(points))
+        with torch.no_grad():
+            self._run(request, lambda: None, lambda: True, queued_ms=0.0)

@@ -1,0 +1,162 @@
+"""grasp-server: load the models, serve graspd.v1 with health and reflection, drain on SIGTERM.
+
+Start-up order: load the checkpoints (a missing or corrupt one ends the process with a
+one-line reason and exit code 2), bind the port with the health service NOT_SERVING, warm
+up, then SERVING. SIGTERM / SIGINT: health goes NOT_SERVING (load balancers stop sending),
+new RPCs are refused, in-flight ones get --grace-seconds to finish, exit code 0.
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import socket
+import sys
+import threading
+from collections.abc import Sequence
+from concurrent import futures
+
+import grpc
+import torch
+from grpc_health.v1 import health, health_pb2, health_pb2_grpc
+from grpc_reflection.v1alpha import reflection
+
+from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
+from graspd.client.proto.graspd.v1 import graspd_pb2_grpc as pb_grpc
+from graspd.models.checkpoint_io import CheckpointError
+from graspd.server.config import (
+    DEFAULT_MAX_GRASPS,
+    MAX_DEPTH_PIXELS,
+    MAX_GRASPS,
+    MAX_MESSAGE_BYTES,
+    MAX_POINTS,
+    ServerConfig,
+    parse_config,
+)
+from graspd.server.engine import DetectionEngine
+from graspd.server.metrics import ServerMetrics
+from graspd.server.requests import InputLimits
+from graspd.server.servicer import GraspDetectorServicer, TokenAuthInterceptor
+
+LOG = logging.getLogger("graspd.server")
+SERVICE_NAME = pb.DESCRIPTOR.services_by_name["GraspDetector"].full_name
+EXTRA_WORKERS = 4  # threads beyond the detection slots and queue: health, info, refusals
+
+
+class GraspServer:
+    """One running server; ``stop()`` is what SIGTERM does."""
+
+    def __init__(self, config: ServerConfig) -> None:
+        self.config = config
+        if config.torch_threads:
+            torch.set_num_threads(config.torch_threads)
+        token = None
+        if config.token_file is not None:
+            token = _read_text(config.token_file, "--token-file").strip()
+            if not token:
+                raise ValueError(f"--token-file: {config.token_file} is empty")
+        self.metrics = ServerMetrics()
+        self.engine = DetectionEngine.load(config.checkpoint, config.segmentation_checkpoint, config.device,
+                                           config.max_concurrency, config.max_queue)
+        for m in self.engine.models:
+            self.metrics.model_info.labels(m.kind).info({"name": m.name, "version": m.version})
+        limits = InputLimits(MAX_POINTS, MAX_DEPTH_PIXELS, MAX_GRASPS, DEFAULT_MAX_GRASPS)
+        self.servicer = GraspDetectorServicer(self.engine, limits, self.metrics)
+        self.health = health.HealthServicer()
+        self._set_health(health_pb2.HealthCheckResponse.NOT_SERVING)
+        interceptors = [TokenAuthInterceptor(token, self.metrics)] if token else []
+        workers = config.max_concurrency + config.max_queue + EXTRA_WORKERS
+        self.server = grpc.server(
+            futures.ThreadPoolExecutor(max_workers=workers, thread_name_prefix="graspd-rpc"),
+            interceptors=interceptors,
+            options=[("grpc.max_receive_message_length", MAX_MESSAGE_BYTES),
+                     ("grpc.max_send_message_length", MAX_MESSAGE_BYTES),
+                     ("grpc.so_reuseport", 0)])  # a second server on a taken port must fail, not share it
+        pb_grpc.add_GraspDetectorServicer_to_server(self.servicer, self.server)
+        health_pb2_grpc.add_HealthServicer_to_server(self.health, self.server)
+        reflection.enable_server_reflection(
+            (SERVICE_NAME, health_pb2.DESCRIPTOR.services_by_name["Health"].full_name,
+             reflection.SERVICE_NAME), self.server)
+        address = f"{config.host}:{config.port}"
+        _check_port_free(config.host, config.port)
+        try:
+            if config.tls_cert is not None:
+                credentials = grpc.ssl_server_credentials(
+                    [(_read_bytes(config.tls_key, "--tls-key"), _read_bytes(config.tls_cert, "--tls-cert"))])
+                bound = self.server.add_secure_port(address, credentials)
+            else:
+                bound = self.server.add_insecure_port(address)
+        except RuntimeError:  # grpcio raises on a failed bind (older versions return 0)
+            bound = 0
+        if bound == 0:
+            raise ValueError(f"--port: cannot listen on {address} (in use, or not an address here)")
+        self.port = bound
+        if config.metrics_port:
+            try:
+                self.metrics.serve(config.metrics_port, config.host)
+            except OSError as err:
+                raise ValueError(f"--metrics-port: cannot listen on {config.metrics_port}: "
+                                 f"{err.strerror}") from err
+
+    def start(self) -> None:
+        self.server.start()
+        LOG.info("listening on %s:%d (metrics on %d); warming up", self.config.host, self.port,
+                 self.config.metrics_port)
+        if self.config.warmup:
+            self.engine.warm_up()
+        self.servicer.ready.set()
+        self._set_health(health_pb2.HealthCheckResponse.SERVING)
+        LOG.info("SERVING %s", ", ".join(f"{m.kind} {m.name}@{m.version}" for m in self.engine.models))
+
+    def stop(self) -> None:
+        LOG.info("draining: in-flight requests get %.1f s", self.config.grace_seconds)
+        self.health.enter_graceful_shutdown()
+        self.server.stop(self.config.grace_seconds).wait()
+        LOG.info("stopped")
+
+    def _set_health(self, status: int) -> None:
+        for service in ("", SERVICE_NAME):
+            self.health.set(service, status)
+
+
+def _check_port_free(host: str, port: int) -> None:
+    """Bind the port once in Python first: grpc's own failure also prints a C-core log line,
+    and a failed start must say why in one line."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    try:
+        socket.create_server((host.strip("[]"), port), family=family).close()
+    except OSError as err:
+        raise ValueError(f"--port: cannot listen on {host}:{port}: {err.strerror}") from err
+
+
+def _read_bytes(path, flag: str) -> bytes:
+    try:
+        return path.read_bytes()
+    except OSError as err:
+        raise ValueError(f"{flag}: cannot read {path}: {err.strerror}") from err
+
+
+def _read_text(path, flag: str) -> str:
+    return _read_bytes(path, flag).decode("utf-8", errors="replace")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s grasp-server %(levelname)s %(message)s")
+    try:
+        config = parse_config(argv)
+        server = GraspServer(config)
+    except (ValueError, FileNotFoundError, CheckpointError) as err:
+        print(f"grasp-server: {err}", file=sys.stderr)
+        return 2
+    stopping = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stopping.set())
+    server.start()
+    while not stopping.wait(1.0):  # a timed wait keeps the main thread responsive to signals
+        pass
+    server.stop()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

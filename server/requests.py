@@ -1,0 +1,97 @@
+"""A DetectGraspsRequest checked and decoded into numpy: every problem is a ValueError whose
+message starts with the field's path (the servicer turns it into INVALID_ARGUMENT)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from graspd.client import wire
+from graspd.client.camera import depth_to_points
+from graspd.client.gripper import GripperSpec
+from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
+
+
+@dataclass(frozen=True)
+class InputLimits:
+    max_points: int
+    max_depth_pixels: int
+    max_grasps: int
+    default_max_grasps: int
+
+    def to_proto(self) -> pb.InputLimits:
+        return pb.InputLimits(max_points=self.max_points, max_depth_pixels=self.max_depth_pixels,
+                              max_grasps=self.max_grasps, default_max_grasps=self.default_max_grasps)
+
+
+@dataclass(frozen=True)
+class DetectInput:
+    """points: (N, 3) float32 camera frame, inside the workspace; instance: (N,) int64 ids
+    from the request's mask (0 = background), or None; keep_ids: instance ids to keep (empty =
+    all); camera_to_world: 4x4 or None; max_width: metres, None = the gripper's."""
+
+    points: np.ndarray
+    instance: np.ndarray | None
+    max_grasps: int
+    min_score: float
+    max_width: float | None
+    collision_check: bool
+    balanced: bool
+    keep_ids: tuple[int, ...]
+    camera_to_world: np.ndarray | None
+    request_id: str
+    input_points: int  # before the workspace crop, for metrics
+
+
+def decode_request(request: pb.DetectGraspsRequest, limits: InputLimits, gripper: GripperSpec) -> DetectInput:
+    kind = request.WhichOneof("input")
+    if kind is None:
+        raise ValueError("input: set point_cloud or depth_image")
+    instance = None
+    if kind == "point_cloud":
+        if request.instance_mask:
+            raise ValueError("instance_mask: only a depth_image input can carry a mask")
+        points = wire.points_from_proto(request.point_cloud, max_points=limits.max_points)
+    else:
+        depth, intrinsics = wire.depth_from_proto(request.depth_image, max_pixels=limits.max_depth_pixels)
+        points, pixels = depth_to_points(depth, intrinsics)
+        if not len(points):
+            raise ValueError("depth_image.data: no pixel holds a valid depth (all 0, NaN or inf)")
+        mask = wire.mask_from_proto(request.instance_mask, intrinsics.shape)
+        if mask is not None:
+            instance = mask.reshape(-1)[pixels].astype(np.int64)
+    input_points = len(points)
+
+    if request.HasField("workspace"):
+        lo, hi = wire.box_from_proto(request.workspace).astype(np.float32)
+        inside = ((points >= lo) & (points <= hi)).all(axis=1)
+        if not inside.any():
+            raise ValueError(f"workspace: none of the {len(points)} input points lies inside the box")
+        points = points[inside]
+        instance = None if instance is None else instance[inside]
+
+    max_grasps = request.max_grasps or limits.default_max_grasps
+    if max_grasps > limits.max_grasps:
+        raise ValueError(f"max_grasps: {max_grasps} exceeds the limit of {limits.max_grasps}")
+    if not (math.isfinite(request.min_score) and request.min_score >= 0):
+        raise ValueError(f"min_score: must be a finite number >= 0, got {request.min_score}")
+    max_width = None
+    if request.max_gripper_width:
+        width = request.max_gripper_width
+        if not (math.isfinite(width) and 0 < width <= gripper.max_width + 1e-6):
+            raise ValueError(f"max_gripper_width: {width} m is not in (0, {gripper.max_width}] "
+                             f"(the server gripper {gripper.name!r})")
+        max_width = float(width)
+    camera_to_world = None
+    if request.HasField("camera_to_world"):
+        camera_to_world = wire.pose_from_proto(request.camera_to_world)
+    min_score = float(request.min_score) if request.min_score > 0 else -math.inf  # 0 = keep all
+    return DetectInput(points=points, instance=instance, max_grasps=int(max_grasps),
+                       min_score=min_score, max_width=max_width,
+                       collision_check=not request.disable_collision_detection,
+                       balanced=request.balanced_sampling, keep_ids=tuple(request.keep_instance_ids),
+                       camera_to_world=camera_to_world, request_id=request.request_id,
+                       input_points=input_points)
+

@@ -1,0 +1,96 @@
+"""Real grasp-server processes on loopback ports, loading checkpoints the tests create."""
+
+from __future__ import annotations
+
+import shutil
+import signal
+import subprocess
+import sys
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from graspd.client.local_server import LocalServer, free_port
+
+from ..conftest import tiny_model_config
+
+__all__ = ["free_port", "server_command", "table_scene"]
+
+
+def server_command(*flags: str) -> list[str]:
+    return [sys.executable, "-m", "graspd.server.main", *flags]
+
+
+@pytest.fixture(scope="session")
+def server_checkpoint(tmp_path_factory) -> Path:
+    """An untrained tiny grasp network: the server's behaviour, not its accuracy, is tested."""
+    import torch
+
+    from graspd.models.checkpoint_io import save_checkpoint
+    from graspd.models.network import GraspNetwork
+
+    config = tiny_model_config("tiny-server", num_seeds=64, num_points=4096)
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("server_ckpt") / "tiny-server.pt"
+    save_checkpoint(path, "grasp", config.to_dict(), GraspNetwork(config).state_dict(),
+                    {"note": "untrained, for server tests"}, half=True)
+    return path
+
+
+def launch(checkpoint: Path, log_dir: Path, *flags: str) -> LocalServer:
+    log = log_dir / f"server-{len(list(log_dir.glob('server-*.log')))}.log"
+    flags = ("--checkpoint", str(checkpoint), "--segmentation", "plane-dbscan", "--torch-threads", "1",
+             *flags)
+    return LocalServer(flags, log=log, metrics_port=free_port(), env={"OMP_NUM_THREADS": "1"})
+
+
+@pytest.fixture(scope="session")
+def grasp_server(server_checkpoint, tmp_path_factory) -> Iterator[LocalServer]:
+    """One shared server: an untrained tiny model, plane + DBSCAN segmentation."""
+    server = launch(server_checkpoint, tmp_path_factory.mktemp("server_logs"), "--max-queue", "4")
+    try:
+        server.wait_serving()
+        yield server
+    finally:
+        server.stop(signal.SIGKILL)
+
+
+@pytest.fixture
+def start_server(server_checkpoint, tmp_path) -> Iterator[Callable[..., LocalServer]]:
+    """Factory: start_server(*flags, wait=True) -> a server with extra flags, killed afterwards."""
+    started: list[LocalServer] = []
+
+    def start(*flags: str, wait: bool = True) -> LocalServer:
+        server = launch(server_checkpoint, tmp_path, *flags)
+        started.append(server)
+        if wait:
+            server.wait_serving()
+        return server
+
+    yield start
+    for server in started:
+        server.stop(signal.SIGKILL)
+
+
+@pytest.fixture
+def self_signed(tmp_path) -> tuple[Path, Path]:
+    """(key.pem, cert.pem) for localhost and 127.0.0.1, made by openssl."""
+    if shutil.which("openssl") is None:
+        pytest.skip("openssl is not installed: no test certificate")
+    key, cert = tmp_path / "key.pem", tmp_path / "cert.pem"
+    subprocess.run(["openssl", "req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "1",
+                    "-keyout", str(key), "-out", str(cert), "-subj", "/CN=localhost",
+                    "-addext", "subjectAltName=DNS:localhost,IP:127.0.0.1"],
+                   check=True, capture_output=True, timeout=60)
+    return key, cert
+
+
+def table_scene(seed: int = 0, n_table: int = 6000) -> np.ndarray:
+    """A camera-frame cloud: a table 0.6 m away with two boxes on it (float32, metres)."""
+    rng = np.random.default_rng(seed)
+    table = np.c_[rng.uniform(-0.25, 0.25, (n_table, 2)), np.full(n_table, 0.6)]
+    boxes = [rng.uniform((-0.1, -0.03, 0.54), (-0.04, 0.03, 0.6), (2000, 3)),
+             rng.uniform((0.04, -0.02, 0.56), (0.08, 0.02, 0.6), (1500, 3))]
+    return np.concatenate([table, *boxes]).astype(np.float32)

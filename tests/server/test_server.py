@@ -1,0 +1,315 @@
+"""grasp-server over a real loopback socket: every RPC, health, reflection, metrics, bad input,
+deadlines, overload, SIGTERM drain, a token + TLS protected server and start-up failures."""
+
+from __future__ import annotations
+
+import re
+import signal
+import subprocess
+import time
+import urllib.request
+from concurrent.futures import ThreadPoolExecutor
+
+import grpc
+import numpy as np
+import pytest
+from grpc_health.v1 import health_pb2, health_pb2_grpc
+from grpc_reflection.v1alpha.proto_reflection_descriptor_database import ProtoReflectionDescriptorDatabase
+
+from graspd.client import wire
+from graspd.client.camera import CameraIntrinsics
+from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
+from graspd.client.proto.graspd.v1 import graspd_pb2_grpc as pb_grpc
+
+from .conftest import free_port, server_command, table_scene
+
+INTRINSICS = CameraIntrinsics(160, 120, 154.0, 154.0, 80.0, 60.0)
+
+
+def stub(target: str) -> pb_grpc.GraspDetectorStub:
+    return pb_grpc.GraspDetectorStub(grpc.insecure_channel(target))
+
+
+def cloud_request(points: np.ndarray | None = None, **fields) -> pb.DetectGraspsRequest:
+    cloud = wire.points_to_proto(table_scene() if points is None else points)
+    return pb.DetectGraspsRequest(point_cloud=cloud, **fields)
+
+
+def box_depth() -> tuple[np.ndarray, np.ndarray]:
+    """uint16 millimetre depth of a table at 0.6 m with a 4 cm box, and its instance mask (box = 1)."""
+    depth = np.full(INTRINSICS.shape, 600, dtype=np.uint16)
+    mask = np.zeros(INTRINSICS.shape, dtype=np.uint8)
+    depth[45:75, 65:95] = 560
+    mask[45:75, 65:95] = 1
+    return depth, mask
+
+
+def scrape(server) -> str:
+    return urllib.request.urlopen(server.metrics_url, timeout=5).read().decode()
+
+
+def metric(text: str, name: str, /, **labels: str) -> float:
+    """The value of one sample in Prometheus text (0 when absent)."""
+    for line in text.splitlines():
+        if line.startswith(name + "{") or line.startswith(name + " "):
+            found = dict(re.findall(r'(\w+)="([^"]*)"', line.split(" ")[0]))
+            if all(found.get(k) == v for k, v in labels.items()):
+                return float(line.rsplit(" ", 1)[1])
+    return 0.0
+
+
+# -- the shared server ------------------------------------------------------------------------
+def test_detect_points_ranked_with_timings_and_world_frame(grasp_server) -> None:
+    detector = stub(grasp_server.target)
+    reply = detector.DetectGrasps(cloud_request(request_id="req-1", disable_collision_detection=True,
+                                                max_grasps=20))
+    assert reply.request_id == "req-1" and reply.frame_id == "camera"
+    assert reply.model_name == "tiny-server" and len(reply.model_version) == 12
+    assert 0 < len(reply.grasps) <= 20
+    scores = [g.score for g in reply.grasps]
+    assert scores == sorted(scores, reverse=True)
+    stages = {"preprocess", "backbone", "seeding", "grouping", "collision", "nms", "total"}
+    assert stages <= set(reply.timings_ms)
+    assert reply.timings_ms["total"] >= reply.timings_ms["backbone"] > 0
+
+    T = np.eye(4)
+    T[:3, 3] = (1.0, 2.0, 3.0)
+    T[:3, :3] = [[0, -1, 0], [1, 0, 0], [0, 0, 1]]
+    world = detector.DetectGrasps(cloud_request(disable_collision_detection=True, max_grasps=20,
+                                                camera_to_world=wire.pose_to_proto(T)))
+    assert world.frame_id == "world"
+    camera_set, world_set = wire.grasps_from_proto(reply.grasps), wire.grasps_from_proto(world.grasps)
+    np.testing.assert_allclose(world_set.translations, camera_set.transformed(T).translations, atol=1e-5)
+
+
+def test_options_filter_grasps(grasp_server) -> None:
+    detector = stub(grasp_server.target)
+    everything = wire.grasps_from_proto(detector.DetectGrasps(
+        cloud_request(disable_collision_detection=True, max_grasps=1000)).grasps)
+    assert len(everything) > 3
+    cut = float(np.median(everything.scores))
+    strong = wire.grasps_from_proto(detector.DetectGrasps(
+        cloud_request(disable_collision_detection=True, max_grasps=1000, min_score=cut)).grasps)
+    assert len(strong) < len(everything) and (strong.scores > cut).all()
+    narrow = wire.grasps_from_proto(detector.DetectGrasps(
+        cloud_request(disable_collision_detection=True, max_grasps=1000, max_gripper_width=0.03)).grasps)
+    assert (narrow.widths <= 0.03 + 1e-6).all()
+    checked = detector.DetectGrasps(cloud_request(max_grasps=1000))
+    assert len(checked.grasps) <= len(everything)
+
+
+def test_detect_depth_with_instance_mask_keeps_requested_ids(grasp_server) -> None:
+    depth, mask = box_depth()
+    request = pb.DetectGraspsRequest(depth_image=wire.depth_to_proto(depth, INTRINSICS),
+                                     instance_mask=wire.mask_to_proto(mask), keep_instance_ids=[1],
+                                     balanced_sampling=True, disable_collision_detection=True)
+    reply = stub(grasp_server.target).DetectGrasps(request)
+    assert len(reply.grasps) > 0
+    assert {g.object_id for g in reply.grasps} == {1}
+
+
+def test_balanced_sampling_segments_a_cloud_on_its_own(grasp_server) -> None:
+    reply = stub(grasp_server.target).DetectGrasps(cloud_request(balanced_sampling=True,
+                                                                 disable_collision_detection=True))
+    assert "segmentation" in reply.timings_ms
+    assert {g.object_id for g in reply.grasps} - {0}  # grasps carry the segmenter's object ids
+
+
+def test_model_info(grasp_server) -> None:
+    info = stub(grasp_server.target).GetModelInfo(pb.GetModelInfoRequest())
+    kinds = {m.kind: m for m in info.models}
+    assert kinds["grasp"].name == "tiny-server" and '"num_seeds": 64' in kinds["grasp"].config_json
+    assert kinds["segmentation"].name == "plane-dbscan"
+    assert info.gripper.max_width == pytest.approx(0.1) and info.gripper.name == "graspnet"
+    assert info.limits.max_points == 1_000_000 and info.limits.max_depth_pixels == 1280 * 720
+    assert info.server_version
+
+
+def test_health_and_reflection(grasp_server) -> None:
+    channel = grpc.insecure_channel(grasp_server.target)
+    health = health_pb2_grpc.HealthStub(channel)
+    for service in ("", "graspd.v1.GraspDetector"):
+        assert health.Check(health_pb2.HealthCheckRequest(service=service)).status == \
+            health_pb2.HealthCheckResponse.SERVING
+    database = ProtoReflectionDescriptorDatabase(channel)
+    assert {"graspd.v1.GraspDetector", "grpc.health.v1.Health"} <= set(database.get_services())
+    method = database.FindFileContainingSymbol("graspd.v1.GraspDetector")
+    assert "DetectGrasps" in str(method)
+
+
+def _bad_requests() -> dict[str, tuple[pb.DetectGraspsRequest, str]]:
+    nan = table_scene()
+    nan[5] = np.nan
+    inf_cloud = pb.PointCloud(num_points=len(nan), xyz=nan.astype("<f4").tobytes())
+    depth, mask = box_depth()
+    good_depth = wire.depth_to_proto(depth, INTRINSICS)
+    bad_fx = pb.DepthImage()
+    bad_fx.CopyFrom(good_depth)
+    bad_fx.intrinsics.fx = 0.0
+    return {
+        "no input": (pb.DetectGraspsRequest(), "input"),
+        "NaN point": (pb.DetectGraspsRequest(point_cloud=inf_cloud), "point_cloud.xyz"),
+        "zero points": (pb.DetectGraspsRequest(point_cloud=pb.PointCloud(num_points=0)),
+                        "point_cloud.num_points"),
+        "too many points": (pb.DetectGraspsRequest(point_cloud=pb.PointCloud(num_points=1_000_001)),
+                            "point_cloud.num_points"),
+        "byte length": (pb.DetectGraspsRequest(point_cloud=pb.PointCloud(num_points=10, xyz=b"\0" * 119)),
+                        "point_cloud.xyz"),
+        "bad intrinsics": (pb.DetectGraspsRequest(depth_image=bad_fx), "depth_image.intrinsics.fx"),
+        "depth bytes": (pb.DetectGraspsRequest(depth_image=pb.DepthImage(
+            width=4, height=4, data=b"\0" * 31, depth_scale=1000, intrinsics=pb.Intrinsics(fx=1, fy=1))),
+            "depth_image.data"),
+        "empty depth": (pb.DetectGraspsRequest(depth_image=wire.depth_to_proto(0 * depth, INTRINSICS)),
+                        "depth_image.data"),
+        "empty workspace": (cloud_request(workspace=pb.Box(min=pb.Vec3(x=5, y=5, z=5),
+                                                           max=pb.Vec3(x=6, y=6, z=6))),
+                            "workspace"),
+        "inverted workspace": (cloud_request(workspace=pb.Box(min=pb.Vec3(z=1.0), max=pb.Vec3(z=0.5))),
+                               "workspace"),
+        "mask size": (pb.DetectGraspsRequest(depth_image=good_depth, instance_mask=b"\1" * 7),
+                      "instance_mask"),
+        "mask on a cloud": (cloud_request(instance_mask=b"\1"), "instance_mask"),
+        "max grasps": (cloud_request(max_grasps=100_000), "max_grasps"),
+        "gripper width": (cloud_request(max_gripper_width=0.5), "max_gripper_width"),
+        "min score": (cloud_request(min_score=float("nan")), "min_score"),
+        "pose": (cloud_request(camera_to_world=pb.Pose()), "camera_to_world.orientation"),
+    }
+
+
+@pytest.mark.parametrize("case", sorted(_bad_requests()))
+def test_bad_input_is_invalid_argument_naming_the_field(grasp_server, case) -> None:
+    request, field = _bad_requests()[case]
+    with pytest.raises(grpc.RpcError) as err:
+        stub(grasp_server.target).DetectGrasps(request, timeout=30)
+    assert err.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+    assert err.value.details().startswith(field), err.value.details()
+
+
+def test_oversized_message_is_refused_and_the_server_keeps_serving(grasp_server) -> None:
+    huge = pb.DetectGraspsRequest(point_cloud=pb.PointCloud(num_points=1_500_000, xyz=b"\0" * 18_000_000))
+    detector = stub(grasp_server.target)
+    with pytest.raises(grpc.RpcError) as err:
+        detector.DetectGrasps(huge, timeout=30)
+    assert err.value.code() == grpc.StatusCode.RESOURCE_EXHAUSTED
+    assert len(detector.DetectGrasps(cloud_request(disable_collision_detection=True)).grasps) > 0
+
+
+def test_metrics_scrape(grasp_server) -> None:
+    detector = stub(grasp_server.target)
+    before = scrape(grasp_server)
+    detector.DetectGrasps(cloud_request())
+    with pytest.raises(grpc.RpcError):
+        detector.DetectGrasps(pb.DetectGraspsRequest())
+    detector.GetModelInfo(pb.GetModelInfoRequest())
+    after = scrape(grasp_server)
+    for rpc, code in (("DetectGrasps", "OK"), ("DetectGrasps", "INVALID_ARGUMENT"), ("GetModelInfo", "OK")):
+        assert metric(after, "graspd_requests_total", rpc=rpc, code=code) == \
+            metric(before, "graspd_requests_total", rpc=rpc, code=code) + 1
+    assert metric(after, "graspd_request_latency_seconds_count", rpc="DetectGrasps") >= 2
+    assert metric(after, "graspd_stage_latency_seconds_count", stage="backbone") >= 1
+    assert metric(after, "graspd_input_points_sum") >= len(table_scene())
+    assert metric(after, "graspd_grasps_returned_count") >= 1
+    assert metric(after, "graspd_in_flight_requests") == 0
+    assert metric(after, "graspd_model_info", kind="grasp", name="tiny-server") == 1
+
+
+# -- servers of their own ---------------------------------------------------------------------
+def slow_request(**fields) -> pb.DetectGraspsRequest:
+    # Balanced sampling segments all 300 k points first: a detection of about a second here.
+    rng = np.random.default_rng(1)
+    table = np.c_[rng.uniform(-0.4, 0.4, (300_000, 2)), rng.normal(0.6, 0.001, 300_000)]
+    return cloud_request(np.concatenate([table, table_scene()]).astype(np.float32), balanced_sampling=True,
+                         **fields)
+
+
+def test_deadline_stops_queued_work_and_overload_is_resource_exhausted(start_server) -> None:
+    server = start_server("--max-concurrency", "1", "--max-queue", "1")
+    detector = stub(server.target)
+    running = detector.DetectGrasps.future(slow_request(), timeout=60)
+    time.sleep(0.3)
+    with pytest.raises(grpc.RpcError) as err:
+        detector.DetectGrasps(cloud_request(), timeout=0.2)
+    assert err.value.code() == grpc.StatusCode.DEADLINE_EXCEEDED
+    running.result()
+    deadline = time.monotonic() + 10
+    while metric(scrape(server), "graspd_requests_total", rpc="DetectGrasps", code="DEADLINE_EXCEEDED") < 1:
+        assert time.monotonic() < deadline, "the server never noticed the expired deadline"
+        time.sleep(0.2)
+
+    # One slot and one queue place: of four simultaneous slow requests at least one is refused.
+    with ThreadPoolExecutor(4) as pool:
+        requests = [slow_request() for _ in range(4)]
+        calls = [pool.submit(detector.DetectGrasps.future, r, timeout=60) for r in requests]
+        outcomes = []
+        for call in calls:
+            try:
+                call.result().result()
+                outcomes.append(grpc.StatusCode.OK)
+            except grpc.RpcError as rpc_error:
+                outcomes.append(rpc_error.code())
+    assert grpc.StatusCode.RESOURCE_EXHAUSTED in outcomes and grpc.StatusCode.OK in outcomes
+    assert set(outcomes) <= {grpc.StatusCode.OK, grpc.StatusCode.RESOURCE_EXHAUSTED}
+    assert len(detector.DetectGrasps(cloud_request()).grasps) >= 0  # still serving
+
+
+def test_sigterm_drains_in_flight_requests(start_server) -> None:
+    server = start_server("--grace-seconds", "30")
+    detector = stub(server.target)
+    in_flight = detector.DetectGrasps.future(slow_request(request_id="drained"), timeout=60)
+    time.sleep(0.3)
+    server.process.send_signal(signal.SIGTERM)
+    assert in_flight.result().request_id == "drained"
+    assert server.process.wait(60) == 0
+    assert "draining" in server.output() and "stopped" in server.output()
+    with pytest.raises(grpc.RpcError) as err:
+        detector.DetectGrasps(cloud_request(), timeout=5)
+    assert err.value.code() == grpc.StatusCode.UNAVAILABLE
+
+
+def test_token_and_tls(start_server, self_signed, tmp_path) -> None:
+    key, cert = self_signed
+    token_file = tmp_path / "token"
+    token_file.write_text("s3cret\n")
+    server = start_server("--token-file", str(token_file), "--tls-cert", str(cert), "--tls-key", str(key),
+                          wait=False)
+    server.wait_serving(tls=cert)  # health needs no token: probes cannot send one
+    credentials = grpc.ssl_channel_credentials(cert.read_bytes())
+    channel = grpc.secure_channel(server.target, credentials)
+    detector = pb_grpc.GraspDetectorStub(channel)
+    for metadata in ((), (("authorization", "Bearer wrong"),)):
+        with pytest.raises(grpc.RpcError) as err:
+            detector.GetModelInfo(pb.GetModelInfoRequest(), metadata=metadata)
+        assert err.value.code() == grpc.StatusCode.UNAUTHENTICATED
+    good = (("authorization", "Bearer s3cret"),)
+    assert detector.GetModelInfo(pb.GetModelInfoRequest(), metadata=good).models
+    assert len(detector.DetectGrasps(cloud_request(disable_collision_detection=True), metadata=good).grasps)
+    assert metric(scrape(server), "graspd_requests_total", rpc="GetModelInfo", code="UNAUTHENTICATED") == 2
+    with pytest.raises(grpc.RpcError):  # plaintext against a TLS port
+        stub(server.target).GetModelInfo(pb.GetModelInfoRequest(), metadata=good, timeout=3)
+
+
+@pytest.mark.parametrize("problem", ["missing", "corrupt", "port in use"])
+def test_bad_start_fails_with_one_line(problem, server_checkpoint, tmp_path) -> None:
+    checkpoint, port = server_checkpoint, free_port()
+    if problem == "missing":
+        checkpoint = tmp_path / "nowhere.pt"
+    elif problem == "corrupt":
+        checkpoint = tmp_path / "corrupt.pt"
+        checkpoint.write_bytes(server_checkpoint.read_bytes()[:5000])
+    command = server_command("--host", "127.0.0.1", "--port", str(port), "--metrics-port", "0",
+                             "--checkpoint", str(checkpoint), "--segmentation", "plane-dbscan")
+    if problem == "port in use":
+        import socket
+
+        with socket.socket() as taken:
+            taken.bind(("127.0.0.1", port))
+            taken.listen()
+            result = subprocess.run(command, capture_output=True, text=True, timeout=120)
+    else:
+        result = subprocess.run(command, capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2
+    message = result.stderr.strip().splitlines()
+    assert len(message) == 1 and message[0].startswith("grasp-server: "), result.stderr
+    expected = {"missing": "nowhere.pt", "corrupt": "not a readable checkpoint",
+                "port in use": "--port"}[problem]
+    assert expected in message[0]
