@@ -225,16 +225,29 @@ def slow_request(**fields) -> pb.DetectGraspsRequest:
 def test_deadline_stops_queued_work_and_overload_is_resource_exhausted(start_server) -> None:
     server = start_server("--max-concurrency", "1", "--max-queue", "1")
     detector = stub(server.target)
+
+    def server_saw_deadlines(count: int) -> None:
+        deadline = time.monotonic() + 10
+        while metric(scrape(server), "graspd_requests_total", rpc="DetectGrasps",
+                     code="DEADLINE_EXCEEDED") < count:
+            assert time.monotonic() < deadline, "the server never noticed the expired deadline"
+            time.sleep(0.2)
+
+    # Running: the deadline passes during segmentation; the detection stops at the next stage
+    # (a server that finished it would count the request as OK).
+    with pytest.raises(grpc.RpcError) as err:
+        detector.DetectGrasps(slow_request(), timeout=0.3)
+    assert err.value.code() == grpc.StatusCode.DEADLINE_EXCEEDED
+    server_saw_deadlines(1)
+    # Queued behind a running request: it leaves the queue when its deadline passes.
     running = detector.DetectGrasps.future(slow_request(), timeout=60)
     time.sleep(0.3)
     with pytest.raises(grpc.RpcError) as err:
         detector.DetectGrasps(cloud_request(), timeout=0.2)
     assert err.value.code() == grpc.StatusCode.DEADLINE_EXCEEDED
     running.result()
-    deadline = time.monotonic() + 10
-    while metric(scrape(server), "graspd_requests_total", rpc="DetectGrasps", code="DEADLINE_EXCEEDED") < 1:
-        assert time.monotonic() < deadline, "the server never noticed the expired deadline"
-        time.sleep(0.2)
+    server_saw_deadlines(2)
+    assert metric(scrape(server), "graspd_requests_total", rpc="DetectGrasps", code="OK") == 1
 
     # One slot and one queue place: of four simultaneous slow requests at least one is refused.
     with ThreadPoolExecutor(4) as pool:
