@@ -154,7 +154,7 @@ def _detect(args: argparse.Namespace) -> int:
     if args.render is not None:
         render_grasps(scene.cloud(args.depth_scale), detection.grasps[:SHOWN_GRASPS], args.render)
     if str(args.json) != "-":
-        print(_table(detection))
+        print(grasp_table(detection))
     return EXIT_OK
 
 
@@ -289,7 +289,8 @@ def _write_json(path: Path, data: dict[str, Any]) -> None:
         path.write_text(text + "\n")
 
 
-def _table(detection: Detection) -> str:
+def grasp_table(detection: Detection, shown: int = SHOWN_GRASPS) -> str:
+    """The best ``shown`` grasps as a text table, with the model and the total time."""
     g = detection.grasps
     total = detection.timings_ms.get("total")
     timing = f", {total:.1f} ms" if total is not None else ""
@@ -297,7 +298,7 @@ def _table(detection: Detection) -> str:
              f"in the {detection.frame_id} frame{timing}"]
     if len(g):
         lines.append(f"{'rank':>4} {'score':>6} {'width':>6}  {'position (m)':<26} approach")
-    for i in range(min(len(g), SHOWN_GRASPS)):
+    for i in range(min(len(g), shown)):
         position = " ".join(f"{v:+.3f}" for v in g.translations[i])
         approach = " ".join(f"{v:+.2f}" for v in g.approaches[i])
         lines.append(f"{i + 1:>4} {g.scores[i]:6.3f} {g.widths[i]:6.3f}  {position:<26} {approach}")

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from graspd.client.camera import REALSENSE_D435, depth_to_points
+from graspd.client.cli import grasp_table
 from graspd.client.local_server import LocalServer
 from graspd.client.render import render_grasps
 from graspd.client.sdk import Detection, GraspClient, GraspdError
@@ -51,17 +52,9 @@ def table_workspace(T_world_cam: np.ndarray, half_size: float = WORKSPACE_HALF_S
     return np.stack([centre - half_size, centre + half_size])
 
 
-def describe(detection: Detection, shown: int = SHOWN) -> str:
-    lines = [f"{'rank':>4} {'score':>7} {'width mm':>8} {'position (camera, m)':>26} {'object':>6}"]
-    g = detection.grasps
-    for i in range(min(shown, len(g))):
-        x, y, z = g.translations[i]
-        lines.append(f"{i + 1:>4} {g.scores[i]:7.3f} {1e3 * g.widths[i]:8.1f} "
-                     f"{f'({x:+.3f}, {y:+.3f}, {z:+.3f})':>26} {int(g.object_ids[i]):>6}")
-    slowest = sorted(detection.timings_ms.items(), key=lambda kv: -kv[1])[:6]
-    stages = ", ".join(f"{k} {v:.0f}" for k, v in slowest)
-    lines.append(f"{len(g)} grasps from {detection.model_name}@{detection.model_version}; ms: {stages}")
-    return "\n".join(lines)
+def stage_line(detection: Detection, count: int = 6) -> str:
+    slowest = sorted(detection.timings_ms.items(), key=lambda kv: -kv[1])[:count]
+    return "slowest stages (ms): " + ", ".join(f"{k} {v:.0f}" for k, v in slowest)
 
 
 def run_demo(client: GraspClient, out: Path, num_objects: int, seed: int, top_k: int) -> Detection:
@@ -77,7 +70,8 @@ def run_demo(client: GraspClient, out: Path, num_objects: int, seed: int, top_k:
     np.save(out / "depth.npy", depth)
     np.save(out / "camera_pose.npy", T_world_cam)
     print(f"scene: {count} objects on the table, {len(points)} depth points in the workspace")
-    print(describe(detection))
+    print(grasp_table(detection, SHOWN))
+    print(stage_line(detection))
     return detection
 
 

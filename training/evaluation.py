@@ -341,7 +341,8 @@ def summarize(results: Sequence[FrameResult], config: EvalConfig = EVAL_CONFIG) 
 
     Returns: {"AP": mean over k and mu, "AP0.8" / "AP0.4": mean over k at that mu (for the
     REPORTED_MU present in mu_levels), "precision": [mean over k per mu level],
-    "mu_levels": [...], "frames": number of frames}.
+    "mu_levels": [...], "frames": number of frames, "frame_AP": [each frame's AP], for paired
+    comparisons of two detectors on the same frames}.
     """
     if not results:
         raise ValueError("summarize needs at least one frame result")
@@ -359,6 +360,7 @@ def summarize(results: Sequence[FrameResult], config: EvalConfig = EVAL_CONFIG) 
     summary["precision"] = [float(p) for p in per_mu]
     summary["mu_levels"] = [float(m) for m in config.mu_levels]
     summary["frames"] = len(results)
+    summary["frame_AP"] = [r.ap for r in results]
     return summary
 
 

@@ -16,7 +16,7 @@ def test_demo_starts_a_server_detects_on_a_rendered_scene_and_stops_it(server_ch
                  "--server-flag=--segmentation=plane-dbscan", "--server-flag=--torch-threads=1"])
     printed = capsys.readouterr().out
     assert code == 0, printed
-    assert "grasp-server stopped (exit code 0)" in printed and "grasps from tiny-server@" in printed
+    assert "grasp-server stopped (exit code 0)" in printed and "grasps from tiny-server " in printed
     answer = json.loads((out / "grasps.json").read_text())
     scores = [g["score"] for g in answer["grasps"]]
     assert len(scores) <= 20 and scores == sorted(scores, reverse=True)

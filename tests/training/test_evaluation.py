@@ -197,6 +197,8 @@ def test_summarize_averages_frames(frame: EvalFrame) -> None:
     summary = summarize([full, empty])
     assert summary["frames"] == 2
     assert summary["AP"] == pytest.approx((3 * H50 - H3) / 2, rel=1e-12)
+    assert summary["frame_AP"] == [pytest.approx(full.ap), 0.0]
+    assert np.mean(summary["frame_AP"]) == pytest.approx(summary["AP"])
     assert summary["AP0.8"] == pytest.approx((4 * H50 - 2 * H3) / 2, rel=1e-12)
     with pytest.raises(ValueError, match="at least one"):
         summarize([])

@@ -1,0 +1,97 @@
+"""Copy a trained checkpoint into models/checkpoints/ (float16) and write its model card.
+
+    python tools/ship_checkpoint.py runs/erf-cpu/erf-cpu.pt --out models/checkpoints/erf-cpu.pt \
+        --metrics seen=reports/seen_erf-cpu.json --metrics similar=... --command "grasp-train ..."
+
+The card (<out>.md) holds the config, the data, the training (steps, epochs, wall time,
+final losses, the command) and the metrics, all read from the checkpoint's metadata and the
+given reports (grasp-eval reports for a grasp network; evaluate_segmenter reports for a
+segmenter), so the card cannot drift from the file it describes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+from pathlib import Path
+
+from graspd.models.checkpoint_io import load_checkpoint, save_checkpoint
+
+GRASP_COLUMNS = ("AP", "AP0.8", "AP0.4")
+SCALES = ("small", "medium", "large")
+SEGMENTATION_COLUMNS = ("overlap_precision", "overlap_recall", "overlap_f", "mean_iou", "objects_075")
+
+
+def metrics_table(kind: str, reports: dict[str, dict]) -> list[str]:
+    if kind == "grasp":
+        lines = ["| split | AP | AP0.8 | AP0.4 | AP_S | AP_M | AP_L | frames |",
+                 "|---|---|---|---|---|---|---|---|"]
+        for split, r in reports.items():
+            scale = [r["scale"][s]["AP"] for s in SCALES]
+            values = [r[c] for c in GRASP_COLUMNS] + scale
+            lines.append(f"| {split} | " + " | ".join(f"{v:.2f}" for v in values) + f" | {r['frames']} |")
+        return lines
+    lines = ["| split | " + " | ".join(SEGMENTATION_COLUMNS) + " | frames |",
+             "|---|" + "---|" * (len(SEGMENTATION_COLUMNS) + 1)]
+    for split, r in reports.items():
+        lines.append(f"| {split} | " + " | ".join(f"{r[c]:.3f}" for c in SEGMENTATION_COLUMNS)
+                     + f" | {r['frames']} |")
+    return lines
+
+
+def model_card(name: str, state: dict, path: Path, reports: dict[str, dict], command: str, notes: str) -> str:
+    meta = state["metadata"]
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    data = Path(meta["data"])
+    dataset = json.loads((data / "dataset.json").read_text()) if (data / "dataset.json").is_file() else {}
+    losses = ", ".join(f"{k} {v:.4f}" for k, v in meta.get("final_losses", {}).items())
+    train = meta.get("train_config", {})
+    lines = [
+        f"# {name} ({state['kind']} model)", "",
+        f"File `{path.name}`: {path.stat().st_size / 1e6:.1f} MB, float16 weights restored to float32 "
+        "at load, "
+        f"SHA-256 `{digest[:12]}` (the version the server reports). Loads with "
+        "`torch.load(weights_only=True)` (`graspd.models.checkpoint_io`).", "",
+        "## Config", "```json", json.dumps(state["config"], indent=1, sort_keys=True), "```", "",
+        "## Data",
+        f"`{data}`: {meta.get('frames', '?')} frames, split {dataset.get('split', '?')!r}, "
+        f"{dataset.get('num_scenes', '?')} scenes x {dataset.get('views_per_scene', '?')} views, "
+        f"{len(dataset.get('objects', {}))} objects (graspd synthetic scenes; regenerate with the "
+        "commands in docs/RESULTS.md).", "",
+        "## Training",
+        f"- {meta['steps']} steps, {meta.get('epochs_completed', '?')} full epochs, "
+        f"{meta['wall_seconds'] / 3600:.2f} h of compute on a 2-core CPU (one thread)",
+        f"- batch {train.get('batch_size', '?')}, lr {train.get('lr', '?')} x 0.95 per epoch, "
+        f"seed {train.get('seed', '?')}",
+        f"- final losses: {losses}",
+        f"- command: `{command}`", "",
+        "## Metrics", *metrics_table(state["kind"], reports), "",
+    ]
+    if notes:
+        lines += ["## Notes", notes, ""]
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("checkpoint", type=Path)
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--metrics", action="append", default=[], metavar="SPLIT=REPORT.json")
+    parser.add_argument("--command", required=True, help="the training command, for the card")
+    parser.add_argument("--notes", default="")
+    args = parser.parse_args()
+    state = load_checkpoint(args.checkpoint)
+    save_checkpoint(args.out, state["kind"], state["config"], state["state_dict"], state["metadata"],
+                    half=True)
+    reports = {}
+    for item in args.metrics:
+        split, report = item.split("=", 1)
+        reports[split] = json.loads(Path(report).read_text())
+    card = model_card(args.out.stem, state, args.out, reports, args.command, args.notes)
+    args.out.with_suffix(".md").write_text(card)
+    print(f"wrote {args.out} ({args.out.stat().st_size / 1e6:.1f} MB) and {args.out.with_suffix('.md')}")
+
+
+if __name__ == "__main__":
+    main()
