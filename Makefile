@@ -18,12 +18,10 @@ $(STAMP): pyproject.toml constraints.txt tools/system-deps.sh
 
 setup: $(STAMP)
 
-# Until the detector lands, the demo is the grasp annotator on a mesh that ships with
-# pybullet_data: labels, timing, and a picture of the best grasps.
+# The main job: grasp-server on the shipped models, a rendered pybullet pile, grasps through
+# the SDK, demo_out/grasps.png + grasps.json, the server stopped.
 demo: setup
-	$(PY) -m graspd.training.annotate_cli "$$($(PY) -c 'import pybullet_data; print(pybullet_data.getDataPath())')/objects/mug.urdf" \
-		--out $(DEMO_OUT) --points 500 --render
-	@echo "demo: labels in $(DEMO_OUT)/mug.npz, best grasps drawn in $(DEMO_OUT)/mug.png"
+	$(PY) -m graspd.sim_client.demo --out $(DEMO_OUT)
 
 test: setup
 	$(PY) -m ruff check .
@@ -35,6 +33,9 @@ lint: setup
 bench: setup
 	$(PY) bench/bench_grasp_nms.py
 	$(PY) bench/bench_annotation.py
+	$(PY) bench/bench_sparse_conv.py
+	$(PY) bench/bench_detector.py --checkpoint models/checkpoints/erf-cpu.pt
+	$(PY) bench/bench_grpc.py
 
 clean:
 	rm -rf $(VENV) $(DEMO_OUT) .pytest_cache .ruff_cache

@@ -60,9 +60,11 @@ def model_card(name: str, state: dict, path: Path, reports: dict[str, dict], com
         f"{len(dataset.get('objects', {}))} objects (graspd synthetic scenes; regenerate with the "
         "commands in docs/RESULTS.md).", "",
         "## Training",
-        f"- {meta['steps']} steps, {meta.get('epochs_completed', '?')} full epochs, "
-        f"{meta['wall_seconds'] / 3600:.2f} h of compute on a 2-core CPU (one thread)",
-        f"- batch {train.get('batch_size', '?')}, lr {train.get('lr', '?')} x 0.95 per epoch, "
+        f"- {meta['steps']} steps of batch {train.get('batch_size', '?')} = "
+        f"{meta['steps'] * train.get('batch_size', 0) / meta['frames']:.2f} passes over the "
+        f"{meta['frames']} frames, {meta['wall_seconds'] / 3600:.2f} h of compute on a 2-core CPU "
+        "(one thread, sharing the cores with the other trainings)",
+        f"- Adam, lr {train.get('lr', '?')} x 0.95 per epoch, "
         f"seed {train.get('seed', '?')}",
         f"- final losses: {losses}",
         f"- command: `{command}`", "",

@@ -1,0 +1,73 @@
+"""The checkpoints shipped in models/checkpoints/: model cards, loading, and grasps on a
+rendered YCB pile that pass the evaluator's collision check."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from graspd.client.camera import REALSENSE_D435, depth_to_points
+from graspd.models.detector import DetectOptions, GraspDetector
+from graspd.models.segmentation import PointSegmenter, load_segmenter
+from graspd.models.shipped import SHIPPED_DIR, SHIPPED_GRASP_CHECKPOINT, SHIPPED_SEGMENTATION_CHECKPOINT
+
+SHIPPED_TOTAL_LIMIT = 60 * 1024 * 1024  # bytes, issue 4
+YCB_PILE = ("011_banana", "025_mug", "006_mustard_bottle", "037_scissors")  # small to large
+TOP = 10
+# Measured for the shipped erf-cpu on packed piles of these objects, scene seeds 0-3: 7, 9, 7
+# and 5 of the top 10 pass (the network's model-free check sees only the visible cloud).
+MIN_PASSING = 6
+
+
+def test_model_cards_and_sizes() -> None:
+    checkpoints = sorted(SHIPPED_DIR.glob("*.pt"))
+    assert SHIPPED_GRASP_CHECKPOINT in checkpoints and SHIPPED_SEGMENTATION_CHECKPOINT in checkpoints
+    assert sum(p.stat().st_size for p in checkpoints) <= SHIPPED_TOTAL_LIMIT
+    for path in checkpoints:
+        card = path.with_suffix(".md").read_text()
+        for section in ("## Config", "## Data", "## Training", "## Metrics"):
+            assert section in card, f"{path.with_suffix('.md').name} lacks {section}"
+
+
+def test_shipped_segmenter_loads() -> None:
+    segmenter = load_segmenter(SHIPPED_SEGMENTATION_CHECKPOINT)
+    assert isinstance(segmenter, PointSegmenter) and segmenter.metadata["steps"] > 0
+
+
+@pytest.fixture(scope="module")
+def ycb_pile(ycb):
+    from graspd.sim_client.objects import ycb_models
+    from graspd.sim_client.rendering import apply_depth_noise, look_at_poses, render_frame
+    from graspd.sim_client.scene import SceneConfig, build_scene
+    from graspd.training.evaluation import model_points
+    from graspd.training.object_mesh import load_object_mesh
+
+    models = [m for m in ycb_models(ycb) if m.name in YCB_PILE]
+    config = SceneConfig(min_objects=len(models), max_objects=len(models), mode="packed")
+    T_world_cam = look_at_poses(np.array([[0.0, -0.35, 0.55]]), np.zeros((1, 3)))[0]
+    with build_scene(models, config, seed=0) as scene:
+        frame = render_frame(scene, REALSENSE_D435, T_world_cam)
+        T_cam_world = np.linalg.inv(T_world_cam)
+        objects = []
+        for placed in scene.objects:
+            points = model_points(load_object_mesh(placed.model.mesh, scale=placed.model.scale))
+            T = T_cam_world @ placed.T_world_obj
+            objects.append(points @ T[:3, :3].T + T[:3, 3])
+    depth = apply_depth_noise(frame.depth, np.random.default_rng(0))
+    return depth_to_points(depth, REALSENSE_D435)[0], objects, T_cam_world
+
+
+def test_shipped_grasp_network_detects_collision_free_grasps_on_ycb(ycb_pile) -> None:
+    from graspd.training.evaluation import collision_and_empty, make_table_points
+
+    cloud, objects, T_cam_world = ycb_pile
+    assert len(objects) >= 3
+    detector = GraspDetector.from_checkpoint(SHIPPED_GRASP_CHECKPOINT)
+    assert detector.metadata["steps"] > 0
+    grasps = detector.detect(cloud, DetectOptions(max_grasps=TOP)).grasps
+    assert len(grasps) == TOP
+    scene_points = np.concatenate([*objects, make_table_points(T_cam_world)])
+    collision, empty = collision_and_empty(grasps, scene_points)
+    passing = ~collision & ~empty
+    assert passing.sum() >= MIN_PASSING, (f"{passing.sum()} of the top {TOP} pass the collision check "
+                                          f"({collision.sum()} collide, {empty.sum()} empty)")
