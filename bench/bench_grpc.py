@@ -27,8 +27,9 @@ from graspd.client.camera import CameraIntrinsics
 from graspd.client.local_server import LocalServer
 from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
 from graspd.client.sdk import GraspClient
+from graspd.models.segmentation import PLANE_DBSCAN
 from graspd.models.shipped import SHIPPED_GRASP_CHECKPOINT, SHIPPED_SEGMENTATION_CHECKPOINT
-from graspd.server.config import DEFAULT_MAX_GRASPS, MAX_DEPTH_PIXELS, MAX_GRASPS, MAX_POINTS, PLANE_DBSCAN
+from graspd.server.config import DEFAULT_MAX_GRASPS, MAX_DEPTH_PIXELS, MAX_GRASPS, MAX_POINTS
 from graspd.server.engine import DetectionEngine
 from graspd.server.requests import InputLimits, decode_request
 

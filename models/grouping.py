@@ -22,7 +22,7 @@ group MLPs the tensors are channels-last (B, M, S, C) (``PointMLP``: faster on C
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import torch
@@ -96,9 +96,6 @@ GROUPING_CONFIGS: dict[str, GroupingConfig] = {
     "erf": GroupingConfig(radii=MRCG_RADII, fuse_widths=(512,), use_pa=True),
     "erf-no-mrcg": GroupingConfig(use_pa=True),
 }
-GROUPING_CONFIGS["erf-cpu"] = replace(
-    GROUPING_CONFIGS["erf"], nsample=8, group_widths=(128, 128), fuse_widths=(256,), pa_hidden=256
-)
 
 
 # -- query and group ---------------------------------------------------------------------------

@@ -48,6 +48,7 @@ CLUSTER_MIN_POINTS = 3  # DBSCAN core neighbourhood, in voxels: a 1 cm cube's pi
 MIN_OBJECT_POINTS = 10  # smaller clusters -> background; a 1 cm cube gives ~10 of 15k samples
 FOREGROUND_THRESHOLD = 0.5  # softmax probability of "object"
 BACKGROUND = 0
+PLANE_DBSCAN = "plane-dbscan"  # the name (flags, reports) of the model-free fallback segmenter
 
 
 def _check_positive(owner: str, **values: float) -> None:
@@ -244,9 +245,9 @@ class PlaneDBSCANSegmenter:
 
 def load_segmenter(path: str | Path | None, device: str | torch.device = "cpu") -> Segmenter:
     """The trained PointSegmenter of a "segmentation" checkpoint in eval mode, or the
-    PlaneDBSCANSegmenter fallback when path is None. Raises FileNotFoundError or
-    CheckpointError (another kind of checkpoint, an unreadable file)."""
-    if path is None:
+    PlaneDBSCANSegmenter fallback when path is None or PLANE_DBSCAN. Raises FileNotFoundError
+    or CheckpointError (another kind of checkpoint, an unreadable file)."""
+    if path is None or str(path) == PLANE_DBSCAN:
         return PlaneDBSCANSegmenter()
     state = load_checkpoint(path, kind=CHECKPOINT_KIND, map_location=device)
     model = PointSegmenter(SegmenterConfig.from_dict(state["config"]))

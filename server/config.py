@@ -12,9 +12,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from graspd.models.segmentation import PLANE_DBSCAN
 from graspd.models.shipped import SHIPPED_GRASP_CHECKPOINT, SHIPPED_SEGMENTATION_CHECKPOINT
-
-PLANE_DBSCAN = "plane-dbscan"  # --segmentation value: the model-free fallback segmenter
 
 # Inputs sized for a 1280 x 720 float32 depth image (3.7 MB) or 1 M points with colour (15 MB).
 MAX_POINTS = 1_000_000

@@ -20,7 +20,13 @@ import torch
 
 from graspd.client.grasp_set import GraspSet
 from graspd.models.detector import DetectOptions, GraspDetector
-from graspd.models.segmentation import PlaneDBSCANSegmenter, PointSegmenter, Segmenter, load_segmenter
+from graspd.models.segmentation import (
+    PLANE_DBSCAN,
+    PlaneDBSCANSegmenter,
+    PointSegmenter,
+    Segmenter,
+    load_segmenter,
+)
 from graspd.server.requests import DetectInput
 
 
@@ -81,7 +87,7 @@ class DetectionEngine:
                                    segmenter.config.to_dict())
         else:
             assert isinstance(segmenter, PlaneDBSCANSegmenter)
-            seg = ModelDescription("segmentation", "plane-dbscan", "builtin", asdict(segmenter.config))
+            seg = ModelDescription("segmentation", PLANE_DBSCAN, "builtin", asdict(segmenter.config))
         return cls(detector, segmenter, (grasp, seg), max_concurrency, max_queue)
 
     def detect(self, request: DetectInput, time_remaining: Callable[[], float | None],

@@ -2,15 +2,18 @@
 
     grasp-eval --data DIR --split S (--predictions DIR | --checkpoint CKPT | --oracle | --random)
                --out report.json [--ycb DIR] [--max-frames N] [--seed S] [--no-collision]
-               [--balanced [--segmentation SEG_CKPT]]
+               [--balanced [--segmentation SEG_CKPT | plane-dbscan | ground-truth]]
 
 --predictions DIR reads DIR/scene_XXXX/XXXX.npy (graspnetAPI GraspGroup arrays, camera
 frame), so any detector's output can be scored; --checkpoint runs graspd's detector on each
 frame's cloud (cropped to the objects' box + 2 cm, GSNet's test-time workspace) with its
 collision check on, as the paper evaluates. --oracle scores the best annotated grasps of
 the frame's visible objects that are collision-free in the scene; --random scores random
-grasps on the frame's cloud: the two sanity anchors. The report has AP, AP0.8, AP0.4 and the
-scale-balanced AP_S / AP_M / AP_L (Ma et al.: widths < 4 cm, 4-7 cm, >= 7 cm).
+grasps on the frame's cloud: the two sanity anchors. --segmentation ground-truth seeds GBS
+over the frame's true instance masks: a diagnostic that separates what GBS itself does from
+what segmentation errors cost, never a result of the product. The report has AP, AP0.8, AP0.4 and the
+scale-balanced AP_S / AP_M / AP_L (Ma et al.: widths < 4 cm, 4-7 cm, >= 7 cm), each with
+the mean share of a frame's grasps in that width class (grasp_share).
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ from tqdm import tqdm
 from graspd.client.camera import depth_to_points
 from graspd.client.discretisation import DEPTHS, bin_rotations
 from graspd.client.grasp_set import GraspSet
+from graspd.models.segmentation import PLANE_DBSCAN, load_segmenter
 from graspd.training.annotation import ObjectAnnotation
 from graspd.training.dataset_format import (
     DatasetInfo,
@@ -157,25 +161,32 @@ def prediction_source(pred_dir: Path) -> Callable[[LabelledFrame], GraspSet]:
     return load
 
 
+GROUND_TRUTH = "ground-truth"  # the frame's true masks: a diagnostic only
+
+
 def detector_source(checkpoint: Path, collision_check: bool = True, balanced: bool = False,
-                    segmentation: Path | None = None) -> Callable[[LabelledFrame], GraspSet]:
+                    segmentation: str = PLANE_DBSCAN) -> Callable[[LabelledFrame], GraspSet]:
     """graspd's detector on each frame; with ``balanced``, GBS seeds over the instances of
-    the segmentation checkpoint (or the plane + DBSCAN fallback when None), never the
-    ground-truth masks."""
+    ``segmentation``: a segmentation checkpoint's path, PLANE_DBSCAN or GROUND_TRUTH."""
     from graspd.models.detector import DetectOptions, GraspDetector
-    from graspd.models.segmentation import load_segmenter
 
     detector = GraspDetector.from_checkpoint(checkpoint)
-    segmenter = load_segmenter(segmentation) if balanced else None
+    segmenter = None
+    if balanced and segmentation != GROUND_TRUTH:
+        segmenter = load_segmenter(segmentation)
     options = DetectOptions(max_grasps=RANDOM_GRASPS, collision_check=collision_check, balanced=balanced)
 
     def detect(frame: LabelledFrame) -> GraspSet:
         record = frame.record
         intrinsics = intrinsics_from_matrix(record.K, record.depth.shape)
         points, pixels = depth_to_points(record.depth_m, intrinsics)
-        points, _ = crop_to_objects(points, pixels, record.instance.astype(np.int64),
-                                    np.asarray(record.T_world_cam))
-        instance = segmenter.segment(points) if segmenter is not None else None
+        true_instance = record.instance.astype(np.int64)
+        points, pixels = crop_to_objects(points, pixels, true_instance, np.asarray(record.T_world_cam))
+        instance = None
+        if segmenter is not None:
+            instance = segmenter.segment(points)
+        elif balanced:
+            instance = true_instance.reshape(-1)[pixels]
         return detector.detect(points, options, instance).grasps
 
     return detect
@@ -186,6 +197,7 @@ def evaluate_split(reader: SplitReader, grasps_of: Callable[[LabelledFrame], Gra
     """Run the protocol (and its scale-balanced variant) over the split; returns the report."""
     results: list[FrameResult] = []
     scale_results: dict[str, list[FrameResult]] = {s: [] for s in SCALES}
+    scale_share: dict[str, list[float]] = {s: [] for s in SCALES}  # of each frame's grasps
     seconds = []
     total = reader.info.num_scenes * reader.info.views_per_scene
     for frame in tqdm(reader.frames(max_frames), total=min(total, max_frames or total), unit="frame",
@@ -195,12 +207,15 @@ def evaluate_split(reader: SplitReader, grasps_of: Callable[[LabelledFrame], Gra
         results.append(evaluate_frame(grasps, frame.eval_frame, EVAL_CONFIG))
         seconds.append(time.perf_counter() - start)
         for scale in SCALES:
-            scale_results[scale].append(evaluate_frame(scale_filter(grasps, scale), frame.eval_frame,
-                                                       SCALE_EVAL))
+            of_scale = scale_filter(grasps, scale)
+            scale_results[scale].append(evaluate_frame(of_scale, frame.eval_frame, SCALE_EVAL))
+            scale_share[scale].append(len(of_scale) / max(len(grasps), 1))
     if not results:
         raise ValueError(f"{reader.root} has no complete scene to evaluate")
     report = summarize(results, EVAL_CONFIG)
     report["scale"] = {s: summarize(r, SCALE_EVAL) for s, r in scale_results.items()}
+    for s in SCALES:
+        report["scale"][s]["grasp_share"] = float(np.mean(scale_share[s]))
     report["split"] = reader.info.split
     report["seconds_per_frame_median"] = float(np.median(seconds))
     return report
@@ -222,8 +237,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--no-collision", action="store_true", help="--checkpoint without collision check")
     parser.add_argument("--balanced", action="store_true",
                         help="--checkpoint with graspable balance sampling (GBS)")
-    parser.add_argument("--segmentation", type=Path, default=None,
-                        help="segmentation checkpoint for --balanced (default: plane + DBSCAN)")
+    parser.add_argument("--segmentation", default=PLANE_DBSCAN,
+                        help=f"instances for --balanced: a segmentation checkpoint, {PLANE_DBSCAN!r} "
+                             f"(default) or {GROUND_TRUTH!r} (diagnostic)")
     return parser.parse_args(argv)
 
 
@@ -244,7 +260,7 @@ def main(argv: list[str] | None = None) -> int:
         rng = np.random.default_rng(args.seed)
         source, grasps_of = "random", functools.partial(random_grasps, rng=rng)
     elif args.checkpoint:
-        source = f"checkpoint:{args.checkpoint}" + (" +GBS" if args.balanced else "")
+        source = f"checkpoint:{args.checkpoint}" + (f" +GBS({args.segmentation})" if args.balanced else "")
         grasps_of = detector_source(args.checkpoint, collision_check=not args.no_collision,
                                     balanced=args.balanced, segmentation=args.segmentation)
     else:

@@ -3,6 +3,7 @@
     python -m graspd.training.segmentation_train --data DIR --out DIR [--resume] [--epochs E]
         [--max-steps S] [--batch-size B] [--lr LR] [--seed S] [--config JSON] [--device cpu|cuda]
         [--eval-data DIR] [--eval-frames N]
+    grasp-segeval --data DIR --segmentation (SEG_CKPT | plane-dbscan) --out report.json [--max-frames N]
 
 The grasp network's recipe and conventions (training/train_loop.py), single process: Adam at
 lr 0.001 x 0.95 per epoch, batch 4, SceneDataset's samples (points and instances only) with
@@ -27,14 +28,17 @@ import torch
 from torch.nn import functional as F  # noqa: N812 - the torch convention
 
 from graspd.client.camera import depth_to_points
+from graspd.models.checkpoint_io import CheckpointError
 from graspd.models.segmentation import (
     CHECKPOINT_KIND,
     OFFSET_UNIT,
+    PLANE_DBSCAN,
     PointSegmenter,
     Segmenter,
     SegmenterConfig,
     SegmenterOutput,
     instance_metrics,
+    load_segmenter,
 )
 from graspd.training.dataset_format import DatasetInfo, FrameRecord, frame_path, scene_dir
 from graspd.training.datasets import (
@@ -217,6 +221,28 @@ def main(argv: list[str] | None = None) -> int:
     print(f"trained segmenter: {result['steps']} steps, {result['epoch']} epochs, "
           f"{result['wall_seconds']:.0f} s, last loss {result['losses'].get('total', float('nan')):.4f} "
           f"-> {args.out / FINAL_WEIGHTS}")
+    return 0
+
+
+def eval_main(argv: list[str] | None = None) -> int:
+    """grasp-segeval: score a segmenter (a checkpoint or the plane + DBSCAN fallback) on a split."""
+    parser = argparse.ArgumentParser(prog="grasp-segeval", description=eval_main.__doc__.split(": ", 1)[1])
+    parser.add_argument("--data", type=Path, required=True, help="graspd dataset folder")
+    parser.add_argument("--segmentation", required=True, help=f"segmentation checkpoint or {PLANE_DBSCAN!r}")
+    parser.add_argument("--out", type=Path, required=True, help="report.json")
+    parser.add_argument("--max-frames", type=int, default=None)
+    args = parser.parse_args(argv)
+    try:
+        report = evaluate_segmenter(load_segmenter(args.segmentation), args.data, args.max_frames)
+    except (ValueError, FileNotFoundError, CheckpointError) as err:
+        print(f"grasp-segeval: {err}", file=sys.stderr)
+        return 2
+    report["segmentation"] = args.segmentation
+    report["split"] = DatasetInfo.load(args.data).split
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(report, indent=2))
+    metrics = "  ".join(f"{k} {report[k]:.3f}" for k in METRIC_KEYS)
+    print(f"{args.segmentation} on {report['split']}: {metrics}  ({report['frames']} frames) -> {args.out}")
     return 0
 
 

@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from graspd.client.discretisation import fibonacci_views, rotation_from_approach
+from graspd.models.config import model_config
 from graspd.models.grouping import (
     GROUPING_CONFIGS,
     MRCG_RADII,
@@ -105,7 +106,7 @@ def _inputs(B: int, M: int, C: int, seed: int = 0):
 @pytest.mark.parametrize(("name", "out_dim"), [("gsnet", 256), ("erf", 512), ("erf-no-pa", 512),
                                                ("erf-no-mrcg", 256), ("erf-cpu", 256)])
 def test_grouping_family_shapes_and_gradients(name: str, out_dim: int) -> None:
-    config = replace(GROUPING_CONFIGS[name], seed_dim=16)
+    config = replace(model_config(name).grouping, seed_dim=16)
     module = GraspGrouping(config)
     xyz, feats, rot = _inputs(2, 40, 16)
     out = module(xyz, feats, rot)

@@ -27,9 +27,9 @@ from graspd.training.segmentation_train import (
     FINAL_WEIGHTS,
     METRIC_KEYS,
     centre_offsets,
-    evaluate_segmenter,
     segmentation_losses,
 )
+from graspd.training.segmentation_train import eval_main as segeval_main
 from graspd.training.segmentation_train import main as segtrain_main
 
 TABLE_DEPTH = 0.6  # metres from the camera, which looks straight down at the table
@@ -200,8 +200,9 @@ def test_checkpoint_round_trip_and_kind_check(tmp_path) -> None:
     save_checkpoint(grasp, "grasp", {"name": "tiny"}, {})
     with pytest.raises(CheckpointError, match="'grasp' model, expected 'segmentation'"):
         load_segmenter(grasp)
-    fallback = load_segmenter(None)
-    assert isinstance(fallback, PlaneDBSCANSegmenter) and isinstance(fallback, Segmenter)
+    for spec in (None, "plane-dbscan"):
+        fallback = load_segmenter(spec)
+        assert isinstance(fallback, PlaneDBSCANSegmenter) and isinstance(fallback, Segmenter)
 
 
 # -- training CLI on a real dataset ----------------------------------------------------------
@@ -224,8 +225,16 @@ def test_training_cli_resumes_writes_weights_and_evaluates(tiny_dataset, tmp_pat
     assert model.metadata["steps"] == 2 and model.config.num_points == 2048
     report = json.loads((out / "eval.json").read_text())
     assert report["frames"] == 1 and all(0.0 <= report[k] <= 1.0 for k in METRIC_KEYS)
-    fallback = evaluate_segmenter(load_segmenter(None), tiny_dataset, max_frames=2)
-    assert fallback["frames"] == 2 and all(0.0 <= fallback[k] <= 1.0 for k in METRIC_KEYS)
+    for spec in (str(out / FINAL_WEIGHTS), "plane-dbscan"):
+        report_path = tmp_path / "segeval.json"
+        assert segeval_main(["--data", str(tiny_dataset), "--segmentation", spec, "--out", str(report_path),
+                             "--max-frames", "2"]) == 0
+        scored = json.loads(report_path.read_text())
+        assert scored["frames"] == 2 and scored["segmentation"] == spec
+        assert all(0.0 <= scored[k] <= 1.0 for k in METRIC_KEYS)
+    assert segeval_main(["--data", str(tiny_dataset), "--segmentation", str(tmp_path / "none.pt"),
+                         "--out", str(tmp_path / "x.json")]) == 2
+    assert "none.pt" in capsys.readouterr().err
 
 
 def test_samples_without_grasp_labels_are_the_same_draws(tiny_dataset) -> None:

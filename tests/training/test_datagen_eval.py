@@ -55,6 +55,9 @@ def test_oracle_scores_far_above_random(tiny_dataset, tmp_path) -> None:
     assert oracle["frames"] == random["frames"] == 2
     assert oracle["AP"] > 3 * random["AP"] and oracle["AP"] > 20
     assert set(oracle["scale"]) == {"small", "medium", "large"}
+    for report in (oracle, random):
+        shares = [report["scale"][s]["grasp_share"] for s in ("small", "medium", "large")]
+        assert all(0.0 <= v <= 1.0 for v in shares) and abs(sum(shares) - 1.0) < 1e-6
 
 
 def test_grasp_eval_runs_a_checkpoint_with_and_without_gbs(tiny_dataset, tmp_path) -> None:
@@ -67,10 +70,12 @@ def test_grasp_eval_runs_a_checkpoint_with_and_without_gbs(tiny_dataset, tmp_pat
     torch.manual_seed(0)
     ckpt = tmp_path / "small.pt"
     save_checkpoint(ckpt, "grasp", config.to_dict(), GraspNetwork(config).state_dict())
-    for extra in ([], ["--balanced"]):
+    for extra in ([], ["--balanced"], ["--balanced", "--segmentation", "ground-truth"]):
         out = tmp_path / f"report{len(extra)}.json"
         args = ["--data", str(tiny_dataset), "--checkpoint", str(ckpt), "--out", str(out), *extra]
         assert eval_main(args) == 0
         report = json.loads(out.read_text())
         assert report["frames"] == 2 and 0.0 <= report["AP"] <= 100.0
-        assert report["source"].endswith("+GBS") == bool(extra)
+        assert ("+GBS(" in report["source"]) == bool(extra)
+        if len(extra) == 3:
+            assert report["source"].endswith("+GBS(ground-truth)")
