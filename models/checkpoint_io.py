@@ -10,6 +10,7 @@ Shipped weights are stored in float16 (half the size) and restored to float32.
 
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 from typing import Any
@@ -69,3 +70,13 @@ def load_checkpoint(path: str | Path, kind: str | None = None,
     state = {k: (v.float() if v.is_floating_point() else v) for k, v in payload["state_dict"].items()}
     return {"kind": payload["kind"], "config": config, "metadata": metadata, "state_dict": state,
             "extra": payload.get("extra", {})}
+
+
+def file_version(path: str | Path) -> str:
+    """The first 12 hex digits of the file's SHA-256: the model version the server reports
+    and the model cards quote."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()[:12]

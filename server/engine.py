@@ -8,7 +8,6 @@ answer every request late instead of some requests now.
 
 from __future__ import annotations
 
-import hashlib
 import threading
 import time
 from collections.abc import Callable
@@ -19,6 +18,7 @@ import numpy as np
 import torch
 
 from graspd.client.grasp_set import GraspSet
+from graspd.models.checkpoint_io import file_version
 from graspd.models.detector import DetectOptions, GraspDetector
 from graspd.models.segmentation import (
     PLANE_DBSCAN,
@@ -55,14 +55,6 @@ class EngineResult:
     grasps: GraspSet
     frame_id: str
     timings_ms: dict[str, float]
-
-
-def file_version(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()[:12]
 
 
 class DetectionEngine:

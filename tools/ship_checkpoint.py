@@ -3,20 +3,20 @@
     python tools/ship_checkpoint.py runs/erf-cpu/erf-cpu.pt --out models/checkpoints/erf-cpu.pt \
         --metrics seen=reports/seen_erf-cpu.json --metrics similar=... --command "grasp-train ..."
 
-The card (<out>.md) holds the config, the data, the training (steps, epochs, wall time,
-final losses, the command) and the metrics, all read from the checkpoint's metadata and the
-given reports (grasp-eval reports for a grasp network; evaluate_segmenter reports for a
-segmenter), so the card cannot drift from the file it describes.
+With CHECKPOINT == --out only the card is rewritten (new reports for a shipped file, no
+checkpoint churn). The card (<out>.md) holds the config, the data, the training (steps,
+epochs, wall time, final losses, the command) and the metrics, all read from the
+checkpoint's metadata and the given reports (grasp-eval reports for a grasp network,
+grasp-segeval reports for a segmenter), so the card cannot drift from the file it describes.
 """
 
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 from pathlib import Path
 
-from graspd.models.checkpoint_io import load_checkpoint, save_checkpoint
+from graspd.models.checkpoint_io import file_version, load_checkpoint, save_checkpoint
 
 GRASP_COLUMNS = ("AP", "AP0.8", "AP0.4")
 SCALES = ("small", "medium", "large")
@@ -42,7 +42,6 @@ def metrics_table(kind: str, reports: dict[str, dict]) -> list[str]:
 
 def model_card(name: str, state: dict, path: Path, reports: dict[str, dict], command: str, notes: str) -> str:
     meta = state["metadata"]
-    digest = hashlib.sha256(path.read_bytes()).hexdigest()
     data = Path(meta["data"])
     dataset = json.loads((data / "dataset.json").read_text()) if (data / "dataset.json").is_file() else {}
     losses = ", ".join(f"{k} {v:.4f}" for k, v in meta.get("final_losses", {}).items())
@@ -51,7 +50,7 @@ def model_card(name: str, state: dict, path: Path, reports: dict[str, dict], com
         f"# {name} ({state['kind']} model)", "",
         f"File `{path.name}`: {path.stat().st_size / 1e6:.1f} MB, float16 weights restored to float32 "
         "at load, "
-        f"SHA-256 `{digest[:12]}` (the version the server reports). Loads with "
+        f"SHA-256 `{file_version(path)}` (the version the server reports). Loads with "
         "`torch.load(weights_only=True)` (`graspd.models.checkpoint_io`).", "",
         "## Config", "```json", json.dumps(state["config"], indent=1, sort_keys=True), "```", "",
         "## Data",
@@ -84,8 +83,9 @@ def main() -> None:
     parser.add_argument("--notes", default="")
     args = parser.parse_args()
     state = load_checkpoint(args.checkpoint)
-    save_checkpoint(args.out, state["kind"], state["config"], state["state_dict"], state["metadata"],
-                    half=True)
+    if args.checkpoint.resolve() != args.out.resolve():  # in place: rewrite the card, keep the bytes
+        save_checkpoint(args.out, state["kind"], state["config"], state["state_dict"], state["metadata"],
+                        half=True)
     reports = {}
     for item in args.metrics:
         split, report = item.split("=", 1)

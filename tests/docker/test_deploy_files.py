@@ -325,7 +325,8 @@ def test_dockerignore_keeps_checkpoints_and_drops_local_state():
     for checkpoint in SHIPPED_CHECKPOINTS:
         assert not dockerignored(f"models/{checkpoint}")
     for local in [".venv/bin/python", ".git/HEAD", "data/train/x.npz", "runs/erf-cpu/last.pt",
-                  "reports/novel.json", "models/__pycache__/detector.cpython-312.pyc"]:
+                  "reports/novel.json", "models/__pycache__/detector.cpython-312.pyc",
+                  "models/checkpoints/ablations/erf-no-pa-cpu.pt"]:
         assert dockerignored(local), local
 
 

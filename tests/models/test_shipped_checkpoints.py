@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from graspd.client.camera import REALSENSE_D435, depth_to_points
+from graspd.models.checkpoint_io import file_version, load_checkpoint
 from graspd.models.detector import DetectOptions, GraspDetector
 from graspd.models.segmentation import PointSegmenter, load_segmenter
 from graspd.models.shipped import SHIPPED_DIR, SHIPPED_GRASP_CHECKPOINT, SHIPPED_SEGMENTATION_CHECKPOINT
@@ -20,13 +21,17 @@ MIN_PASSING = 6
 
 
 def test_model_cards_and_sizes() -> None:
-    checkpoints = sorted(SHIPPED_DIR.glob("*.pt"))
+    checkpoints = sorted(SHIPPED_DIR.rglob("*.pt"))  # the product's and ablations/
     assert SHIPPED_GRASP_CHECKPOINT in checkpoints and SHIPPED_SEGMENTATION_CHECKPOINT in checkpoints
     assert sum(p.stat().st_size for p in checkpoints) <= SHIPPED_TOTAL_LIMIT
     for path in checkpoints:
         card = path.with_suffix(".md").read_text()
         for section in ("## Config", "## Data", "## Training", "## Metrics"):
             assert section in card, f"{path.with_suffix('.md').name} lacks {section}"
+        assert f"SHA-256 `{file_version(path)}`" in card, f"{path.name}: the card describes another file"
+        state = load_checkpoint(path)
+        if state["kind"] == "grasp":
+            assert state["config"]["name"] == path.stem
 
 
 def test_shipped_segmenter_loads() -> None:

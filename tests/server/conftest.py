@@ -39,6 +39,27 @@ def server_checkpoint(tmp_path_factory) -> Path:
     return path
 
 
+@pytest.fixture(scope="session")
+def slow_checkpoint(tmp_path_factory) -> Path:
+    """An untrained erf-cpu network with 4x its seeds: detections of about half a second, spent
+    in torch, which releases the GIL, so the server keeps taking calls meanwhile (open3d's
+    DBSCAN does not: a slow segmentation would block the server's other threads)."""
+    import dataclasses
+
+    import torch
+
+    from graspd.models.checkpoint_io import save_checkpoint
+    from graspd.models.config import model_config
+    from graspd.models.network import GraspNetwork
+
+    config = dataclasses.replace(model_config("erf-cpu"), name="erf-cpu-2048-seeds", num_seeds=2048)
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("slow_ckpt") / "erf-cpu-untrained.pt"
+    save_checkpoint(path, "grasp", config.to_dict(), GraspNetwork(config).state_dict(),
+                    {"note": "untrained, for server timing tests"}, half=True)
+    return path
+
+
 def launch(checkpoint: Path, log_dir: Path, *flags: str) -> LocalServer:
     log = log_dir / f"server-{len(list(log_dir.glob('server-*.log')))}.log"
     flags = ("--checkpoint", str(checkpoint), "--segmentation", "plane-dbscan", "--torch-threads", "1",

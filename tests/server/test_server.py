@@ -18,6 +18,7 @@ from grpc_reflection.v1alpha.proto_reflection_descriptor_database import ProtoRe
 
 from graspd.client import wire
 from graspd.client.camera import CameraIntrinsics
+from graspd.client.local_server import LocalServer
 from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
 from graspd.client.proto.graspd.v1 import graspd_pb2_grpc as pb_grpc
 
@@ -215,15 +216,23 @@ def test_metrics_scrape(grasp_server) -> None:
 
 # -- servers of their own ---------------------------------------------------------------------
 def slow_request(**fields) -> pb.DetectGraspsRequest:
-    # Balanced sampling segments all 300 k points first: a detection of about a second here.
+    """300 k points with balanced sampling: with ``slow_checkpoint``, about half a second."""
     rng = np.random.default_rng(1)
     table = np.c_[rng.uniform(-0.4, 0.4, (300_000, 2)), rng.normal(0.6, 0.001, 300_000)]
     return cloud_request(np.concatenate([table, table_scene()]).astype(np.float32), balanced_sampling=True,
                          **fields)
 
 
-def test_deadline_stops_queued_work_and_overload_is_resource_exhausted(start_server) -> None:
-    server = start_server("--max-concurrency", "1", "--max-queue", "1")
+def wait_until_in_flight(server: LocalServer) -> None:
+    """Until the server holds a request: a fixed sleep would race the 3.6 MB upload."""
+    give_up = time.monotonic() + 30
+    while metric(scrape(server), "graspd_in_flight_requests") < 1:
+        assert time.monotonic() < give_up, "the request never reached the server"
+        time.sleep(0.02)
+
+
+def test_deadline_stops_queued_work_and_overload_is_resource_exhausted(start_server, slow_checkpoint) -> None:
+    server = start_server("--max-concurrency", "1", "--max-queue", "1", "--checkpoint", str(slow_checkpoint))
     detector = stub(server.target)
 
     def server_saw_deadlines(count: int) -> None:
@@ -233,7 +242,7 @@ def test_deadline_stops_queued_work_and_overload_is_resource_exhausted(start_ser
             assert time.monotonic() < deadline, "the server never noticed the expired deadline"
             time.sleep(0.2)
 
-    # Running: the deadline passes during segmentation; the detection stops at the next stage
+    # Running: the deadline passes during the detection; it stops at the next stage
     # (a server that finished it would count the request as OK).
     with pytest.raises(grpc.RpcError) as err:
         detector.DetectGrasps(slow_request(), timeout=0.3)
@@ -241,7 +250,8 @@ def test_deadline_stops_queued_work_and_overload_is_resource_exhausted(start_ser
     server_saw_deadlines(1)
     # Queued behind a running request: it leaves the queue when its deadline passes.
     running = detector.DetectGrasps.future(slow_request(), timeout=60)
-    time.sleep(0.3)
+    wait_until_in_flight(server)
+    time.sleep(0.05)  # its decoding, before it takes the slot
     with pytest.raises(grpc.RpcError) as err:
         detector.DetectGrasps(cloud_request(), timeout=0.2)
     assert err.value.code() == grpc.StatusCode.DEADLINE_EXCEEDED
@@ -265,11 +275,11 @@ def test_deadline_stops_queued_work_and_overload_is_resource_exhausted(start_ser
     assert len(detector.DetectGrasps(cloud_request()).grasps) >= 0  # still serving
 
 
-def test_sigterm_drains_in_flight_requests(start_server) -> None:
-    server = start_server("--grace-seconds", "30")
+def test_sigterm_drains_in_flight_requests(start_server, slow_checkpoint) -> None:
+    server = start_server("--grace-seconds", "30", "--checkpoint", str(slow_checkpoint))
     detector = stub(server.target)
     in_flight = detector.DetectGrasps.future(slow_request(request_id="drained"), timeout=60)
-    time.sleep(0.3)
+    wait_until_in_flight(server)
     server.process.send_signal(signal.SIGTERM)
     assert in_flight.result().request_id == "drained"
     assert server.process.wait(60) == 0
