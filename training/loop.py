@@ -14,7 +14,7 @@ from __future__ import annotations
 import csv
 import os
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -85,9 +85,10 @@ def jsonable(cfg: Any) -> dict:
 
 
 def _save_resume(path: Path, kind: str, model_config: dict, model: nn.Module, optimizer, scheduler,
-                 epoch: int, step: int, wall: float, cfg: Any) -> None:
+                 epoch: int, step: int, wall: float, cfg: Any, generators: Sequence[torch.Generator]) -> None:
     extra = {"optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "epoch": epoch,
-             "step": step, "wall_seconds": wall, "torch_rng": torch.get_rng_state()}
+             "step": step, "wall_seconds": wall, "torch_rng": torch.get_rng_state(),
+             "generator_states": [g.get_state() for g in generators]}
     save_checkpoint(path, kind, model_config, model.state_dict(), {"train_config": jsonable(cfg)},
                     extra=extra)
 
@@ -95,11 +96,14 @@ def _save_resume(path: Path, kind: str, model_config: dict, model: nn.Module, op
 def run_training(cfg: Any, *, dataset: Dataset, collate_fn: Callable, model: nn.Module, loss: LossFn,
                  kind: str, model_config: dict, loss_names: Iterable[str], final_name: str,
                  rank: int = 0, world: int = 1, metadata: dict[str, Any] | None = None,
+                 generators: Sequence[torch.Generator] = (),
                  check_config: Callable[[dict], None] | None = None) -> dict:
     """Train ``model`` (or resume it from cfg.out/last.pt) on ``dataset`` and return the last
     logged losses and the totals. ``cfg`` has the fields that validate_loop_config checks plus
     data, out, seed and device; ``dataset`` has ``set_epoch``. ``check_config`` may reject
-    last.pt's stored model config (raise ValueError). Rank 0 writes the files."""
+    last.pt's stored model config (raise ValueError). ``generators`` (the loss's own RNGs)
+    are saved in last.pt and restored, so a resumed run repeats an uninterrupted one. Rank 0
+    writes the files."""
     device = torch.device(cfg.device)
     shard = DistributedSampler(dataset, num_replicas=world, rank=rank, shuffle=True, seed=cfg.seed,
                                drop_last=True)
@@ -108,8 +112,10 @@ def run_training(cfg: Any, *, dataset: Dataset, collate_fn: Callable, model: nn.
         raise ValueError(f"{cfg.data} has {len(dataset)} frames: fewer than one batch of "
                          f"{cfg.batch_size} per process")
     sampler = ResumableSampler(shard)
+    # Its own generator: each new iterator draws a base seed, from the global RNG otherwise.
     loader = DataLoader(dataset, batch_size=cfg.batch_size, sampler=sampler, collate_fn=collate_fn,
-                        num_workers=cfg.loader_workers, drop_last=True)
+                        num_workers=cfg.loader_workers, drop_last=True,
+                        generator=torch.Generator().manual_seed(cfg.seed))
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=LR_DECAY)
     cfg.out.mkdir(parents=True, exist_ok=True)
@@ -125,10 +131,13 @@ def run_training(cfg: Any, *, dataset: Dataset, collate_fn: Callable, model: nn.
         scheduler.load_state_dict(extra["scheduler"])
         epoch, step, wall = int(extra["epoch"]), int(extra["step"]), float(extra["wall_seconds"])
         torch.set_rng_state(extra["torch_rng"])
+        for generator, generator_state in zip(generators, extra.get("generator_states", []), strict=False):
+            generator.set_state(generator_state)
     net = DistributedDataParallel(model) if world > 1 else model
 
     def save_resume() -> None:
-        _save_resume(last, kind, model_config, model, optimizer, scheduler, epoch, step, wall, cfg)
+        _save_resume(last, kind, model_config, model, optimizer, scheduler, epoch, step, wall, cfg,
+                     generators)
 
     curves = cfg.out / "curves.csv"
     new_curve = rank == 0 and not curves.is_file()

@@ -65,6 +65,6 @@ def train(cfg: TrainConfig) -> dict:
     result = run_training(cfg, dataset=dataset, collate_fn=collate, model=model, loss=loss, kind="grasp",
                           model_config=model_cfg.to_dict(), loss_names=LOSS_WEIGHTS,
                           final_name=f"{model_cfg.name}.pt", rank=rank, world=world,
-                          metadata={"world_size": world})
+                          metadata={"world_size": world}, generators=(generator,))
     finish_distributed()
     return result

@@ -1,4 +1,5 @@
-"""Training: a tiny network overfits one frame; grasp-train resumes; torchrun with 2 processes."""
+"""Training: a tiny network overfits one frame; grasp-train resumes, bitwise like an uninterrupted run;
+torchrun with 2 processes."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import os
 import subprocess
 import sys
 
+import pytest
 import torch
 
 from graspd.models.checkpoint_io import load_checkpoint
@@ -76,3 +78,17 @@ def test_torchrun_two_processes_on_gloo(tiny_dataset, tmp_path) -> None:
     assert done.returncode == 0, done.stderr[-2000:]
     weights = load_checkpoint(out / "tiny.pt", kind="grasp")
     assert weights["metadata"]["world_size"] == 2 and weights["metadata"]["steps"] == 1
+
+
+@pytest.mark.parametrize("stop", [2, 3])  # at the end of epoch 0 and inside epoch 1
+def test_resumed_training_repeats_an_uninterrupted_one(tiny_dataset, tmp_path, stop: int) -> None:
+    def run(out, stops: list[int]) -> dict[str, torch.Tensor]:
+        args = ["--data", str(tiny_dataset), "--config", tiny_config_file(tmp_path), "--out", str(out),
+                "--batch-size", "1", "--epochs", "3", "--checkpoint-every", "1"]
+        for steps in stops:
+            assert train_main([*args, "--max-steps", str(steps), "--resume"]) == 0
+        return torch.load(out / "tiny.pt", weights_only=True)["state_dict"]
+
+    straight, resumed = run(tmp_path / "straight", [5]), run(tmp_path / "resumed", [stop, 5])
+    assert straight.keys() == resumed.keys()
+    assert [k for k in straight if not torch.equal(straight[k], resumed[k])] == []
