@@ -4,7 +4,8 @@
 Adam at ``cfg.lr`` x LR_DECAY per epoch. Each process trains on its shard of a seeded
 per-epoch permutation (DistributedDataParallel when the world has several). out/last.pt
 holds everything needed to resume (model, optimizer, scheduler, epoch, step, wall time,
-RNG) and is rewritten every ``checkpoint_every`` steps and at each epoch end; out/curves.csv
+the global RNG and the loss's own generators: a resumed run repeats an uninterrupted one
+bitwise) and is rewritten every ``checkpoint_every`` steps and at each epoch end; out/curves.csv
 gets one row per logged step; the final float16 weights go to ``out/<final_name>``.
 The model-specific part is ``loss(net, batch) -> {name: scalar tensor, ..., "total"}``.
 """
