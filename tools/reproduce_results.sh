@@ -1,13 +1,15 @@
 #!/usr/bin/env bash
-# Regenerate what docs/RESULTS.md reports, stage by stage, in the activated .venv:
+# Regenerate what docs/RESULTS.md reports, stage by stage, with the commands of the repo's .venv:
 #   bash tools/reproduce_results.sh data     # the four dataset splits (deterministic)
 #   bash tools/reproduce_results.sh train    # the grasp networks and the segmenter, equal budgets
 #   bash tools/reproduce_results.sh eval [anchors|gbs|segmenters|CONFIG ...]  # the reports -> reports/
 #   bash tools/reproduce_results.sh tables   # the RESULTS.md tables from reports/
 # Stages resume: datagen skips finished scenes, training resumes from runs/*/last.pt.
-# A grasp config with no runs/NAME/NAME.pt is scored from models/checkpoints/NAME.pt (shipped).
+# A grasp config with no runs/NAME/NAME.pt is scored from its committed weights
+# (models/checkpoints/NAME.pt, or models/checkpoints/ablations/NAME.pt).
 set -euo pipefail
 cd "$(dirname "$0")/.."
+[[ -d .venv/bin ]] && PATH=$PWD/.venv/bin:$PATH
 
 YCB=${YCB:-../shared/ycb}
 WORKERS=${WORKERS:-2}
@@ -18,7 +20,12 @@ STEPS=480 BATCH=4 EPOCHS=13 SEED=0
 SEG_STEPS=640
 
 checkpoint() {  # the trained weights of config $1
-  if [[ -f runs/$1/$1.pt ]]; then echo "runs/$1/$1.pt"; else echo "models/checkpoints/$1.pt"; fi
+  local path
+  for path in "runs/$1/$1.pt" "models/checkpoints/$1.pt" "models/checkpoints/ablations/$1.pt"; do
+    if [[ -f $path ]]; then echo "$path"; return; fi
+  done
+  echo "reproduce_results.sh: no weights for $1 (train it first)" >&2
+  return 1
 }
 
 stage_data() {

@@ -23,20 +23,24 @@ def server_command(*flags: str) -> list[str]:
     return [sys.executable, "-m", "graspd.server.main", *flags]
 
 
-@pytest.fixture(scope="session")
-def server_checkpoint(tmp_path_factory) -> Path:
-    """An untrained tiny grasp network: the server's behaviour, not its accuracy, is tested."""
+def untrained_checkpoint(path: Path, config) -> Path:
+    """Save an untrained grasp network of ``config`` (seeded): servers load it like a trained one."""
     import torch
 
     from graspd.models.checkpoint_io import save_checkpoint
     from graspd.models.network import GraspNetwork
 
-    config = tiny_model_config("tiny-server", num_seeds=64, num_points=4096)
     torch.manual_seed(0)
-    path = tmp_path_factory.mktemp("server_ckpt") / "tiny-server.pt"
     save_checkpoint(path, "grasp", config.to_dict(), GraspNetwork(config).state_dict(),
                     {"note": "untrained, for server tests"}, half=True)
     return path
+
+
+@pytest.fixture(scope="session")
+def server_checkpoint(tmp_path_factory) -> Path:
+    """An untrained tiny grasp network: the server's behaviour, not its accuracy, is tested."""
+    config = tiny_model_config("tiny-server", num_seeds=64, num_points=4096)
+    return untrained_checkpoint(tmp_path_factory.mktemp("server_ckpt") / "tiny-server.pt", config)
 
 
 @pytest.fixture(scope="session")
@@ -46,18 +50,10 @@ def slow_checkpoint(tmp_path_factory) -> Path:
     DBSCAN does not: a slow segmentation would block the server's other threads)."""
     import dataclasses
 
-    import torch
-
-    from graspd.models.checkpoint_io import save_checkpoint
     from graspd.models.config import model_config
-    from graspd.models.network import GraspNetwork
 
     config = dataclasses.replace(model_config("erf-cpu"), name="erf-cpu-2048-seeds", num_seeds=2048)
-    torch.manual_seed(0)
-    path = tmp_path_factory.mktemp("slow_ckpt") / "erf-cpu-untrained.pt"
-    save_checkpoint(path, "grasp", config.to_dict(), GraspNetwork(config).state_dict(),
-                    {"note": "untrained, for server timing tests"}, half=True)
-    return path
+    return untrained_checkpoint(tmp_path_factory.mktemp("slow_ckpt") / "erf-cpu-untrained.pt", config)
 
 
 def launch(checkpoint: Path, log_dir: Path, *flags: str) -> LocalServer:
