@@ -5,8 +5,10 @@
 Reads SPLIT_METHOD.json (grasp-eval) and segmenter_SPLIT.json / plane-dbscan_SPLIT.json
 (grasp-segeval), as tools/reproduce_results.sh names them, and prints markdown: the AP table
 (Tables I/III analogue), the scale table (Tables II/IV analogue, with each method's share of
-grasps per width class), paired per-frame differences and the segmenters' table. Methods or
-splits without a report are left out.
+grasps per width class), paired per-frame differences, the outcomes of the evaluated grasps
+(collision, empty, no force closure, force closure), AP against training steps (reports named
+SPLIT_CONFIG-stepNNNN.json) and the segmenters' table. Methods, splits and tables without a
+report are left out.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from collections.abc import Iterator
 from pathlib import Path
 
 SPLITS = ("seen", "similar", "novel")
@@ -58,19 +61,24 @@ def ap_table(folder: Path) -> list[str]:
     return lines
 
 
-def scale_table(folder: Path) -> list[str]:
-    lines = ["| method | split | AP_S | AP_M | AP_L | mean | grasps < 4 cm | 4-7 cm | >= 7 cm |",
-             "|---|---|---|---|---|---|---|---|---|"]
+def method_reports(folder: Path) -> Iterator[tuple[str, str, dict]]:
+    """(row label, split, report) of every method and split with a report, in table order."""
     for key, label in METHODS.items():
         for split in SPLITS:
             r = load(folder, f"{split}_{key}")
-            if r is None:
-                continue
-            aps = [r["scale"][s]["AP"] for s in SCALES]
-            shares = [r["scale"][s].get("grasp_share", math.nan) for s in SCALES]
-            ap_cells = " | ".join(f"{v:.2f}" for v in aps)
-            share_cells = " | ".join(f"{100 * v:.0f} %" for v in shares)
-            lines.append(f"| {label} | {split} | {ap_cells} | {sum(aps) / 3:.2f} | {share_cells} |")
+            if r is not None:
+                yield label, split, r
+
+
+def scale_table(folder: Path) -> list[str]:
+    lines = ["| method | split | AP_S | AP_M | AP_L | mean | grasps < 4 cm | 4-7 cm | >= 7 cm |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for label, split, r in method_reports(folder):
+        aps = [r["scale"][s]["AP"] for s in SCALES]
+        shares = [r["scale"][s].get("grasp_share", math.nan) for s in SCALES]
+        ap_cells = " | ".join(f"{v:.2f}" for v in aps)
+        share_cells = " | ".join(f"{100 * v:.0f} %" for v in shares)
+        lines.append(f"| {label} | {split} | {ap_cells} | {sum(aps) / 3:.2f} | {share_cells} |")
     return lines
 
 
@@ -92,6 +100,33 @@ def paired_table(folder: Path) -> list[str]:
     return lines
 
 
+def outcome_table(folder: Path) -> list[str]:
+    """What became of the evaluated grasps: where the AP is lost."""
+    lines = ["| method | split | grasps / frame | collision | empty | no force closure | force closure |",
+             "|---|---|---|---|---|---|---|"]
+    for label, split, r in method_reports(folder):
+        if "outcomes" in r:  # reports written before the evaluator counted them have none
+            o = r["outcomes"]
+            shares = " | ".join(f"{100 * o[k]:.0f} %" for k in ("collision", "empty", "no_force_closure",
+                                                                 "force_closure"))
+            lines.append(f"| {label} | {split} | {o['grasps']:.1f} | {shares} |")
+    return lines
+
+
+def steps_table(folder: Path) -> list[str]:
+    """AP against training steps, from SPLIT_CONFIG-stepNNNN.json snapshots' reports."""
+    lines = ["| config | steps | " + " | ".join(f"{s} AP" for s in SPLITS) + " |",
+             "|---|---|" + "---|" * len(SPLITS)]
+    runs = sorted({p.stem.split("_", 1)[1] for p in folder.glob("*_*-step*.json")},
+                  key=lambda name: (name.rsplit("-step", 1)[0], int(name.rsplit("-step", 1)[1])))
+    for run in runs:
+        config, step = run.rsplit("-step", 1)
+        cells = [load(folder, f"{s}_{run}") for s in SPLITS]
+        lines.append(f"| {config} | {int(step)} | "
+                     + " | ".join("-" if r is None else f"{r['AP']:.2f}" for r in cells) + " |")
+    return lines
+
+
 def segmenter_table(folder: Path) -> list[str]:
     lines = ["| segmenter | split | " + " | ".join(SEGMENT_COLUMNS) + " | s/frame |",
              "|---|---|" + "---|" * (len(SEGMENT_COLUMNS) + 1)]
@@ -109,9 +144,13 @@ def main() -> None:
     parser.add_argument("folder", type=Path)
     folder = parser.parse_args().folder
     for title, table in (("AP", ap_table), ("AP by grasp width", scale_table),
-                         ("paired per-frame AP differences", paired_table), ("segmenters", segmenter_table)):
-        print(f"### {title}\n")
-        print("\n".join(table(folder)) + "\n")
+                         ("paired per-frame AP differences", paired_table),
+                         ("outcomes of the evaluated grasps", outcome_table),
+                         ("AP against training steps", steps_table), ("segmenters", segmenter_table)):
+        rows = table(folder)
+        if len(rows) > 2:  # a header alone: no report of that kind in the folder
+            print(f"### {title}\n")
+            print("\n".join(rows) + "\n")
 
 
 if __name__ == "__main__":

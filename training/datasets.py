@@ -8,7 +8,8 @@ A sample is one camera frame, as the network sees it (camera frame, metres):
     graspness (N,) float32     point graspness label (paper Eq. 2), 0 off objects
     label_index (N,) int64     row of the point's nearest label point in the sample's
                                label arrays below (-1 off objects)
-    label_points (L, 3) float32   label points of the frame's objects, camera frame
+    label_points (L, 3) float32   the label points that label_index refers to (of the
+                               frame's objects, in object order), camera frame
     label_mu (L, 300, 12, 4) uint8   friction code (training.annotation), 0 where the
                                grasp is not force-closure or collides (self or scene);
                                bins are camera-frame views and angles (grasp_labels)
@@ -109,7 +110,8 @@ class _FrameDataset(Dataset):
         points = (points @ M.T).astype(np.float32)
         if not self.config.grasp_labels:
             return {"points": points, "instance": inst}
-        # Label rows: objects in order, each object's label points.
+        # Label rows: the label points the sampled points reference, objects in order. Only
+        # those are remapped: the loss reads no other, and remapping all costs ~2.5x more.
         offsets = np.cumsum([0] + [len(obj.points) for obj in objects])
         if pix_label is not None:
             local = pix_label.reshape(-1)[pixels].astype(np.int64)
@@ -121,13 +123,16 @@ class _FrameDataset(Dataset):
             sel = (inst == row + 1) & (local >= 0)
             label_index[sel] = offsets[row] + local[sel]
         graspness = np.where(label_index >= 0, graspness, 0.0).astype(np.float32)
+        used = np.unique(label_index[label_index >= 0])
+        label_index[label_index >= 0] = np.searchsorted(used, label_index[label_index >= 0])
         label_points, label_mu, label_width = [], [], []
-        for obj in objects:
+        for row, obj in enumerate(objects):
+            keep = used[(used >= offsets[row]) & (used < offsets[row + 1])] - offsets[row]
             R = M @ obj.T_cam_obj[:3, :3]
             view_index, angle_index = bin_remap(R)
-            label_points.append(obj.points @ R.T + M @ obj.T_cam_obj[:3, 3])
-            label_mu.append(remap_labels(obj.mu, view_index, angle_index))
-            label_width.append(remap_labels(obj.width, view_index, angle_index))
+            label_points.append(obj.points[keep] @ R.T + M @ obj.T_cam_obj[:3, 3])
+            label_mu.append(remap_labels(obj.mu[keep], view_index, angle_index))
+            label_width.append(remap_labels(obj.width[keep], view_index, angle_index))
         coords = np.floor(points / self.config.voxel_size).astype(np.int64)
         coords -= coords.min(axis=0)
         empty = np.zeros((0, *objects[0].mu.shape[1:]) if objects else (0, 300, 12, 4), dtype=np.uint8)
@@ -169,7 +174,7 @@ class SceneDataset(_FrameDataset):
     """Frames of a graspd dataset directory (training.dataset_format)."""
 
     def __init__(self, root: str | Path, config: SampleConfig = SampleConfig(), seed: int = 0,
-                 cache_objects: int = 16) -> None:
+                 cache_objects: int = 64) -> None:
         super().__init__(config, seed)
         self.root = Path(root)
         self.info = DatasetInfo.load(self.root)

@@ -342,7 +342,10 @@ def summarize(results: Sequence[FrameResult], config: EvalConfig = EVAL_CONFIG) 
     Returns: {"AP": mean over k and mu, "AP0.8" / "AP0.4": mean over k at that mu (for the
     REPORTED_MU present in mu_levels), "precision": [mean over k per mu level],
     "mu_levels": [...], "frames": number of frames, "frame_AP": [each frame's AP], for paired
-    comparisons of two detectors on the same frames}.
+    comparisons of two detectors on the same frames, "outcomes": what became of the evaluated
+    grasps (top_k per frame at most): mean "grasps" per frame and the shares of them in
+    "collision", "empty" (collision-free, fewer than empty_threshold points between the
+    fingers), "no_force_closure" (at any mu level) and "force_closure"}.
     """
     if not results:
         raise ValueError("summarize needs at least one frame result")
@@ -361,6 +364,12 @@ def summarize(results: Sequence[FrameResult], config: EvalConfig = EVAL_CONFIG) 
     summary["mu_levels"] = [float(m) for m in config.mu_levels]
     summary["frames"] = len(results)
     summary["frame_AP"] = [r.ap for r in results]
+    collision = np.concatenate([r.collision for r in results])
+    empty = np.concatenate([r.empty for r in results]) & ~collision
+    mu = np.concatenate([r.mu for r in results])
+    shares = {"collision": collision, "empty": empty, "no_force_closure": mu == 0, "force_closure": mu > 0}
+    summary["outcomes"] = {"grasps": len(mu) / len(results),
+                           **{k: float(v.mean()) if len(mu) else 0.0 for k, v in shares.items()}}
     return summary
 
 

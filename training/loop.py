@@ -94,6 +94,15 @@ def _save_resume(path: Path, kind: str, model_config: dict, model: nn.Module, op
                     extra=extra)
 
 
+def _drop_rows_after(curves: Path, step: int) -> None:
+    with open(curves, newline="") as f:
+        rows = list(csv.reader(f))
+    kept = rows[:1] + [row for row in rows[1:] if int(row[0]) <= step]
+    if len(kept) < len(rows):
+        with open(curves, "w", newline="") as f:
+            csv.writer(f).writerows(kept)
+
+
 def run_training(cfg: Any, *, dataset: Dataset, collate_fn: Callable, model: nn.Module, loss: LossFn,
                  kind: str, model_config: dict, loss_names: Iterable[str], final_name: str,
                  rank: int = 0, world: int = 1, metadata: dict[str, Any] | None = None,
@@ -141,6 +150,8 @@ def run_training(cfg: Any, *, dataset: Dataset, collate_fn: Callable, model: nn.
                      generators)
 
     curves = cfg.out / "curves.csv"
+    if rank == 0 and curves.is_file():
+        _drop_rows_after(curves, step)  # logged after last.pt by a run that was then stopped
     new_curve = rank == 0 and not curves.is_file()
     log = open(curves, "a", newline="") if rank == 0 else None  # noqa: SIM115 - closed below
     writer = csv.DictWriter(log, fieldnames=["step", "epoch", "lr", "seconds", *loss_names, "total"]) \

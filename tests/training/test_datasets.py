@@ -69,16 +69,22 @@ def test_graspnet_layout_loader_reads_its_fixture(graspnet_root) -> None:
     assert 0.2 < s["objectness"].mean() < 0.95  # objects and some table around them
     assert (s["label_index"][s["objectness"] == 1] >= 0).all()
     assert s["graspness"].min() >= 0 and s["graspness"].max() == pytest.approx(1.0)
-    # Label points are the annotations' points moved into the camera frame.
+    # Label rows are the referenced annotation points moved into the camera frame, in order.
     T_cam_table = np.linalg.inv(T_table_cam)
     expected = np.concatenate([a.points @ (T_cam_table @ T)[:3, :3].T + (T_cam_table @ T)[:3, 3]
                                for a, T in zip(anns, T_objs, strict=True)])
-    np.testing.assert_allclose(s["label_points"], expected, atol=1e-5)
+    gaps = np.linalg.norm(s["label_points"][:, None] - expected[None], axis=2)
+    rows = gaps.argmin(axis=1)
+    np.testing.assert_allclose(gaps.min(axis=1), 0.0, atol=1e-5)
+    assert (np.diff(rows) > 0).all()
+    assert set(np.unique(s["label_index"][s["label_index"] >= 0])) == set(range(len(rows)))
     # Friction codes: self and scene collisions (the fixture's angle bin 0) removed, then remapped.
     R = (T_cam_table @ T_objs[0])[:3, :3]
     obj_codes = np.where(anns[0].collision, 0, anns[0].mu_code)
     obj_codes[:, :, 0] = 0
-    np.testing.assert_array_equal(s["label_mu"][:25], remap_labels(obj_codes, *bin_remap(R)))
+    first = rows < 25
+    assert first.any()
+    np.testing.assert_array_equal(s["label_mu"][first], remap_labels(obj_codes, *bin_remap(R))[rows[first]])
     # Each point's label is on its own object: the nearest label point is close to it.
     on = s["label_index"] >= 0
     gap = np.linalg.norm(s["points"][on] - s["label_points"][s["label_index"][on]], axis=1)
@@ -94,7 +100,10 @@ def test_collate_offsets_label_rows(graspnet_root) -> None:
     assert not np.allclose(a["points"], b["points"])  # new sample and augmentation per epoch
     batch = collate([a, b])
     assert batch["points"].shape == (2, 1000, 3)
-    assert len(batch["label_points"]) == 100 and batch["label_mu"].shape == (100, 300, 12, 4)
+    na, nb = len(a["label_points"]), len(b["label_points"])
+    assert len(batch["label_points"]) == na + nb and batch["label_mu"].shape == (na + nb, 300, 12, 4)
     idx = batch["label_index"][1]
-    assert (idx[idx >= 0] >= 50).all()
-    assert (batch["label_batch"][:50] == 0).all() and (batch["label_batch"][50:] == 1).all()
+    assert (idx[idx >= 0] >= na).all()
+    own = b["label_index"][b["label_index"] >= 0]
+    np.testing.assert_array_equal(batch["label_mu"][idx[idx >= 0]], b["label_mu"][own])
+    assert (batch["label_batch"][:na] == 0).all() and (batch["label_batch"][na:] == 1).all()

@@ -142,6 +142,9 @@ def test_hand_made_frame_scores_and_precision(frame: EvalFrame) -> None:
     assert summary["AP0.8"] == pytest.approx(4 * H50 - 2 * H3, rel=1e-12)
     assert summary["precision"] == pytest.approx([2 * H50] * 3 + [4 * H50 - 2 * H3] * 3, rel=1e-12)
     assert summary["mu_levels"] == list(MU_EVAL) and summary["frames"] == 1
+    # g2, g5 collide; g3 is empty; g6 is no force closure; g1, g4 pass.
+    assert summary["outcomes"] == pytest.approx({"grasps": 6, "collision": 2 / 6, "empty": 1 / 6,
+                                                 "no_force_closure": 1 / 6, "force_closure": 2 / 6})
 
 
 def test_grasp_through_the_table_scores_minus_one(objects: list[EvalObject], frame: EvalFrame) -> None:
@@ -200,6 +203,10 @@ def test_summarize_averages_frames(frame: EvalFrame) -> None:
     assert summary["frame_AP"] == [pytest.approx(full.ap), 0.0]
     assert np.mean(summary["frame_AP"]) == pytest.approx(summary["AP"])
     assert summary["AP0.8"] == pytest.approx((4 * H50 - 2 * H3) / 2, rel=1e-12)
+    assert summary["outcomes"]["grasps"] == 3.0  # per frame: 6 and 0
+    assert summary["outcomes"]["force_closure"] == pytest.approx(2 / 6)
+    assert summarize([empty])["outcomes"] == {"grasps": 0.0, "collision": 0.0, "empty": 0.0,
+                                              "no_force_closure": 0.0, "force_closure": 0.0}
     with pytest.raises(ValueError, match="at least one"):
         summarize([])
     with pytest.raises(ValueError, match="expects"):

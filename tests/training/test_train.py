@@ -61,8 +61,14 @@ def test_grasp_train_resumes_and_writes_weights(tiny_dataset, tmp_path, capsys) 
     assert train_main([*args, "--max-steps", "2", "--resume"]) == 0
     rows = list(csv.DictReader((out / "curves.csv").open()))
     assert [int(r["step"]) for r in rows] == [1, 2]
+    # A run killed after last.pt logged steps it will repeat on resume: they are dropped.
+    with (out / "curves.csv").open("a") as f:
+        f.write(",".join(["3"] + ["0"] * (len(rows[0]) - 1)) + "\n")
+    assert train_main([*args, "--max-steps", "3", "--resume"]) == 0
+    rows = list(csv.DictReader((out / "curves.csv").open()))
+    assert [int(r["step"]) for r in rows] == [1, 2, 3] and float(rows[-1]["total"]) > 0
     weights = load_checkpoint(out / "tiny.pt", kind="grasp")
-    assert weights["metadata"]["steps"] == 2
+    assert weights["metadata"]["steps"] == 3
     assert all(v.dtype == torch.float16 for v in torch.load(out / "tiny.pt", weights_only=True)
                ["state_dict"].values() if v.is_floating_point())
     GraspNetwork(ModelConfig.from_dict(weights["config"])).load_state_dict(weights["state_dict"])
