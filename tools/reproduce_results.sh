@@ -1,12 +1,17 @@
 #!/usr/bin/env bash
 # Regenerate what docs/RESULTS.md reports, stage by stage, with the commands of the repo's .venv:
 #   bash tools/reproduce_results.sh data     # the four dataset splits (deterministic)
-#   bash tools/reproduce_results.sh train    # the grasp networks and the segmenter, equal budgets
+#   bash tools/reproduce_results.sh train    # the grasp networks at the study budget, and the segmenter
+#   BUDGET=2240 bash tools/reproduce_results.sh train erf-cpu gsnet-cpu   # the shipped, longer runs
 #   bash tools/reproduce_results.sh eval [anchors|gbs|segmenters|CONFIG ...]  # the reports -> reports/
 #   bash tools/reproduce_results.sh tables   # the RESULTS.md tables from reports/
-# Stages resume: datagen skips finished scenes, training resumes from runs/*/last.pt.
-# A grasp config with no runs/NAME/NAME.pt is scored from its committed weights
-# (models/checkpoints/NAME.pt, or models/checkpoints/ablations/NAME.pt).
+# BUDGET (steps, default 480: the four-network study) picks the runs and reports: 480 uses
+# runs/CONFIG and reports/; another budget uses runs/CONFIG-BUDGET, which starts from the
+# study run's last.pt (the longer runs continue the study's), and reports/budget-BUDGET/.
+# Stages resume: datagen skips finished scenes, training resumes from last.pt.
+# A grasp config without trained weights in runs/ is scored from its committed ones
+# (models/checkpoints/budget-480/NAME.pt for the study, models/checkpoints/NAME.pt for the
+# shipped budget).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 [[ -d .venv/bin ]] && PATH=$PWD/.venv/bin:$PATH
@@ -15,16 +20,27 @@ YCB=${YCB:-../shared/ycb}
 WORKERS=${WORKERS:-2}
 GRASP_CONFIGS=(erf-cpu gsnet-cpu erf-no-pa-cpu erf-no-mrcg-cpu)
 SPLITS=(seen similar novel)
-# One budget for every grasp network (paper ablations compare at equal training).
-STEPS=480 BATCH=4 EPOCHS=13 SEED=0
+# One budget for every network of a comparison (paper ablations compare at equal training).
+STUDY_STEPS=480 SHIPPED_STEPS=2240 BATCH=4 EPOCHS=13 SEED=0
+BUDGET=${BUDGET:-$STUDY_STEPS}
 SEG_STEPS=640
+if [[ $BUDGET == "$STUDY_STEPS" ]]; then
+  REPORTS=reports COMMITTED=models/checkpoints/budget-480
+else
+  REPORTS=reports/budget-$BUDGET COMMITTED=models/checkpoints
+  [[ $BUDGET == "$SHIPPED_STEPS" ]] || COMMITTED=""
+fi
 
-checkpoint() {  # the trained weights of config $1
+run_dir() {  # the training folder of config $1 at this budget
+  if [[ $BUDGET == "$STUDY_STEPS" ]]; then echo "runs/$1"; else echo "runs/$1-$BUDGET"; fi
+}
+
+checkpoint() {  # the trained weights of config $1 at this budget
   local path
-  for path in "runs/$1/$1.pt" "models/checkpoints/$1.pt" "models/checkpoints/ablations/$1.pt"; do
+  for path in "$(run_dir "$1")/$1.pt" ${COMMITTED:+"$COMMITTED/$1.pt"}; do
     if [[ -f $path ]]; then echo "$path"; return; fi
   done
-  echo "reproduce_results.sh: no weights for $1 (train it first)" >&2
+  echo "reproduce_results.sh: no weights for $1 at $BUDGET steps (train it first)" >&2
   return 1
 }
 
@@ -36,12 +52,16 @@ stage_data() {
 }
 
 stage_train() {  # one thread each, all at once: they share the machine alike
-  local pids=() configs=("$@")
+  local pids=() configs=("$@") out
   [[ ${#configs[@]} -gt 0 ]] || configs=("${GRASP_CONFIGS[@]}")
   for config in "${configs[@]}"; do
-    OMP_NUM_THREADS=1 grasp-train --data data/train --config "$config" --out "runs/$config" --epochs $EPOCHS \
-      --batch-size $BATCH --seed $SEED --checkpoint-every 20 --max-steps $STEPS --resume \
-      > "runs/$config.log" 2>&1 &
+    out=$(run_dir "$config")
+    if [[ $out != "runs/$config" && ! -f $out/last.pt ]]; then  # continue the study's run
+      mkdir -p "$out" && cp "runs/$config/last.pt" "runs/$config/curves.csv" "$out/"
+    fi
+    OMP_NUM_THREADS=1 grasp-train --data data/train --config "$config" --out "$out" --epochs $EPOCHS \
+      --batch-size $BATCH --seed $SEED --checkpoint-every 20 --max-steps "$BUDGET" --resume \
+      > "$out.log" 2>&1 &
     pids+=($!)
   done
   for pid in "${pids[@]}"; do wait "$pid"; done
@@ -56,31 +76,31 @@ stage_eval() {  # what to score: anchors, gbs, segmenters and/or grasp configs (
   local seg=${SEGMENTATION:-models/checkpoints/segmenter-cpu.pt}
   local what=("$@")
   [[ ${#what[@]} -gt 0 ]] || what=(anchors "${GRASP_CONFIGS[@]}" gbs segmenters)
-  mkdir -p reports
+  mkdir -p "$REPORTS"
   for split in "${SPLITS[@]}"; do
     local common=(--data "data/$split" --split "$split" --ycb "$YCB")
     for item in "${what[@]}"; do
       case $item in
         anchors)
-          grasp-eval "${common[@]}" --oracle --out "reports/${split}_oracle.json"
-          grasp-eval "${common[@]}" --random --out "reports/${split}_random.json" ;;
+          grasp-eval "${common[@]}" --oracle --out "$REPORTS/${split}_oracle.json"
+          grasp-eval "${common[@]}" --random --out "$REPORTS/${split}_random.json" ;;
         gbs)
           grasp-eval "${common[@]}" --checkpoint "$(checkpoint erf-cpu)" --balanced --segmentation "$seg" \
-            --out "reports/${split}_erf-cpu-gbs.json"
+            --out "$REPORTS/${split}_erf-cpu-gbs.json"
           grasp-eval "${common[@]}" --checkpoint "$(checkpoint erf-cpu)" --balanced --segmentation ground-truth \
-            --out "reports/${split}_erf-cpu-gbs-gt.json" ;;
+            --out "$REPORTS/${split}_erf-cpu-gbs-gt.json" ;;
         segmenters)
-          grasp-segeval --data "data/$split" --segmentation "$seg" --out "reports/segmenter_${split}.json"
-          grasp-segeval --data "data/$split" --segmentation plane-dbscan --out "reports/plane-dbscan_${split}.json" ;;
+          grasp-segeval --data "data/$split" --segmentation "$seg" --out "$REPORTS/segmenter_${split}.json"
+          grasp-segeval --data "data/$split" --segmentation plane-dbscan --out "$REPORTS/plane-dbscan_${split}.json" ;;
         *)
-          grasp-eval "${common[@]}" --checkpoint "$(checkpoint "$item")" --out "reports/${split}_${item}.json" ;;
+          grasp-eval "${common[@]}" --checkpoint "$(checkpoint "$item")" --out "$REPORTS/${split}_${item}.json" ;;
       esac
     done
   done
 }
 
 stage_tables() {
-  python tools/results_tables.py reports
+  python tools/results_tables.py "$REPORTS"
 }
 
 stage=${1:?usage: reproduce_results.sh data|train|train-segmenter|eval|tables [CONFIG...]}
