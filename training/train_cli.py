@@ -1,7 +1,7 @@
 """grasp-train: train a grasp network on a graspd dataset.
 
     grasp-train --data DIR --config NAME --out DIR [--resume] [--epochs E] [--max-steps S]
-                [--batch-size B] [--seed S] [--loader-workers W] [--device cpu|cuda]
+                [--batch-size B] [--seed S] [--loader-workers W] [--device cpu|cuda] [--init CKPT]
 
 Data-parallel: torchrun --nproc-per-node 2 -m graspd.training.train_cli ... (gloo on CPU).
 Configs: graspd.models.config (gsnet, erf, erf-no-pa, erf-no-mrcg and their -cpu variants).
@@ -32,6 +32,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--loader-workers", type=int, default=0)
     parser.add_argument("--checkpoint-every", type=int, default=100)
     parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    parser.add_argument("--init", type=Path, default=None,
+                        help="start a new run from these weights (same config); Adam, schedule start anew")
     return parser.parse_args(argv)
 
 
@@ -46,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg = TrainConfig(args.data, args.config, args.out, epochs=args.epochs,
                           batch_size=args.batch_size, lr=args.lr, seed=args.seed,
                           loader_workers=args.loader_workers, max_steps=args.max_steps,
-                          checkpoint_every=args.checkpoint_every, device=args.device)
+                          checkpoint_every=args.checkpoint_every, device=args.device, init=args.init)
         result = train(cfg)
     except (ValueError, FileNotFoundError) as err:
         print(f"grasp-train: {err}", file=sys.stderr)

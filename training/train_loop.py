@@ -5,7 +5,8 @@ process trains on its shard with DistributedDataParallel (gloo on the CPU, nccl 
 The loop is training/loop.py's: out/last.pt holds everything needed to resume (model,
 optimizer, epoch, step, RNG) and is rewritten every ``checkpoint_every`` steps and at each
 epoch end; out/curves.csv gets one row per logged step; out/<config>.pt is the final float16
-weights.
+weights. ``init`` starts a new run from trained weights (e.g. committed ones, when the run's
+last.pt is gone); the final metadata names them.
 """
 
 from __future__ import annotations
@@ -15,7 +16,8 @@ from pathlib import Path
 
 import torch
 
-from graspd.models.config import model_config
+from graspd.models.checkpoint_io import file_version, load_checkpoint
+from graspd.models.config import ModelConfig, model_config
 from graspd.models.network import GraspNetwork
 from graspd.training.datasets import SampleConfig, SceneDataset, collate
 from graspd.training.loop import (
@@ -44,6 +46,7 @@ class TrainConfig:
     checkpoint_every: int = 100
     log_every: int = 1
     device: str = "cpu"
+    init: Path | None = None  # start from these weights (a fresh run only; optimizer and schedule start anew)
 
     def __post_init__(self) -> None:
         validate_loop_config(self)
@@ -57,6 +60,15 @@ def train(cfg: TrainConfig) -> dict:
     sample = SampleConfig(num_points=model_cfg.num_points, augment=True)
     dataset = SceneDataset(cfg.data, sample, seed=cfg.seed)
     model = GraspNetwork(model_cfg).to(torch.device(cfg.device))
+    metadata = {"world_size": world}
+    if cfg.init is not None and not (cfg.out / "last.pt").is_file():  # a resume has its own weights
+        init = load_checkpoint(cfg.init, kind="grasp")
+        if ModelConfig.from_dict(init["config"]) != model_cfg:
+            raise ValueError(f"--init {cfg.init} holds config {init['config'].get('name')!r}, "
+                             f"not {model_cfg.name!r} as trained here")
+        model.load_state_dict(init["state_dict"])
+        metadata["init"] = {"path": str(cfg.init), "version": file_version(cfg.init),
+                            "steps": init["metadata"].get("steps")}
     generator = torch.Generator(device=cfg.device).manual_seed(cfg.seed * 1000 + rank)
 
     def loss(net, batch):
@@ -65,6 +77,6 @@ def train(cfg: TrainConfig) -> dict:
     result = run_training(cfg, dataset=dataset, collate_fn=collate, model=model, loss=loss, kind="grasp",
                           model_config=model_cfg.to_dict(), loss_names=LOSS_WEIGHTS,
                           final_name=f"{model_cfg.name}.pt", rank=rank, world=world,
-                          metadata={"world_size": world}, generators=(generator,))
+                          metadata=metadata, generators=(generator,))
     finish_distributed()
     return result

@@ -12,7 +12,7 @@ import sys
 import pytest
 import torch
 
-from graspd.models.checkpoint_io import load_checkpoint
+from graspd.models.checkpoint_io import file_version, load_checkpoint
 from graspd.models.config import ModelConfig
 from graspd.models.network import GraspNetwork
 from graspd.training.datasets import SampleConfig, SceneDataset, collate
@@ -72,6 +72,25 @@ def test_grasp_train_resumes_and_writes_weights(tiny_dataset, tmp_path, capsys) 
     assert all(v.dtype == torch.float16 for v in torch.load(out / "tiny.pt", weights_only=True)
                ["state_dict"].values() if v.is_floating_point())
     GraspNetwork(ModelConfig.from_dict(weights["config"])).load_state_dict(weights["state_dict"])
+
+
+def test_grasp_train_init_starts_a_run_from_given_weights(tiny_dataset, tmp_path, capsys) -> None:
+    def args(out):
+        return ["--data", str(tiny_dataset), "--config", tiny_config_file(tmp_path), "--out", str(out),
+                "--batch-size", "1", "--max-steps", "1"]
+
+    assert train_main(args(tmp_path / "a")) == 0
+    start = tmp_path / "a" / "tiny.pt"
+    # lr 1e-12: the one step leaves the parameters where --init put them.
+    assert train_main([*args(tmp_path / "b"), "--init", str(start), "--lr", "1e-12"]) == 0
+    a, b = (load_checkpoint(p / "tiny.pt", kind="grasp") for p in (tmp_path / "a", tmp_path / "b"))
+    assert b["metadata"]["init"] == {"path": str(start), "version": file_version(start), "steps": 1}
+    params = {name for name, _ in GraspNetwork(ModelConfig.from_dict(a["config"])).named_parameters()}
+    for name in params:
+        torch.testing.assert_close(b["state_dict"][name], a["state_dict"][name], atol=1e-6, rtol=0)
+    # Weights of another config are refused with a message, exit 2.
+    assert train_main([*args(tmp_path / "c"), "--config", "gsnet-cpu", "--init", str(start)]) == 2
+    assert "holds config" in capsys.readouterr().err
 
 
 def test_torchrun_two_processes_on_gloo(tiny_dataset, tmp_path) -> None:
