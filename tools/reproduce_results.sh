@@ -25,14 +25,14 @@ STUDY_STEPS=480 SHIPPED_STEPS=2240 BATCH=4 EPOCHS=13 SEED=0
 BUDGET=${BUDGET:-$STUDY_STEPS}
 SEG_STEPS=640
 if [[ $BUDGET == "$STUDY_STEPS" ]]; then
-  REPORTS=reports COMMITTED=models/checkpoints/budget-480
+  RUN_SUFFIX="" REPORTS=reports COMMITTED=models/checkpoints/budget-480
 else
-  REPORTS=reports/budget-$BUDGET COMMITTED=models/checkpoints
+  RUN_SUFFIX=-$BUDGET REPORTS=reports/budget-$BUDGET COMMITTED=models/checkpoints
   [[ $BUDGET == "$SHIPPED_STEPS" ]] || COMMITTED=""
 fi
 
 run_dir() {  # the training folder of config $1 at this budget
-  if [[ $BUDGET == "$STUDY_STEPS" ]]; then echo "runs/$1"; else echo "runs/$1-$BUDGET"; fi
+  echo "runs/$1$RUN_SUFFIX"
 }
 
 checkpoint() {  # the trained weights of config $1 at this budget
@@ -56,7 +56,7 @@ stage_train() {  # one thread each, all at once: they share the machine alike
   [[ ${#configs[@]} -gt 0 ]] || configs=("${GRASP_CONFIGS[@]}")
   for config in "${configs[@]}"; do
     out=$(run_dir "$config")
-    if [[ $out != "runs/$config" && ! -f $out/last.pt ]]; then  # continue the study's run
+    if [[ -n $RUN_SUFFIX && ! -f $out/last.pt ]]; then  # continue the study's run
       mkdir -p "$out" && cp "runs/$config/last.pt" "runs/$config/curves.csv" "$out/"
     fi
     OMP_NUM_THREADS=1 grasp-train --data data/train --config "$config" --out "$out" --epochs $EPOCHS \

@@ -111,7 +111,7 @@ class _FrameDataset(Dataset):
         if not self.config.grasp_labels:
             return {"points": points, "instance": inst}
         # Label rows: the label points the sampled points reference, objects in order. Only
-        # those are remapped: the loss reads no other, and remapping all costs ~2.5x more.
+        # those are remapped: the loss reads no other (a train sample referenced 185 of 500).
         offsets = np.cumsum([0] + [len(obj.points) for obj in objects])
         if pix_label is not None:
             local = pix_label.reshape(-1)[pixels].astype(np.int64)
@@ -123,8 +123,8 @@ class _FrameDataset(Dataset):
             sel = (inst == row + 1) & (local >= 0)
             label_index[sel] = offsets[row] + local[sel]
         graspness = np.where(label_index >= 0, graspness, 0.0).astype(np.float32)
-        used = np.unique(label_index[label_index >= 0])
-        label_index[label_index >= 0] = np.searchsorted(used, label_index[label_index >= 0])
+        on = label_index >= 0
+        used, label_index[on] = np.unique(label_index[on], return_inverse=True)
         label_points, label_mu, label_width = [], [], []
         for row, obj in enumerate(objects):
             keep = used[(used >= offsets[row]) & (used < offsets[row + 1])] - offsets[row]

@@ -61,12 +61,12 @@ def train(cfg: TrainConfig) -> dict:
     dataset = SceneDataset(cfg.data, sample, seed=cfg.seed)
     model = GraspNetwork(model_cfg).to(torch.device(cfg.device))
     metadata = {"world_size": world}
-    if cfg.init is not None and not (cfg.out / "last.pt").is_file():  # a resume has its own weights
+    if cfg.init is not None:  # named in the metadata of every run that started from it, resumed or not
         init = load_checkpoint(cfg.init, kind="grasp")
         if ModelConfig.from_dict(init["config"]) != model_cfg:
             raise ValueError(f"--init {cfg.init} holds config {init['config'].get('name')!r}, "
                              f"not {model_cfg.name!r} as trained here")
-        model.load_state_dict(init["state_dict"])
+        model.load_state_dict(init["state_dict"])  # a resume then loads last.pt's over them
         metadata["init"] = {"path": str(cfg.init), "version": file_version(cfg.init),
                             "steps": init["metadata"].get("steps")}
     generator = torch.Generator(device=cfg.device).manual_seed(cfg.seed * 1000 + rank)

@@ -85,6 +85,11 @@ def test_grasp_train_init_starts_a_run_from_given_weights(tiny_dataset, tmp_path
     assert train_main([*args(tmp_path / "b"), "--init", str(start), "--lr", "1e-12"]) == 0
     a, b = (load_checkpoint(p / "tiny.pt", kind="grasp") for p in (tmp_path / "a", tmp_path / "b"))
     assert b["metadata"]["init"] == {"path": str(start), "version": file_version(start), "steps": 1}
+    # Resumed, the run still names where it started.
+    resume = [*args(tmp_path / "b")[:-1], "2", "--init", str(start), "--lr", "1e-12", "--resume"]
+    assert train_main(resume) == 0
+    resumed = load_checkpoint(tmp_path / "b" / "tiny.pt", kind="grasp")["metadata"]
+    assert resumed["steps"] == 2 and resumed["init"] == b["metadata"]["init"]
     params = {name for name, _ in GraspNetwork(ModelConfig.from_dict(a["config"])).named_parameters()}
     for name in params:
         torch.testing.assert_close(b["state_dict"][name], a["state_dict"][name], atol=1e-6, rtol=0)
