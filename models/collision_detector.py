@@ -28,7 +28,11 @@ from graspd.client.grasp_set import DEPTH, HEIGHT, ROTATION, TRANSLATION, WIDTH,
 from graspd.client.gripper import GRASPNET_GRIPPER, GripperSpec
 
 VOXEL_SIZE = 0.01  # metres, GSNet ModelFreeCollisionDetector
-COLLISION_THRESH = 0.01  # occupied fraction of the gripper volume, GSNet inference, BRIEF.md "Network"
+GSNET_COLLISION_THRESH = 0.01  # occupied fraction of the gripper volume, GSNet inference, BRIEF.md "Network"
+# Any occupied voxel in the gripper is a collision: chosen on the validation split data/val
+# (seen objects, other scenes; never the test splits), where it gives erf-cpu +2.1 AP over
+# GSNet's 0.01 at no cost in time (docs/RESULTS.md, "Collision threshold").
+COLLISION_THRESH = 0.0
 EMPTY_THRESH = 0.01  # occupied fraction of the closing region, GSNet
 CHUNK_SIZE = 64  # grasps per chunk: at most 64 x points (grasp, point) pairs in flight
 _CROP_SLACK = 1e-3  # metres added to the crop radius: the |t|^2 - 2 t.p + |p|^2 form rounds

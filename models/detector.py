@@ -58,11 +58,12 @@ class GraspDetector:
         self.metadata = metadata or {}
 
     @classmethod
-    def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu") -> GraspDetector:
+    def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu",
+                        collision: CollisionConfig | None = None) -> GraspDetector:
         state = load_checkpoint(path, kind="grasp", map_location=device)
         network = GraspNetwork(ModelConfig.from_dict(state["config"]))
         network.load_state_dict(state["state_dict"])
-        return cls(network, device, metadata=state["metadata"])
+        return cls(network, device, collision, metadata=state["metadata"])
 
     @torch.no_grad()
     def detect(self, points: np.ndarray, options: DetectOptions = DetectOptions(),

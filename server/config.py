@@ -12,6 +12,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from graspd.models.collision_detector import COLLISION_THRESH, GSNET_COLLISION_THRESH
 from graspd.models.segmentation import PLANE_DBSCAN
 from graspd.models.shipped import SHIPPED_GRASP_CHECKPOINT, SHIPPED_SEGMENTATION_CHECKPOINT
 
@@ -30,7 +31,8 @@ class ServerConfig:
     run at once; max_queue: requests allowed to wait for a slot before RESOURCE_EXHAUSTED;
     torch_threads: intra-op threads per detection (0 = torch's default); tls_cert/tls_key: PEM
     files (both or neither); token_file: holds the bearer token clients must send;
-    grace_seconds: how long SIGTERM waits for in-flight requests."""
+    grace_seconds: how long SIGTERM waits for in-flight requests; collision_thresh: the model-free
+    collision check's threshold (a noisier sensor may want GSNet's, which ignores one stray voxel)."""
 
     host: str = "0.0.0.0"
     port: int = 50051
@@ -46,6 +48,7 @@ class ServerConfig:
     token_file: Path | None = None
     grace_seconds: float = 10.0
     warmup: bool = True
+    collision_thresh: float = COLLISION_THRESH
 
     def __post_init__(self) -> None:
         for name in ("port", "max_concurrency"):
@@ -54,8 +57,9 @@ class ServerConfig:
         for name in ("metrics_port", "max_queue", "torch_threads"):
             if getattr(self, name) < 0:
                 raise ValueError(f"--{name.replace('_', '-')}: must be >= 0, got {getattr(self, name)}")
-        if self.grace_seconds < 0:
-            raise ValueError(f"--grace-seconds: must be >= 0, got {self.grace_seconds}")
+        for name in ("grace_seconds", "collision_thresh"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"--{name.replace('_', '-')}: must be >= 0, got {getattr(self, name)}")
         if (self.tls_cert is None) != (self.tls_key is None):
             raise ValueError("--tls-cert and --tls-key: give both or neither")
         if self.device not in ("cpu", "cuda"):
@@ -81,6 +85,7 @@ _FLAGS: dict[str, tuple[str, type]] = {
     "tls_key": ("GRASPD_TLS_KEY", Path),
     "token_file": ("GRASPD_TOKEN_FILE", Path),
     "grace_seconds": ("GRASPD_GRACE_SECONDS", float),
+    "collision_thresh": ("GRASPD_COLLISION_THRESH", float),
 }
 
 _HELP = {
@@ -92,6 +97,8 @@ _HELP = {
     "torch_threads": "torch intra-op threads (0 = torch's default)",
     "token_file": "file holding the bearer token clients must send",
     "grace_seconds": "on SIGTERM, how long in-flight requests may finish",
+    "collision_thresh": "occupied fraction of the gripper that counts as a collision "
+                        f"(GSNet's: {GSNET_COLLISION_THRESH:g})",
 }
 
 

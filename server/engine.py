@@ -19,6 +19,7 @@ import torch
 
 from graspd.client.grasp_set import GraspSet
 from graspd.models.checkpoint_io import file_version
+from graspd.models.collision_detector import CollisionConfig
 from graspd.models.detector import DetectOptions, GraspDetector
 from graspd.models.segmentation import (
     PLANE_DBSCAN,
@@ -68,9 +69,10 @@ class DetectionEngine:
 
     @classmethod
     def load(cls, checkpoint: Path, segmentation: Path | None, device: str = "cpu",
-             max_concurrency: int = 1, max_queue: int = 8) -> DetectionEngine:
+             max_concurrency: int = 1, max_queue: int = 8,
+             collision: CollisionConfig | None = None) -> DetectionEngine:
         """Raises FileNotFoundError / CheckpointError (one line each) for a bad checkpoint."""
-        detector = GraspDetector.from_checkpoint(checkpoint, device=device)
+        detector = GraspDetector.from_checkpoint(checkpoint, device=device, collision=collision)
         segmenter = load_segmenter(segmentation, device=device)
         grasp = ModelDescription("grasp", detector.config.name, file_version(checkpoint),
                                  detector.config.to_dict())

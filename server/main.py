@@ -24,6 +24,7 @@ from grpc_reflection.v1alpha import reflection
 from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
 from graspd.client.proto.graspd.v1 import graspd_pb2_grpc as pb_grpc
 from graspd.models.checkpoint_io import CheckpointError
+from graspd.models.collision_detector import CollisionConfig
 from graspd.server.config import (
     DEFAULT_MAX_GRASPS,
     MAX_DEPTH_PIXELS,
@@ -57,7 +58,8 @@ class GraspServer:
                 raise ValueError(f"--token-file: {config.token_file} is empty")
         self.metrics = ServerMetrics()
         self.engine = DetectionEngine.load(config.checkpoint, config.segmentation_checkpoint, config.device,
-                                           config.max_concurrency, config.max_queue)
+                                           config.max_concurrency, config.max_queue,
+                                           CollisionConfig(collision_thresh=config.collision_thresh))
         for m in self.engine.models:
             self.metrics.model_info.labels(m.kind).info({"name": m.name, "version": m.version})
         limits = InputLimits(MAX_POINTS, MAX_DEPTH_PIXELS, MAX_GRASPS, DEFAULT_MAX_GRASPS)

@@ -4,14 +4,17 @@
 #   bash tools/reproduce_results.sh train    # the grasp networks at the study budget, and the segmenter
 #   BUDGET=2240 bash tools/reproduce_results.sh train erf-cpu gsnet-cpu   # the shipped, longer runs
 #   bash tools/reproduce_results.sh eval [anchors|gbs|segmenters|CONFIG ...]  # the reports -> reports/
+#   BUDGET=2240 bash tools/reproduce_results.sh val   # the collision threshold's choice, on data/val
 #   bash tools/reproduce_results.sh tables   # the RESULTS.md tables from reports/
 # BUDGET (steps, default 480: the four-network study) picks the runs and reports: 480 uses
 # runs/CONFIG and reports/; another budget uses runs/CONFIG-BUDGET, which starts from the
 # study run's last.pt (the longer runs continue the study's), and reports/budget-BUDGET/.
 # Stages resume: datagen skips finished scenes, training resumes from last.pt.
+# The study was scored with GSNet's collision threshold, 0.01; other budgets with the detector's
+# default (0, chosen on data/val). COLLISION_THRESH=T overrides it, into $REPORTS/collision-T/.
 # A grasp config without trained weights in runs/ is scored from its committed ones
-# (models/checkpoints/budget-480/NAME.pt for the study, models/checkpoints/NAME.pt for the
-# shipped budget).
+# (models/checkpoints/budget-480/NAME.pt for the study; at the shipped budget
+# models/checkpoints/NAME.pt, the ablations models/checkpoints/budget-2240/NAME.pt).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 [[ -d .venv/bin ]] && PATH=$PWD/.venv/bin:$PATH
@@ -24,12 +27,19 @@ SPLITS=(seen similar novel)
 STUDY_STEPS=480 SHIPPED_STEPS=2240 BATCH=4 EPOCHS=13 SEED=0
 BUDGET=${BUDGET:-$STUDY_STEPS}
 SEG_STEPS=640
+COMMITTED=()  # folders of committed weights at this budget
 if [[ $BUDGET == "$STUDY_STEPS" ]]; then
-  RUN_SUFFIX="" REPORTS=reports COMMITTED=models/checkpoints/budget-480
+  RUN_SUFFIX="" REPORTS=reports COMMITTED=(models/checkpoints/budget-480)
 else
-  RUN_SUFFIX=-$BUDGET REPORTS=reports/budget-$BUDGET COMMITTED=models/checkpoints
-  [[ $BUDGET == "$SHIPPED_STEPS" ]] || COMMITTED=""
+  RUN_SUFFIX=-$BUDGET REPORTS=reports/budget-$BUDGET
+  [[ $BUDGET != "$SHIPPED_STEPS" ]] || COMMITTED=(models/checkpoints "models/checkpoints/budget-$BUDGET")
 fi
+STUDY_COLLISION_THRESH=0.01
+BUDGET_THRESH=""  # the detector's default
+[[ $BUDGET != "$STUDY_STEPS" ]] || BUDGET_THRESH=$STUDY_COLLISION_THRESH
+COLLISION_THRESH=${COLLISION_THRESH:-$BUDGET_THRESH}
+[[ $COLLISION_THRESH == "$BUDGET_THRESH" ]] || REPORTS+=/collision-$COLLISION_THRESH
+DETECTOR_FLAGS=(${COLLISION_THRESH:+--collision-thresh "$COLLISION_THRESH"})
 
 run_dir() {  # the training folder of config $1 at this budget
   echo "runs/$1$RUN_SUFFIX"
@@ -37,7 +47,7 @@ run_dir() {  # the training folder of config $1 at this budget
 
 checkpoint() {  # the trained weights of config $1 at this budget
   local path
-  for path in "$(run_dir "$1")/$1.pt" ${COMMITTED:+"$COMMITTED/$1.pt"}; do
+  for path in "$(run_dir "$1")/$1.pt" "${COMMITTED[@]/%//$1.pt}"; do
     if [[ -f $path ]]; then echo "$path"; return; fi
   done
   echo "reproduce_results.sh: no weights for $1 at $BUDGET steps (train it first)" >&2
@@ -49,6 +59,8 @@ stage_data() {
   grasp-datagen --out data/seen --split seen --scenes 12 --views 4 --objects 40 --seed 0 --workers "$WORKERS"
   grasp-datagen --out data/similar --split similar --scenes 12 --views 4 --objects 20 --seed 0 --workers "$WORKERS"
   grasp-datagen --out data/novel --split novel --scenes 12 --views 4 --seed 0 --workers "$WORKERS" --ycb "$YCB"
+  # Validation: the seen objects in other scenes (seed 1), for inference settings only.
+  grasp-datagen --out data/val --split seen --scenes 12 --views 4 --objects 40 --seed 1 --workers "$WORKERS"
 }
 
 stage_train() {  # one thread each, all at once: they share the machine alike
@@ -85,17 +97,28 @@ stage_eval() {  # what to score: anchors, gbs, segmenters and/or grasp configs (
           grasp-eval "${common[@]}" --oracle --out "$REPORTS/${split}_oracle.json"
           grasp-eval "${common[@]}" --random --out "$REPORTS/${split}_random.json" ;;
         gbs)
-          grasp-eval "${common[@]}" --checkpoint "$(checkpoint erf-cpu)" --balanced --segmentation "$seg" \
-            --out "$REPORTS/${split}_erf-cpu-gbs.json"
-          grasp-eval "${common[@]}" --checkpoint "$(checkpoint erf-cpu)" --balanced --segmentation ground-truth \
-            --out "$REPORTS/${split}_erf-cpu-gbs-gt.json" ;;
+          grasp-eval "${common[@]}" "${DETECTOR_FLAGS[@]}" --checkpoint "$(checkpoint erf-cpu)" --balanced \
+            --segmentation "$seg" --out "$REPORTS/${split}_erf-cpu-gbs.json"
+          grasp-eval "${common[@]}" "${DETECTOR_FLAGS[@]}" --checkpoint "$(checkpoint erf-cpu)" --balanced \
+            --segmentation ground-truth --out "$REPORTS/${split}_erf-cpu-gbs-gt.json" ;;
         segmenters)
           grasp-segeval --data "data/$split" --segmentation "$seg" --out "$REPORTS/segmenter_${split}.json"
           grasp-segeval --data "data/$split" --segmentation plane-dbscan --out "$REPORTS/plane-dbscan_${split}.json" ;;
         *)
-          grasp-eval "${common[@]}" --checkpoint "$(checkpoint "$item")" --out "$REPORTS/${split}_${item}.json" ;;
+          grasp-eval "${common[@]}" "${DETECTOR_FLAGS[@]}" --checkpoint "$(checkpoint "$item")" \
+            --out "$REPORTS/${split}_${item}.json" ;;
       esac
     done
+  done
+}
+
+stage_val() {  # erf-cpu on data/val at GSNet's collision threshold and at the detector's default
+  local thresh flags
+  for thresh in $STUDY_COLLISION_THRESH default; do
+    flags=()
+    [[ $thresh == default ]] || flags=(--collision-thresh "$thresh")
+    grasp-eval --data data/val --split seen --checkpoint "$(checkpoint erf-cpu)" "${flags[@]}" \
+      --out "$REPORTS/val/${flags:+collision-$thresh/}seen_erf-cpu.json"
   done
 }
 
@@ -103,13 +126,14 @@ stage_tables() {
   python tools/results_tables.py "$REPORTS"
 }
 
-stage=${1:?usage: reproduce_results.sh data|train|train-segmenter|eval|tables [CONFIG...]}
+stage=${1:?usage: reproduce_results.sh data|train|train-segmenter|eval|val|tables [CONFIG...]}
 shift
 case $stage in
   data) stage_data ;;
   train) mkdir -p runs && stage_train "$@" ;;
   train-segmenter) stage_train_segmenter ;;
   eval) stage_eval "$@" ;;
+  val) stage_val ;;
   tables) stage_tables ;;
   *) echo "reproduce_results.sh: unknown stage $stage" >&2; exit 2 ;;
 esac

@@ -1,6 +1,6 @@
 """Print docs/RESULTS.md's detector tables from a folder of grasp-eval / grasp-segeval reports.
 
-    python tools/results_tables.py reports
+    python tools/results_tables.py reports [--against reports/collision-0.01]
 
 Reads SPLIT_METHOD.json (grasp-eval) and segmenter_SPLIT.json / plane-dbscan_SPLIT.json
 (grasp-segeval), as tools/reproduce_results.sh names them, and prints markdown: the AP table
@@ -8,12 +8,14 @@ Reads SPLIT_METHOD.json (grasp-eval) and segmenter_SPLIT.json / plane-dbscan_SPL
 grasps per width class), paired per-frame differences, the outcomes of the evaluated grasps
 (collision, empty, no force closure, force closure), AP against training steps (reports named
 SPLIT_CONFIG-stepNNNN.json) and the segmenters' table. Methods, splits and tables without a
-report are left out.
+report are left out. --against OTHER adds each method's paired difference to its report of the
+same name in OTHER (the same weights scored another way, e.g. another collision threshold).
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import math
 from collections.abc import Iterator
@@ -82,21 +84,41 @@ def scale_table(folder: Path) -> list[str]:
     return lines
 
 
+def frame_aps(report: dict, metric: str = "AP") -> list[float]:
+    """Per-frame AP, or per-frame AP_S ("AP_S") of the scale-balanced protocol."""
+    return report["frame_AP"] if metric == "AP" else report["scale"]["small"]["frame_AP"]
+
+
+def paired_cells(ra: dict, rb: dict, metric: str = "AP") -> str:
+    """'mean | SE | better / worse / of' of the per-frame differences ra - rb (same frames)."""
+    diffs = [x - y for x, y in zip(frame_aps(ra, metric), frame_aps(rb, metric), strict=True)]
+    n = len(diffs)
+    mean = sum(diffs) / n
+    se = math.sqrt(sum((d - mean) ** 2 for d in diffs) / (n - 1) / n) if n > 1 else math.nan
+    better, worse = sum(d > 1e-9 for d in diffs), sum(d < -1e-9 for d in diffs)
+    return f"{mean:+.2f} | {se:.2f} | {better} / {worse} / {n}"
+
+
 def paired_table(folder: Path) -> list[str]:
-    lines = ["| comparison | split | mean AP difference | SE | frames better / worse / of |",
-             "|---|---|---|---|---|"]
-    for a, b in PAIRS:
-        for split in SPLITS:
-            ra, rb = load(folder, f"{split}_{a}"), load(folder, f"{split}_{b}")
-            if ra is None or rb is None:
-                continue
-            diffs = [x - y for x, y in zip(ra["frame_AP"], rb["frame_AP"], strict=True)]
-            n = len(diffs)
-            mean = sum(diffs) / n
-            se = math.sqrt(sum((d - mean) ** 2 for d in diffs) / (n - 1) / n) if n > 1 else math.nan
-            better, worse = sum(d > 1e-9 for d in diffs), sum(d < -1e-9 for d in diffs)
-            lines.append(f"| {a} - {b} | {split} | {mean:+.2f} | {se:.2f} | "
-                         f"{better} / {worse} / {n} |")
+    lines = ["| comparison | metric | split | mean difference | SE | frames better / worse / of |",
+             "|---|---|---|---|---|---|"]
+    for (a, b), metric, split in itertools.product(PAIRS, ("AP", "AP_S"), SPLITS):
+        ra, rb = load(folder, f"{split}_{a}"), load(folder, f"{split}_{b}")
+        if ra is not None and rb is not None:
+            lines.append(f"| {a} - {b} | {metric} | {split} | {paired_cells(ra, rb, metric)} |")
+    return lines
+
+
+def against_table(folder: Path, other: Path) -> list[str]:
+    """Each method's report here against its namesake in ``other``: AP, AP_S and paired AP."""
+    lines = ["| method | split | AP | AP there | AP_S | AP_S there | mean AP difference | SE | "
+             "frames better / worse / of |", "|---|---|---|---|---|---|---|---|---|"]
+    for (key, label), split in itertools.product(METHODS.items(), SPLITS):
+        r, there = load(folder, f"{split}_{key}"), load(other, f"{split}_{key}")
+        if r is not None and there is not None:
+            lines.append(f"| {label} | {split} | {r['AP']:.2f} | {there['AP']:.2f} | "
+                         f"{r['scale']['small']['AP']:.2f} | {there['scale']['small']['AP']:.2f} | "
+                         f"{paired_cells(r, there)} |")
     return lines
 
 
@@ -142,11 +164,16 @@ def segmenter_table(folder: Path) -> list[str]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("folder", type=Path)
-    folder = parser.parse_args().folder
-    for title, table in (("AP", ap_table), ("AP by grasp width", scale_table),
-                         ("paired per-frame AP differences", paired_table),
-                         ("outcomes of the evaluated grasps", outcome_table),
-                         ("AP against training steps", steps_table), ("segmenters", segmenter_table)):
+    parser.add_argument("--against", type=Path, help="a folder of the same reports scored another way")
+    args = parser.parse_args()
+    folder = args.folder
+    tables = [("AP", ap_table), ("AP by grasp width", scale_table),
+              ("paired per-frame AP differences", paired_table),
+              ("outcomes of the evaluated grasps", outcome_table),
+              ("AP against training steps", steps_table), ("segmenters", segmenter_table)]
+    if args.against:
+        tables.append((f"against {args.against}", lambda f: against_table(f, args.against)))
+    for title, table in tables:
         rows = table(folder)
         if len(rows) > 2:  # a header alone: no report of that kind in the folder
             print(f"### {title}\n")

@@ -1,13 +1,15 @@
 """grasp-eval: score grasps on a graspd dataset split with the GraspNet protocol.
 
     grasp-eval --data DIR --split S (--predictions DIR | --checkpoint CKPT | --oracle | --random)
-               --out report.json [--ycb DIR] [--max-frames N] [--seed S] [--no-collision]
+               --out report.json [--ycb DIR] [--max-frames N] [--seed S]
+               [--no-collision | --collision-thresh T]
                [--balanced [--segmentation SEG_CKPT | plane-dbscan | ground-truth]]
 
 --predictions DIR reads DIR/scene_XXXX/XXXX.npy (graspnetAPI GraspGroup arrays, camera
 frame), so any detector's output can be scored; --checkpoint runs graspd's detector on each
 frame's cloud (cropped to the objects' box + 2 cm, GSNet's test-time workspace) with its
-collision check on, as the paper evaluates. --oracle scores the best annotated grasps of
+collision check on, as the paper evaluates (--collision-thresh: its threshold, default
+the detector's; the report records it). --oracle scores the best annotated grasps of
 the frame's visible objects that are collision-free in the scene; --random scores random
 grasps on the frame's cloud: the two sanity anchors. --segmentation ground-truth seeds GBS
 over the frame's true instance masks: a diagnostic that separates what GBS itself does from
@@ -33,6 +35,7 @@ from tqdm import tqdm
 from graspd.client.camera import depth_to_points
 from graspd.client.discretisation import DEPTHS, bin_rotations
 from graspd.client.grasp_set import GraspSet
+from graspd.models.collision_detector import COLLISION_THRESH, GSNET_COLLISION_THRESH, CollisionConfig
 from graspd.models.segmentation import PLANE_DBSCAN, load_segmenter
 from graspd.training.annotation import ObjectAnnotation
 from graspd.training.dataset_format import (
@@ -165,12 +168,14 @@ GROUND_TRUTH = "ground-truth"  # the frame's true masks: a diagnostic only
 
 
 def detector_source(checkpoint: Path, collision_check: bool = True, balanced: bool = False,
-                    segmentation: str = PLANE_DBSCAN) -> Callable[[LabelledFrame], GraspSet]:
+                    segmentation: str = PLANE_DBSCAN,
+                    collision_thresh: float = COLLISION_THRESH) -> Callable[[LabelledFrame], GraspSet]:
     """graspd's detector on each frame; with ``balanced``, GBS seeds over the instances of
     ``segmentation``: a segmentation checkpoint's path, PLANE_DBSCAN or GROUND_TRUTH."""
     from graspd.models.detector import DetectOptions, GraspDetector
 
-    detector = GraspDetector.from_checkpoint(checkpoint)
+    detector = GraspDetector.from_checkpoint(checkpoint,
+                                             collision=CollisionConfig(collision_thresh=collision_thresh))
     segmenter = None
     if balanced and segmentation != GROUND_TRUTH:
         segmenter = load_segmenter(segmentation)
@@ -234,7 +239,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--ycb", type=Path, default=None, help="YCB folder for novel-split meshes")
     parser.add_argument("--max-frames", type=int, default=None)
     parser.add_argument("--seed", type=int, default=0, help="seed of --random")
-    parser.add_argument("--no-collision", action="store_true", help="--checkpoint without collision check")
+    collision = parser.add_mutually_exclusive_group()
+    collision.add_argument("--no-collision", action="store_true", help="--checkpoint without collision check")
+    collision.add_argument("--collision-thresh", type=float, default=COLLISION_THRESH,
+                           help="--checkpoint: occupied fraction of the gripper that is a collision "
+                                f"(default {COLLISION_THRESH:g}; GSNet's is {GSNET_COLLISION_THRESH:g})")
     parser.add_argument("--balanced", action="store_true",
                         help="--checkpoint with graspable balance sampling (GBS)")
     parser.add_argument("--segmentation", default=PLANE_DBSCAN,
@@ -261,8 +270,13 @@ def main(argv: list[str] | None = None) -> int:
         source, grasps_of = "random", functools.partial(random_grasps, rng=rng)
     elif args.checkpoint:
         source = f"checkpoint:{args.checkpoint}" + (f" +GBS({args.segmentation})" if args.balanced else "")
-        grasps_of = detector_source(args.checkpoint, collision_check=not args.no_collision,
-                                    balanced=args.balanced, segmentation=args.segmentation)
+        try:
+            grasps_of = detector_source(args.checkpoint, collision_check=not args.no_collision,
+                                        balanced=args.balanced, segmentation=args.segmentation,
+                                        collision_thresh=args.collision_thresh)
+        except ValueError as err:
+            print(f"grasp-eval: --collision-thresh: {err}", file=sys.stderr)
+            return 2
     else:
         source, grasps_of = f"predictions:{args.predictions}", prediction_source(args.predictions)
     try:
@@ -271,6 +285,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"grasp-eval: {err}", file=sys.stderr)
         return 2
     report["source"] = source
+    if args.checkpoint:
+        report["collision_thresh"] = None if args.no_collision else args.collision_thresh
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=1))
     s = report["scale"]

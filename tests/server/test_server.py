@@ -311,7 +311,7 @@ def test_token_and_tls(start_server, self_signed, tmp_path) -> None:
         stub(server.target).GetModelInfo(pb.GetModelInfoRequest(), metadata=good, timeout=3)
 
 
-@pytest.mark.parametrize("problem", ["missing", "corrupt", "port in use"])
+@pytest.mark.parametrize("problem", ["missing", "corrupt", "port in use", "negative threshold"])
 def test_bad_start_fails_with_one_line(problem, server_checkpoint, tmp_path) -> None:
     checkpoint, port = server_checkpoint, free_port()
     if problem == "missing":
@@ -319,8 +319,9 @@ def test_bad_start_fails_with_one_line(problem, server_checkpoint, tmp_path) -> 
     elif problem == "corrupt":
         checkpoint = tmp_path / "corrupt.pt"
         checkpoint.write_bytes(server_checkpoint.read_bytes()[:5000])
+    extra = ("--collision-thresh", "-0.5") if problem == "negative threshold" else ()
     command = server_command("--host", "127.0.0.1", "--port", str(port), "--metrics-port", "0",
-                             "--checkpoint", str(checkpoint), "--segmentation", "plane-dbscan")
+                             "--checkpoint", str(checkpoint), "--segmentation", "plane-dbscan", *extra)
     if problem == "port in use":
         import socket
 
@@ -334,5 +335,5 @@ def test_bad_start_fails_with_one_line(problem, server_checkpoint, tmp_path) -> 
     message = result.stderr.strip().splitlines()
     assert len(message) == 1 and message[0].startswith("grasp-server: "), result.stderr
     expected = {"missing": "nowhere.pt", "corrupt": "not a readable checkpoint",
-                "port in use": "--port"}[problem]
+                "port in use": "--port", "negative threshold": "--collision-thresh: must be >= 0"}[problem]
     assert expected in message[0]

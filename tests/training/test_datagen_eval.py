@@ -7,6 +7,7 @@ import shutil
 
 import numpy as np
 
+from graspd.models.collision_detector import COLLISION_THRESH
 from graspd.sim_client.objects import object_set
 from graspd.training.datagen_cli import OBJECT_SET_SEED, DatagenConfig, generate_scene
 from graspd.training.dataset_format import DatasetInfo, FrameRecord, SceneRecord, frame_path, scene_dir
@@ -79,3 +80,10 @@ def test_grasp_eval_runs_a_checkpoint_with_and_without_gbs(tiny_dataset, tmp_pat
         assert ("+GBS(" in report["source"]) == bool(extra)
         if len(extra) == 3:
             assert report["source"].endswith("+GBS(ground-truth)")
+        assert report["collision_thresh"] == COLLISION_THRESH
+    out = tmp_path / "gsnet_thresh.json"
+    assert eval_main(["--data", str(tiny_dataset), "--checkpoint", str(ckpt), "--out", str(out),
+                      "--collision-thresh", "0.01"]) == 0
+    assert json.loads(out.read_text())["collision_thresh"] == 0.01
+    assert eval_main(["--data", str(tiny_dataset), "--checkpoint", str(ckpt), "--out", str(out),
+                      "--collision-thresh", "-1"]) == 2
