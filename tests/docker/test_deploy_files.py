@@ -326,7 +326,8 @@ def test_dockerignore_keeps_checkpoints_and_drops_local_state():
         assert not dockerignored(f"models/{checkpoint}")
     for local in [".venv/bin/python", ".git/HEAD", "data/train/x.npz", "runs/erf-cpu/last.pt",
                   "reports/novel.json", "models/__pycache__/detector.cpython-312.pyc",
-                  "models/checkpoints/budget-480/erf-no-pa-cpu.pt"]:
+                  "models/checkpoints/budget-480/erf-no-pa-cpu.pt",
+                  "models/checkpoints/budget-2240/erf-no-pa-cpu.pt"]:
         assert dockerignored(local), local
 
 
