@@ -1,7 +1,7 @@
 """Detection latency per stage on one 640 x 480 frame, FLOPs and achieved FLOP/s.
 
     python bench/bench_detector.py (--checkpoint CKPT | --config NAME) [--data DIR] [--runs 20]
-                                   [--threads 2]
+                                   [--threads 2] [--num-seeds M]
 
 The frame is a rendered cluttered scene from a graspd dataset (default data/seen) or, with no
 dataset, one built here with sim_client. Prints the median of each stage over the runs, its
@@ -13,6 +13,7 @@ Target (issue 4): p50 <= 300 ms for the shipped CPU model on 2 threads.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import statistics
 import sys
 import time
@@ -69,30 +70,31 @@ def main() -> int:
     parser.add_argument("--data", type=Path, default=Path("data/seen"))
     parser.add_argument("--runs", type=int, default=20)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--num-seeds", type=int, default=None, help="seed points (default: the model's)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     detector = (GraspDetector.from_checkpoint(args.checkpoint) if args.checkpoint
                 else GraspDetector(GraspNetwork(model_config(args.config))))
     points = frame_points(args.data)
-    options = DetectOptions(max_grasps=100)
+    options = DetectOptions(max_grasps=100, num_seeds=args.num_seeds)
     detector.detect(points, options)  # warm-up
     stages: dict[str, list[float]] = {}
     totals = []
     for run in range(args.runs):
-        result = detector.detect(points, DetectOptions(max_grasps=100, seed=run))
+        result = detector.detect(points, dataclasses.replace(options, seed=run))
         for k, v in result.timings_ms.items():
             stages.setdefault(k, []).append(v)
         totals.append(sum(result.timings_ms.values()))
     pick = np.random.default_rng(0).choice(len(points), detector.config.num_points)
     xyz = torch.from_numpy(points[pick])[None]
     with FlopCounterMode(display=False) as counter, torch.no_grad():
-        detector.network(xyz)
+        detector.network(xyz, num_seeds=args.num_seeds)
     flops = counter.get_total_flops()
     network_stages = ("backbone", "seeding", "approach", "grouping", "swadnet")
     net_ms = statistics.median([sum(v) for v in zip(*(stages[s] for s in network_stages), strict=True)])
     params = sum(p.numel() for p in detector.network.parameters()) / 1e6
     print(f"model {detector.config.name}: {params:.2f} M parameters, {detector.config.num_points} points, "
-          f"{detector.config.num_seeds} seeds, "
+          f"{args.num_seeds or detector.config.num_seeds} seeds, "
           f"{args.threads} threads, {len(points)} cloud points, {args.runs} runs")
     total = statistics.median(totals)
     for k, v in stages.items():

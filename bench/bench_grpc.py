@@ -29,7 +29,7 @@ from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
 from graspd.client.sdk import GraspClient
 from graspd.models.segmentation import PLANE_DBSCAN
 from graspd.models.shipped import SHIPPED_GRASP_CHECKPOINT, SHIPPED_SEGMENTATION_CHECKPOINT
-from graspd.server.config import DEFAULT_MAX_GRASPS, MAX_DEPTH_PIXELS, MAX_GRASPS, MAX_POINTS
+from graspd.server.config import DEFAULT_MAX_GRASPS, MAX_DEPTH_PIXELS, MAX_GRASPS, MAX_POINTS, MAX_SEEDS
 from graspd.server.engine import DetectionEngine
 from graspd.server.requests import InputLimits, decode_request
 
@@ -68,7 +68,7 @@ def main() -> None:
     segmentation = None if args.segmentation == PLANE_DBSCAN else Path(args.segmentation)
     engine = DetectionEngine.load(args.checkpoint, segmentation)
     engine.warm_up()
-    limits = InputLimits(MAX_POINTS, MAX_DEPTH_PIXELS, MAX_GRASPS, DEFAULT_MAX_GRASPS)
+    limits = InputLimits(MAX_POINTS, MAX_DEPTH_PIXELS, MAX_GRASPS, DEFAULT_MAX_GRASPS, MAX_SEEDS)
     gripper = engine.detector.collision.gripper
 
     def in_process() -> float:

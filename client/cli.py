@@ -105,6 +105,8 @@ def _parser() -> argparse.ArgumentParser:
                         help="widest gripper opening, metres (0 = the server gripper's)")
     detect.add_argument("--no-collision", action="store_true", help="skip the server's collision check")
     detect.add_argument("--balanced", action="store_true", help="graspable balance sampling")
+    detect.add_argument("--seeds", type=_non_negative(int), default=0,
+                        help="seed points the network samples (0 = the model's; more: better, slower)")
     detect.add_argument("--intrinsics", type=Path, metavar="JSON",
                         help="camera intrinsics of a depth .png: width, height, fx, fy, cx, cy")
     detect.add_argument("--depth-scale", type=float, default=1000.0, help="depth .png units per metre")
@@ -137,7 +139,8 @@ def _non_negative(kind: type) -> Any:
 def _detect(args: argparse.Namespace) -> int:
     scene = load_scene(args.file, args.intrinsics)
     options = {"top_k": args.top_k, "min_score": args.min_score, "max_width": args.max_width,
-               "collision": not args.no_collision, "balanced": args.balanced, "request_id": args.file.name}
+               "collision": not args.no_collision, "balanced": args.balanced, "request_id": args.file.name,
+               "num_seeds": args.seeds}
     with _client(args) as client:
         try:
             if scene.points is not None:
@@ -312,7 +315,8 @@ def _describe(info: pb.ModelInfo) -> str:
     lines.append(f"gripper  {g.name}: max_width {g.max_width:.3f} m, height {g.height:.3f} m, "
                  f"finger_width {g.finger_width:.3f} m, depth_base {g.depth_base:.3f} m")
     lines.append(f"limits   max_points {limits.max_points}, max_depth_pixels {limits.max_depth_pixels}, "
-                 f"max_grasps {limits.max_grasps} (default {limits.default_max_grasps})")
+                 f"max_grasps {limits.max_grasps} (default {limits.default_max_grasps}), "
+                 f"max_seeds {limits.max_seeds}")
     return "\n".join(lines)
 
 

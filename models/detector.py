@@ -29,7 +29,9 @@ from graspd.models.timing import StageTimer
 class DetectOptions:
     """max_grasps: top k after NMS; min_score: drop weaker grasps; max_width: drop grasps
     wider than this (a narrower gripper); collision_check: the model-free detector; balanced: GBS (needs an
-    instance segmentation); workspace: (2, 3) min/max corners in the cloud's frame, or None."""
+    instance segmentation); workspace: (2, 3) min/max corners in the cloud's frame, or None;
+    num_seeds: seed points (grasp candidates x 48) the network samples, None = the model's:
+    more find better grasps and cost time."""
 
     max_grasps: int = 100
     min_score: float = 0.0
@@ -38,6 +40,11 @@ class DetectOptions:
     balanced: bool = False
     workspace: np.ndarray | None = None
     seed: int = 0
+    num_seeds: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.num_seeds is not None and self.num_seeds < 1:
+            raise ValueError(f"num_seeds must be >= 1 or None, got {self.num_seeds}")
 
 
 @dataclass
@@ -93,7 +100,8 @@ class GraspDetector:
         if instance is not None:
             inst = torch.from_numpy(np.asarray(instance, dtype=np.int64)[sample]).to(self.device)[None]
         lap("preprocess")
-        out = self.network(xyz, instance=inst if options.balanced else None, timer=timer)
+        out = self.network(xyz, instance=inst if options.balanced else None, timer=timer,
+                           num_seeds=options.num_seeds)
         object_ids = None
         if inst is not None:
             object_ids = torch.gather(inst, 1, out.seed_index)

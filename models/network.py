@@ -58,10 +58,12 @@ class GraspNetwork(nn.Module):
         return devoxelize(voxel_features, inverse).view(B, N, -1).transpose(1, 2)
 
     def forward(self, points: torch.Tensor, instance: torch.Tensor | None = None,
-                generator: torch.Generator | None = None, timer: StageTimer | None = None) -> NetworkOutput:
+                generator: torch.Generator | None = None, timer: StageTimer | None = None,
+                num_seeds: int | None = None) -> NetworkOutput:
         """points (B, N, 3) camera frame. instance (B, N) int64 (0 = background), when given,
         switches seeding to graspable balance sampling (GBS, paper Algorithm 1). ``timer``
-        records backbone / seeding / approach / grouping / swadnet."""
+        records backbone / seeding / approach / grouping / swadnet. ``num_seeds`` overrides the
+        config's at inference (the heads are per seed, so any count runs the same weights)."""
         lap = timer.lap if timer is not None else (lambda name: None)
         features = self.point_features(points)
         lap("backbone")
@@ -69,7 +71,7 @@ class GraspNetwork(nn.Module):
         objectness_logits, graspness = head[:, :2], head[:, 2]
         mask = graspable_mask(objectness_logits, graspness, self.config.graspness_threshold)
         mask = _with_fallback(mask, objectness_logits)
-        m = self.config.num_seeds
+        m = self.config.num_seeds if num_seeds is None else num_seeds
         with torch.no_grad():
             if instance is None:
                 seed_index = farthest_point_sample(points, m, mask)

@@ -22,6 +22,7 @@ MAX_DEPTH_PIXELS = 1280 * 720
 MAX_MESSAGE_BYTES = 16 * 1024 * 1024 + 64 * 1024  # 1 M xyz + rgb, plus the rest of the request
 DEFAULT_MAX_GRASPS = 50
 MAX_GRASPS = 1000
+MAX_SEEDS = 2048  # 4x the CPU models' 512 seeds; the cost: bench/bench_detector.py --num-seeds
 
 
 @dataclass(frozen=True)

@@ -31,6 +31,7 @@ from graspd.server.config import (
     MAX_GRASPS,
     MAX_MESSAGE_BYTES,
     MAX_POINTS,
+    MAX_SEEDS,
     ServerConfig,
     parse_config,
 )
@@ -62,7 +63,7 @@ class GraspServer:
                                            CollisionConfig(collision_thresh=config.collision_thresh))
         for m in self.engine.models:
             self.metrics.model_info.labels(m.kind).info({"name": m.name, "version": m.version})
-        limits = InputLimits(MAX_POINTS, MAX_DEPTH_PIXELS, MAX_GRASPS, DEFAULT_MAX_GRASPS)
+        limits = InputLimits(MAX_POINTS, MAX_DEPTH_PIXELS, MAX_GRASPS, DEFAULT_MAX_GRASPS, MAX_SEEDS)
         self.servicer = GraspDetectorServicer(self.engine, limits, self.metrics)
         self.health = health.HealthServicer()
         self._set_health(health_pb2.HealthCheckResponse.NOT_SERVING)

@@ -20,17 +20,20 @@ class InputLimits:
     max_depth_pixels: int
     max_grasps: int
     default_max_grasps: int
+    max_seeds: int
 
     def to_proto(self) -> pb.InputLimits:
         return pb.InputLimits(max_points=self.max_points, max_depth_pixels=self.max_depth_pixels,
-                              max_grasps=self.max_grasps, default_max_grasps=self.default_max_grasps)
+                              max_grasps=self.max_grasps, default_max_grasps=self.default_max_grasps,
+                              max_seeds=self.max_seeds)
 
 
 @dataclass(frozen=True)
 class DetectInput:
     """points: (N, 3) float32 camera frame, inside the workspace; instance: (N,) int64 ids
     from the request's mask (0 = background), or None; keep_ids: instance ids to keep (empty =
-    all); camera_to_world: 4x4 or None; max_width: metres, None = the gripper's."""
+    all); camera_to_world: 4x4 or None; max_width: metres, None = the gripper's; num_seeds:
+    None = the model's."""
 
     points: np.ndarray
     instance: np.ndarray | None
@@ -43,6 +46,7 @@ class DetectInput:
     camera_to_world: np.ndarray | None
     request_id: str
     input_points: int  # before the workspace crop, for metrics
+    num_seeds: int | None = None
 
 
 def decode_request(request: pb.DetectGraspsRequest, limits: InputLimits, gripper: GripperSpec) -> DetectInput:
@@ -75,6 +79,8 @@ def decode_request(request: pb.DetectGraspsRequest, limits: InputLimits, gripper
     max_grasps = request.max_grasps or limits.default_max_grasps
     if max_grasps > limits.max_grasps:
         raise ValueError(f"max_grasps: {max_grasps} exceeds the limit of {limits.max_grasps}")
+    if request.num_seeds > limits.max_seeds:
+        raise ValueError(f"num_seeds: {request.num_seeds} exceeds the limit of {limits.max_seeds}")
     if not (math.isfinite(request.min_score) and request.min_score >= 0):
         raise ValueError(f"min_score: must be a finite number >= 0, got {request.min_score}")
     max_width = None
@@ -93,5 +99,5 @@ def decode_request(request: pb.DetectGraspsRequest, limits: InputLimits, gripper
                        collision_check=not request.disable_collision_detection,
                        balanced=request.balanced_sampling, keep_ids=tuple(request.keep_instance_ids),
                        camera_to_world=camera_to_world, request_id=request.request_id,
-                       input_points=input_points)
+                       input_points=input_points, num_seeds=request.num_seeds or None)
 

@@ -8,7 +8,8 @@
 #   bash tools/reproduce_results.sh tables   # the RESULTS.md tables from reports/
 # BUDGET (steps, default 480: the four-network study) picks the runs and reports: 480 uses
 # runs/CONFIG and reports/; another budget uses runs/CONFIG-BUDGET, which starts from the
-# study run's last.pt (the longer runs continue the study's), and reports/budget-BUDGET/.
+# last.pt of the longest shorter run (runs/CONFIG-B, B < BUDGET, else the study's: a longer
+# run continues a shorter one), and reports/budget-BUDGET/.
 # Stages resume: datagen skips finished scenes, training resumes from last.pt.
 # The study was scored with GSNet's collision threshold, 0.01; other budgets with the detector's
 # default (0, chosen on data/val). COLLISION_THRESH=T overrides it, into $REPORTS/collision-T/.
@@ -63,13 +64,25 @@ stage_data() {
   grasp-datagen --out data/val --split seen --scenes 12 --views 4 --objects 40 --seed 1 --workers "$WORKERS"
 }
 
+shorter_run() {  # the run of config $1 a longer budget continues: runs/CONFIG-B, largest B < BUDGET
+  local run best=runs/$1 steps best_steps=$STUDY_STEPS
+  for run in runs/"$1"-*; do
+    steps=${run##*-}
+    if [[ $steps =~ ^[0-9]+$ && -f $run/last.pt ]] && ((steps < BUDGET && steps > best_steps)); then
+      best=$run best_steps=$steps
+    fi
+  done
+  echo "$best"
+}
+
 stage_train() {  # one thread each, all at once: they share the machine alike
-  local pids=() configs=("$@") out
+  local pids=() configs=("$@") out from
   [[ ${#configs[@]} -gt 0 ]] || configs=("${GRASP_CONFIGS[@]}")
   for config in "${configs[@]}"; do
     out=$(run_dir "$config")
-    if [[ -n $RUN_SUFFIX && ! -f $out/last.pt ]]; then  # continue the study's run
-      mkdir -p "$out" && cp "runs/$config/last.pt" "runs/$config/curves.csv" "$out/"
+    if [[ -n $RUN_SUFFIX && ! -f $out/last.pt ]]; then  # continue a shorter run
+      from=$(shorter_run "$config")
+      mkdir -p "$out" && cp "$from/last.pt" "$from/curves.csv" "$out/"
     fi
     OMP_NUM_THREADS=1 grasp-train --data data/train --config "$config" --out "$out" --epochs $EPOCHS \
       --batch-size $BATCH --seed $SEED --checkpoint-every 20 --max-steps "$BUDGET" --resume \

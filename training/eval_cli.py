@@ -2,16 +2,17 @@
 
     grasp-eval --data DIR --split S (--predictions DIR | --checkpoint CKPT | --oracle | --random)
                --out report.json [--ycb DIR] [--max-frames N] [--seed S]
-               [--no-collision | --collision-thresh T]
+               [--no-collision | --collision-thresh T] [--num-seeds M]
                [--balanced [--segmentation SEG_CKPT | plane-dbscan | ground-truth]]
 
 --predictions DIR reads DIR/scene_XXXX/XXXX.npy (graspnetAPI GraspGroup arrays, camera
 frame), so any detector's output can be scored; --checkpoint runs graspd's detector on each
 frame's cloud (cropped to the objects' box + 2 cm, GSNet's test-time workspace) with its
 collision check on, as the paper evaluates (--collision-thresh: its threshold, default
-the detector's; the report records it). --oracle scores the best annotated grasps of
-the frame's visible objects that are collision-free in the scene; --random scores random
-grasps on the frame's cloud: the two sanity anchors. --segmentation ground-truth seeds GBS
+the detector's; --num-seeds: seed points, default the model's; the report records both).
+--oracle scores the best annotated grasps of the frame's visible objects that are
+collision-free in the scene; --random scores random grasps on the frame's cloud: the two
+sanity anchors. --segmentation ground-truth seeds GBS
 over the frame's true instance masks: a diagnostic that separates what GBS itself does from
 what segmentation errors cost, never a result of the product. The report has AP, AP0.8, AP0.4 and the
 scale-balanced AP_S / AP_M / AP_L (Ma et al.: widths < 4 cm, 4-7 cm, >= 7 cm), each with
@@ -168,8 +169,8 @@ GROUND_TRUTH = "ground-truth"  # the frame's true masks: a diagnostic only
 
 
 def detector_source(checkpoint: Path, collision_check: bool = True, balanced: bool = False,
-                    segmentation: str = PLANE_DBSCAN,
-                    collision_thresh: float = COLLISION_THRESH) -> Callable[[LabelledFrame], GraspSet]:
+                    segmentation: str = PLANE_DBSCAN, collision_thresh: float = COLLISION_THRESH,
+                    num_seeds: int | None = None) -> Callable[[LabelledFrame], GraspSet]:
     """graspd's detector on each frame; with ``balanced``, GBS seeds over the instances of
     ``segmentation``: a segmentation checkpoint's path, PLANE_DBSCAN or GROUND_TRUTH."""
     from graspd.models.detector import DetectOptions, GraspDetector
@@ -179,7 +180,8 @@ def detector_source(checkpoint: Path, collision_check: bool = True, balanced: bo
     segmenter = None
     if balanced and segmentation != GROUND_TRUTH:
         segmenter = load_segmenter(segmentation)
-    options = DetectOptions(max_grasps=RANDOM_GRASPS, collision_check=collision_check, balanced=balanced)
+    options = DetectOptions(max_grasps=RANDOM_GRASPS, collision_check=collision_check, balanced=balanced,
+                            num_seeds=num_seeds)
 
     def detect(frame: LabelledFrame) -> GraspSet:
         record = frame.record
@@ -244,6 +246,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     collision.add_argument("--collision-thresh", type=float, default=COLLISION_THRESH,
                            help="--checkpoint: occupied fraction of the gripper that is a collision "
                                 f"(default {COLLISION_THRESH:g}; GSNet's is {GSNET_COLLISION_THRESH:g})")
+    parser.add_argument("--num-seeds", type=int, default=None,
+                        help="--checkpoint: seed points the network samples (default: the model's)")
     parser.add_argument("--balanced", action="store_true",
                         help="--checkpoint with graspable balance sampling (GBS)")
     parser.add_argument("--segmentation", default=PLANE_DBSCAN,
@@ -273,9 +277,9 @@ def main(argv: list[str] | None = None) -> int:
         try:
             grasps_of = detector_source(args.checkpoint, collision_check=not args.no_collision,
                                         balanced=args.balanced, segmentation=args.segmentation,
-                                        collision_thresh=args.collision_thresh)
-        except ValueError as err:
-            print(f"grasp-eval: --collision-thresh: {err}", file=sys.stderr)
+                                        collision_thresh=args.collision_thresh, num_seeds=args.num_seeds)
+        except ValueError as err:  # the message names the setting
+            print(f"grasp-eval: {err}", file=sys.stderr)
             return 2
     else:
         source, grasps_of = f"predictions:{args.predictions}", prediction_source(args.predictions)
@@ -287,6 +291,7 @@ def main(argv: list[str] | None = None) -> int:
     report["source"] = source
     if args.checkpoint:
         report["collision_thresh"] = None if args.no_collision else args.collision_thresh
+        report["num_seeds"] = args.num_seeds  # None: the model's
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=1))
     s = report["scale"]

@@ -67,3 +67,13 @@ def test_corrupt_or_foreign_checkpoint_fails_with_one_line(tmp_path) -> None:
         GraspDetector.from_checkpoint(tmp_path / "other.pt")
     with pytest.raises(FileNotFoundError):
         GraspDetector.from_checkpoint(tmp_path / "missing.pt")
+
+
+def test_num_seeds_overrides_the_models_count(checkpoint, tiny_dataset) -> None:
+    detector = GraspDetector.from_checkpoint(checkpoint)
+    xyz = torch.from_numpy(frame_cloud(tiny_dataset)[:2000])[None]
+    with torch.no_grad():
+        assert detector.network(xyz, num_seeds=7).seed_index.shape == (1, 7)
+        assert detector.network(xyz).seed_index.shape == (1, detector.config.num_seeds)
+    with pytest.raises(ValueError, match="num_seeds"):
+        DetectOptions(num_seeds=0)

@@ -110,7 +110,7 @@ def test_info(grasp_server, tmp_path, capsys):
     out_json = tmp_path / "info.json"
     assert main(["info", "--server", grasp_server.target, "--json", str(out_json)]) == 0
     out = capsys.readouterr().out
-    assert "grasp: tiny-server" in out and "gripper" in out and "max_points" in out
+    assert "grasp: tiny-server" in out and "gripper" in out and "max_points" in out and "max_seeds" in out
     info = json.loads(out_json.read_text())
     assert {m["kind"] for m in info["models"]} >= {"grasp"}
     assert info["limits"]["max_grasps"] > 0
@@ -123,6 +123,8 @@ def test_invalid_argument_from_the_server_exits_2(grasp_server, tmp_path, capsys
     err = capsys.readouterr().err
     assert err.startswith(f"grasp-client: {grasp_server.target}: INVALID_ARGUMENT: max_gripper_width:")
     assert err.count("\n") == 1
+    assert main(["detect", str(cloud), "--server", grasp_server.target, "--seeds", "100000"]) == 2
+    assert "INVALID_ARGUMENT: num_seeds: 100000 exceeds" in capsys.readouterr().err
 
 
 def test_health(grasp_server, capsys):

@@ -113,6 +113,7 @@ def test_model_info_describes_the_models_gripper_and_limits(client):
     assert kinds["grasp"].name == "tiny-server"
     assert info.gripper.max_width > 0 and info.gripper.height > 0
     assert info.limits.max_points > 0 and 0 < info.limits.default_max_grasps <= info.limits.max_grasps
+    assert info.limits.max_seeds > 0
     assert info.server_version
 
 

@@ -97,6 +97,9 @@ def test_options_filter_grasps(grasp_server) -> None:
     assert (narrow.widths <= 0.03 + 1e-6).all()
     checked = detector.DetectGrasps(cloud_request(max_grasps=1000))
     assert len(checked.grasps) <= len(everything)
+    one_seed = detector.DetectGrasps(cloud_request(disable_collision_detection=True, max_grasps=1000,
+                                                   num_seeds=1))
+    assert len(one_seed.grasps) == 1  # one grasp per seed (its best view, angle and depth)
 
 
 def test_detect_depth_with_instance_mask_keeps_requested_ids(grasp_server) -> None:
@@ -171,6 +174,7 @@ def _bad_requests() -> dict[str, tuple[pb.DetectGraspsRequest, str]]:
                       "instance_mask"),
         "mask on a cloud": (cloud_request(instance_mask=b"\1"), "instance_mask"),
         "max grasps": (cloud_request(max_grasps=100_000), "max_grasps"),
+        "num seeds": (cloud_request(num_seeds=100_000), "num_seeds"),
         "gripper width": (cloud_request(max_gripper_width=0.5), "max_gripper_width"),
         "min score": (cloud_request(min_score=float("nan")), "min_score"),
         "pose": (cloud_request(camera_to_world=pb.Pose()), "camera_to_world.orientation"),

@@ -83,7 +83,9 @@ def test_grasp_eval_runs_a_checkpoint_with_and_without_gbs(tiny_dataset, tmp_pat
         assert report["collision_thresh"] == COLLISION_THRESH
     out = tmp_path / "gsnet_thresh.json"
     assert eval_main(["--data", str(tiny_dataset), "--checkpoint", str(ckpt), "--out", str(out),
-                      "--collision-thresh", "0.01"]) == 0
-    assert json.loads(out.read_text())["collision_thresh"] == 0.01
-    assert eval_main(["--data", str(tiny_dataset), "--checkpoint", str(ckpt), "--out", str(out),
-                      "--collision-thresh", "-1"]) == 2
+                      "--collision-thresh", "0.01", "--num-seeds", "128"]) == 0
+    report = json.loads(out.read_text())
+    assert report["collision_thresh"] == 0.01 and report["num_seeds"] == 128
+    for bad in (["--collision-thresh", "-1"], ["--num-seeds", "0"]):
+        args = ["--data", str(tiny_dataset), "--checkpoint", str(ckpt), "--out", str(out), *bad]
+        assert eval_main(args) == 2
