@@ -4,7 +4,7 @@
 #   bash tools/reproduce_results.sh train    # the grasp networks at the study budget, and the segmenter
 #   BUDGET=2240 bash tools/reproduce_results.sh train erf-cpu gsnet-cpu   # the shipped, longer runs
 #   bash tools/reproduce_results.sh eval [anchors|gbs|segmenters|CONFIG ...]  # the reports -> reports/
-#   BUDGET=2240 bash tools/reproduce_results.sh val   # the collision threshold's choice, on data/val
+#   BUDGET=2240 bash tools/reproduce_results.sh val   # inference settings (collision, seeds) on data/val
 #   bash tools/reproduce_results.sh tables   # the RESULTS.md tables from reports/
 # BUDGET (steps, default 480: the four-network study) picks the runs and reports: 480 uses
 # runs/CONFIG and reports/; another budget uses runs/CONFIG-BUDGET, which starts from the
@@ -12,7 +12,8 @@
 # run continues a shorter one), and reports/budget-BUDGET/.
 # Stages resume: datagen skips finished scenes, training resumes from last.pt.
 # The study was scored with GSNet's collision threshold, 0.01; other budgets with the detector's
-# default (0, chosen on data/val). COLLISION_THRESH=T overrides it, into $REPORTS/collision-T/.
+# default (0, chosen on data/val). COLLISION_THRESH=T overrides it, into $REPORTS/collision-T/;
+# NUM_SEEDS=M scores with M seed points instead of the model's, into $REPORTS/seeds-M/.
 # A grasp config without trained weights in runs/ is scored from its committed ones
 # (models/checkpoints/budget-480/NAME.pt for the study; at the shipped budget
 # models/checkpoints/NAME.pt, the ablations models/checkpoints/budget-2240/NAME.pt).
@@ -41,6 +42,10 @@ BUDGET_THRESH=""  # the detector's default
 COLLISION_THRESH=${COLLISION_THRESH:-$BUDGET_THRESH}
 [[ $COLLISION_THRESH == "$BUDGET_THRESH" ]] || REPORTS+=/collision-$COLLISION_THRESH
 DETECTOR_FLAGS=(${COLLISION_THRESH:+--collision-thresh "$COLLISION_THRESH"})
+NUM_SEEDS=${NUM_SEEDS:-}
+if [[ -n $NUM_SEEDS ]]; then
+  REPORTS+=/seeds-$NUM_SEEDS DETECTOR_FLAGS+=(--num-seeds "$NUM_SEEDS")
+fi
 
 run_dir() {  # the training folder of config $1 at this budget
   echo "runs/$1$RUN_SUFFIX"
@@ -125,13 +130,16 @@ stage_eval() {  # what to score: anchors, gbs, segmenters and/or grasp configs (
   done
 }
 
-stage_val() {  # erf-cpu on data/val at GSNet's collision threshold and at the detector's default
-  local thresh flags
-  for thresh in $STUDY_COLLISION_THRESH default; do
-    flags=()
-    [[ $thresh == default ]] || flags=(--collision-thresh "$thresh")
+stage_val() {  # erf-cpu on data/val: GSNet's collision threshold, the default, more seeds
+  local setting flags=()
+  for setting in collision-$STUDY_COLLISION_THRESH default seeds-768 seeds-1024 seeds-2048; do
+    case $setting in
+      collision-*) flags=(--collision-thresh "${setting#collision-}") ;;
+      seeds-*) flags=(--num-seeds "${setting#seeds-}") ;;
+      default) flags=() ;;
+    esac
     grasp-eval --data data/val --split seen --checkpoint "$(checkpoint erf-cpu)" "${flags[@]}" \
-      --out "$REPORTS/val/${flags:+collision-$thresh/}seen_erf-cpu.json"
+      --out "$REPORTS/val/${flags:+$setting/}seen_erf-cpu.json"
   done
 }
 
