@@ -72,6 +72,8 @@ def main() -> int:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--num-seeds", type=int, default=None, help="seed points (default: the model's)")
     args = parser.parse_args()
+    if args.num_seeds is not None and args.num_seeds < 1:
+        parser.error(f"--num-seeds must be >= 1, got {args.num_seeds}")
     torch.set_num_threads(args.threads)
     detector = (GraspDetector.from_checkpoint(args.checkpoint) if args.checkpoint
                 else GraspDetector(GraspNetwork(model_config(args.config))))

@@ -30,7 +30,7 @@ class DetectOptions:
     """max_grasps: top k after NMS; min_score: drop weaker grasps; max_width: drop grasps
     wider than this (a narrower gripper); collision_check: the model-free detector; balanced: GBS (needs an
     instance segmentation); workspace: (2, 3) min/max corners in the cloud's frame, or None;
-    num_seeds: seed points (grasp candidates x 48) the network samples, None = the model's:
+    num_seeds: seed points the network samples (one decoded grasp each), None = the model's:
     more find better grasps and cost time."""
 
     max_grasps: int = 100

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Regenerate what docs/RESULTS.md reports, stage by stage, with the commands of the repo's .venv:
-#   bash tools/reproduce_results.sh data     # the four dataset splits (deterministic)
+#   bash tools/reproduce_results.sh data     # the dataset splits, test and val (deterministic)
 #   bash tools/reproduce_results.sh train    # the grasp networks at the study budget, and the segmenter
 #   BUDGET=2240 bash tools/reproduce_results.sh train erf-cpu gsnet-cpu   # the shipped, longer runs
 #   bash tools/reproduce_results.sh eval [anchors|gbs|segmenters|CONFIG ...]  # the reports -> reports/
@@ -36,6 +36,7 @@ else
   RUN_SUFFIX=-$BUDGET REPORTS=reports/budget-$BUDGET
   [[ $BUDGET != "$SHIPPED_STEPS" ]] || COMMITTED=(models/checkpoints "models/checkpoints/budget-$BUDGET")
 fi
+VAL_REPORTS=$REPORTS/val  # before the suffixes below: the val stage names its settings itself
 STUDY_COLLISION_THRESH=0.01
 BUDGET_THRESH=""  # the detector's default
 [[ $BUDGET != "$STUDY_STEPS" ]] || BUDGET_THRESH=$STUDY_COLLISION_THRESH
@@ -53,7 +54,7 @@ run_dir() {  # the training folder of config $1 at this budget
 
 checkpoint() {  # the trained weights of config $1 at this budget
   local path
-  for path in "$(run_dir "$1")/$1.pt" "${COMMITTED[@]/%//$1.pt}"; do
+  for path in "$(run_dir "$1")/$1.pt" ${COMMITTED[@]+"${COMMITTED[@]/%//$1.pt}"}; do
     if [[ -f $path ]]; then echo "$path"; return; fi
   done
   echo "reproduce_results.sh: no weights for $1 at $BUDGET steps (train it first)" >&2
@@ -115,15 +116,15 @@ stage_eval() {  # what to score: anchors, gbs, segmenters and/or grasp configs (
           grasp-eval "${common[@]}" --oracle --out "$REPORTS/${split}_oracle.json"
           grasp-eval "${common[@]}" --random --out "$REPORTS/${split}_random.json" ;;
         gbs)
-          grasp-eval "${common[@]}" "${DETECTOR_FLAGS[@]}" --checkpoint "$(checkpoint erf-cpu)" --balanced \
+          grasp-eval "${common[@]}" ${DETECTOR_FLAGS[@]+"${DETECTOR_FLAGS[@]}"} --checkpoint "$(checkpoint erf-cpu)" --balanced \
             --segmentation "$seg" --out "$REPORTS/${split}_erf-cpu-gbs.json"
-          grasp-eval "${common[@]}" "${DETECTOR_FLAGS[@]}" --checkpoint "$(checkpoint erf-cpu)" --balanced \
+          grasp-eval "${common[@]}" ${DETECTOR_FLAGS[@]+"${DETECTOR_FLAGS[@]}"} --checkpoint "$(checkpoint erf-cpu)" --balanced \
             --segmentation ground-truth --out "$REPORTS/${split}_erf-cpu-gbs-gt.json" ;;
         segmenters)
           grasp-segeval --data "data/$split" --segmentation "$seg" --out "$REPORTS/segmenter_${split}.json"
           grasp-segeval --data "data/$split" --segmentation plane-dbscan --out "$REPORTS/plane-dbscan_${split}.json" ;;
         *)
-          grasp-eval "${common[@]}" "${DETECTOR_FLAGS[@]}" --checkpoint "$(checkpoint "$item")" \
+          grasp-eval "${common[@]}" ${DETECTOR_FLAGS[@]+"${DETECTOR_FLAGS[@]}"} --checkpoint "$(checkpoint "$item")" \
             --out "$REPORTS/${split}_${item}.json" ;;
       esac
     done
@@ -138,8 +139,8 @@ stage_val() {  # erf-cpu on data/val: GSNet's collision threshold, the default, 
       seeds-*) flags=(--num-seeds "${setting#seeds-}") ;;
       default) flags=() ;;
     esac
-    grasp-eval --data data/val --split seen --checkpoint "$(checkpoint erf-cpu)" "${flags[@]}" \
-      --out "$REPORTS/val/${flags:+$setting/}seen_erf-cpu.json"
+    grasp-eval --data data/val --split seen --checkpoint "$(checkpoint erf-cpu)" ${flags[@]+"${flags[@]}"} \
+      --out "$VAL_REPORTS/${flags:+$setting/}seen_erf-cpu.json"
   done
 }
 

@@ -166,6 +166,9 @@ def main() -> None:
     parser.add_argument("folder", type=Path)
     parser.add_argument("--against", type=Path, help="a folder of the same reports scored another way")
     args = parser.parse_args()
+    for path in (args.folder, args.against):
+        if path is not None and not path.is_dir():
+            parser.error(f"{path} is not a folder of reports")
     folder = args.folder
     tables = [("AP", ap_table), ("AP by grasp width", scale_table),
               ("paired per-frame AP differences", paired_table),

@@ -243,17 +243,31 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--seed", type=int, default=0, help="seed of --random")
     collision = parser.add_mutually_exclusive_group()
     collision.add_argument("--no-collision", action="store_true", help="--checkpoint without collision check")
-    collision.add_argument("--collision-thresh", type=float, default=COLLISION_THRESH,
+    collision.add_argument("--collision-thresh", type=_at_least(float, 0), default=COLLISION_THRESH,
                            help="--checkpoint: occupied fraction of the gripper that is a collision "
                                 f"(default {COLLISION_THRESH:g}; GSNet's is {GSNET_COLLISION_THRESH:g})")
-    parser.add_argument("--num-seeds", type=int, default=None,
+    parser.add_argument("--num-seeds", type=_at_least(int, 1), default=None,
                         help="--checkpoint: seed points the network samples (default: the model's)")
     parser.add_argument("--balanced", action="store_true",
                         help="--checkpoint with graspable balance sampling (GBS)")
     parser.add_argument("--segmentation", default=PLANE_DBSCAN,
                         help=f"instances for --balanced: a segmentation checkpoint, {PLANE_DBSCAN!r} "
                              f"(default) or {GROUND_TRUTH!r} (diagnostic)")
-    return parser.parse_args(argv)
+    args = parser.parse_args(argv)
+    detector_flags = args.no_collision or args.balanced or args.num_seeds is not None \
+        or args.collision_thresh != COLLISION_THRESH
+    if detector_flags and not args.checkpoint:
+        parser.error("--no-collision, --collision-thresh, --num-seeds and --balanced need --checkpoint")
+    return args
+
+
+def _at_least(kind: type, least: float) -> Callable[[str], float]:
+    def parse(text: str) -> float:
+        value = kind(text)
+        if not value >= least:
+            raise argparse.ArgumentTypeError(f"must be >= {least}, got {text}")
+        return value
+    return parse
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -274,13 +288,9 @@ def main(argv: list[str] | None = None) -> int:
         source, grasps_of = "random", functools.partial(random_grasps, rng=rng)
     elif args.checkpoint:
         source = f"checkpoint:{args.checkpoint}" + (f" +GBS({args.segmentation})" if args.balanced else "")
-        try:
-            grasps_of = detector_source(args.checkpoint, collision_check=not args.no_collision,
-                                        balanced=args.balanced, segmentation=args.segmentation,
-                                        collision_thresh=args.collision_thresh, num_seeds=args.num_seeds)
-        except ValueError as err:  # the message names the setting
-            print(f"grasp-eval: {err}", file=sys.stderr)
-            return 2
+        grasps_of = detector_source(args.checkpoint, collision_check=not args.no_collision,
+                                    balanced=args.balanced, segmentation=args.segmentation,
+                                    collision_thresh=args.collision_thresh, num_seeds=args.num_seeds)
     else:
         source, grasps_of = f"predictions:{args.predictions}", prediction_source(args.predictions)
     try:

@@ -7,6 +7,8 @@ import torch
 from graspd.client.discretisation import bin_rotations
 from graspd.client.grasp_set import GraspSet
 from graspd.models.collision_detector import (
+    COLLISION_THRESH,
+    GSNET_COLLISION_THRESH,
     CollisionConfig,
     ModelFreeCollisionDetector,
     detect_collisions,
@@ -37,6 +39,15 @@ def test_a_finger_inside_the_box_collides() -> None:
     assert result.collision[0] and result.iou[0] > 0.01
     # The palm sweeping through the box on the way in also collides.
     assert detect_collisions(grasp((0.07, 0, 0), width=0.08), box).collision[0]
+
+
+def test_one_occupied_voxel_collides_at_the_default_threshold_not_at_gsnets() -> None:
+    one_point = np.array([[0.0, -0.045, 0.0]], np.float32)  # inside the left finger (y < -w/2)
+    g = grasp((0, 0, 0), width=0.08)
+    default = detect_collisions(g, one_point)
+    assert COLLISION_THRESH == 0.0 and default.collision[0] and 0 < default.iou[0] < GSNET_COLLISION_THRESH
+    gsnet = detect_collisions(g, one_point, CollisionConfig(collision_thresh=GSNET_COLLISION_THRESH))
+    assert not gsnet.collision[0]
 
 
 def test_a_grasp_in_empty_space_is_empty_and_free() -> None:

@@ -16,16 +16,17 @@ SHIPPED_TOTAL_LIMIT = 60 * 1024 * 1024  # bytes, issue 4
 YCB_PILE = ("011_banana", "025_mug", "006_mustard_bottle", "037_scissors")  # small to large
 TOP = 10
 # Measured for the shipped erf-cpu (2240 steps) on packed piles of these objects, scene seeds
-# 0-3, at GSNet's collision threshold 0.01: 9, 8, 10 and 10 of the top 10 pass (the 480-step
-# weights: 7, 9, 7, 5); the network's model-free check sees only the visible cloud. The test
-# renders seed 0.
+# 0-3: 9, 8, 10 and 10 of the top 10 pass, at the detector's collision threshold 0 and at
+# GSNet's 0.01 alike (the 480-step weights at 0.01: 7, 9, 7, 5); the network's model-free
+# check sees only the visible cloud. The test renders seed 0.
 MIN_PASSING = 7
 
 
 def test_model_cards_and_sizes() -> None:
     checkpoints = sorted(SHIPPED_DIR.rglob("*.pt"))  # the product's and the studies' (budget-*/)
-    assert SHIPPED_GRASP_CHECKPOINT in checkpoints and SHIPPED_SEGMENTATION_CHECKPOINT in checkpoints
-    assert sum(p.stat().st_size for p in checkpoints) <= SHIPPED_TOTAL_LIMIT
+    shipped = sorted(SHIPPED_DIR.glob("*.pt"))  # package data: what an install carries
+    assert SHIPPED_GRASP_CHECKPOINT in shipped and SHIPPED_SEGMENTATION_CHECKPOINT in shipped
+    assert sum(p.stat().st_size for p in shipped) <= SHIPPED_TOTAL_LIMIT
     for path in checkpoints:
         card = path.with_suffix(".md").read_text()
         for section in ("## Config", "## Data", "## Training", "## Metrics"):

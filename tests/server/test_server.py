@@ -341,3 +341,20 @@ def test_bad_start_fails_with_one_line(problem, server_checkpoint, tmp_path) -> 
     expected = {"missing": "nowhere.pt", "corrupt": "not a readable checkpoint",
                 "port in use": "--port", "negative threshold": "--collision-thresh: must be >= 0"}[problem]
     assert expected in message[0]
+
+
+def test_collision_threshold_flag_and_variable_reach_the_detector(server_checkpoint) -> None:
+    from graspd.models.collision_detector import COLLISION_THRESH
+    from graspd.server.config import parse_config
+    from graspd.server.main import GraspServer
+
+    base = ["--host", "127.0.0.1", "--metrics-port", "0", "--checkpoint", str(server_checkpoint),
+            "--segmentation", "plane-dbscan", "--no-warmup"]
+    for flags, environ, expected in ((["--collision-thresh", "0.01"], {}, 0.01),
+                                     ([], {"GRASPD_COLLISION_THRESH": "0.02"}, 0.02),
+                                     ([], {}, COLLISION_THRESH)):
+        server = GraspServer(parse_config([*base, "--port", str(free_port()), *flags], environ))
+        try:
+            assert server.engine.detector.collision.collision_thresh == expected
+        finally:
+            server.stop()

@@ -6,6 +6,7 @@ import json
 import shutil
 
 import numpy as np
+import pytest
 
 from graspd.models.collision_detector import COLLISION_THRESH
 from graspd.sim_client.objects import object_set
@@ -86,6 +87,9 @@ def test_grasp_eval_runs_a_checkpoint_with_and_without_gbs(tiny_dataset, tmp_pat
                       "--collision-thresh", "0.01", "--num-seeds", "128"]) == 0
     report = json.loads(out.read_text())
     assert report["collision_thresh"] == 0.01 and report["num_seeds"] == 128
-    for bad in (["--collision-thresh", "-1"], ["--num-seeds", "0"]):
-        args = ["--data", str(tiny_dataset), "--checkpoint", str(ckpt), "--out", str(out), *bad]
-        assert eval_main(args) == 2
+    for bad in (["--checkpoint", str(ckpt), "--collision-thresh", "-1"],
+                ["--checkpoint", str(ckpt), "--num-seeds", "0"],
+                ["--oracle", "--num-seeds", "128"]):  # a detector setting without the detector
+        with pytest.raises(SystemExit) as exit_:
+            eval_main(["--data", str(tiny_dataset), "--out", str(out), *bad])
+        assert exit_.value.code == 2
