@@ -110,22 +110,22 @@ stage_eval() {  # what to score: anchors, gbs, segmenters and/or grasp configs (
   mkdir -p "$REPORTS"
   for split in "${SPLITS[@]}"; do
     local common=(--data "data/$split" --split "$split" --ycb "$YCB")
+    local detector=("${common[@]}" ${DETECTOR_FLAGS[@]+"${DETECTOR_FLAGS[@]}"})  # the --checkpoint runs
     for item in "${what[@]}"; do
       case $item in
         anchors)
           grasp-eval "${common[@]}" --oracle --out "$REPORTS/${split}_oracle.json"
           grasp-eval "${common[@]}" --random --out "$REPORTS/${split}_random.json" ;;
         gbs)
-          grasp-eval "${common[@]}" ${DETECTOR_FLAGS[@]+"${DETECTOR_FLAGS[@]}"} --checkpoint "$(checkpoint erf-cpu)" --balanced \
-            --segmentation "$seg" --out "$REPORTS/${split}_erf-cpu-gbs.json"
-          grasp-eval "${common[@]}" ${DETECTOR_FLAGS[@]+"${DETECTOR_FLAGS[@]}"} --checkpoint "$(checkpoint erf-cpu)" --balanced \
-            --segmentation ground-truth --out "$REPORTS/${split}_erf-cpu-gbs-gt.json" ;;
+          grasp-eval "${detector[@]}" --checkpoint "$(checkpoint erf-cpu)" --balanced --segmentation "$seg" \
+            --out "$REPORTS/${split}_erf-cpu-gbs.json"
+          grasp-eval "${detector[@]}" --checkpoint "$(checkpoint erf-cpu)" --balanced --segmentation ground-truth \
+            --out "$REPORTS/${split}_erf-cpu-gbs-gt.json" ;;
         segmenters)
           grasp-segeval --data "data/$split" --segmentation "$seg" --out "$REPORTS/segmenter_${split}.json"
           grasp-segeval --data "data/$split" --segmentation plane-dbscan --out "$REPORTS/plane-dbscan_${split}.json" ;;
         *)
-          grasp-eval "${common[@]}" ${DETECTOR_FLAGS[@]+"${DETECTOR_FLAGS[@]}"} --checkpoint "$(checkpoint "$item")" \
-            --out "$REPORTS/${split}_${item}.json" ;;
+          grasp-eval "${detector[@]}" --checkpoint "$(checkpoint "$item")" --out "$REPORTS/${split}_${item}.json" ;;
       esac
     done
   done

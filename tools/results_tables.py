@@ -63,19 +63,20 @@ def ap_table(folder: Path) -> list[str]:
     return lines
 
 
-def method_reports(folder: Path) -> Iterator[tuple[str, str, dict]]:
-    """(row label, split, report) of every method and split with a report, in table order."""
+def method_reports(folder: Path) -> Iterator[tuple[str, str, str, dict]]:
+    """(report suffix, row label, split, report) of every method and split with a report, in
+    table order."""
     for key, label in METHODS.items():
         for split in SPLITS:
             r = load(folder, f"{split}_{key}")
             if r is not None:
-                yield label, split, r
+                yield key, label, split, r
 
 
 def scale_table(folder: Path) -> list[str]:
     lines = ["| method | split | AP_S | AP_M | AP_L | mean | grasps < 4 cm | 4-7 cm | >= 7 cm |",
              "|---|---|---|---|---|---|---|---|---|"]
-    for label, split, r in method_reports(folder):
+    for _, label, split, r in method_reports(folder):
         aps = [r["scale"][s]["AP"] for s in SCALES]
         shares = [r["scale"][s].get("grasp_share", math.nan) for s in SCALES]
         ap_cells = " | ".join(f"{v:.2f}" for v in aps)
@@ -113,9 +114,9 @@ def against_table(folder: Path, other: Path) -> list[str]:
     """Each method's report here against its namesake in ``other``: AP, AP_S and paired AP."""
     lines = ["| method | split | AP | AP there | AP_S | AP_S there | mean AP difference | SE | "
              "frames better / worse / of |", "|---|---|---|---|---|---|---|---|---|"]
-    for (key, label), split in itertools.product(METHODS.items(), SPLITS):
-        r, there = load(folder, f"{split}_{key}"), load(other, f"{split}_{key}")
-        if r is not None and there is not None:
+    for key, label, split, r in method_reports(folder):
+        there = load(other, f"{split}_{key}")
+        if there is not None:
             lines.append(f"| {label} | {split} | {r['AP']:.2f} | {there['AP']:.2f} | "
                          f"{r['scale']['small']['AP']:.2f} | {there['scale']['small']['AP']:.2f} | "
                          f"{paired_cells(r, there)} |")
@@ -126,7 +127,7 @@ def outcome_table(folder: Path) -> list[str]:
     """What became of the evaluated grasps: where the AP is lost."""
     lines = ["| method | split | grasps / frame | collision | empty | no force closure | force closure |",
              "|---|---|---|---|---|---|---|"]
-    for label, split, r in method_reports(folder):
+    for _, label, split, r in method_reports(folder):
         if "outcomes" in r:  # reports written before the evaluator counted them have none
             o = r["outcomes"]
             shares = " | ".join(f"{100 * o[k]:.0f} %" for k in ("collision", "empty", "no_force_closure",
