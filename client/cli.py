@@ -25,6 +25,7 @@ import grpc
 import numpy as np
 from google.protobuf import json_format
 
+from graspd.client.argtypes import at_least
 from graspd.client.camera import CameraIntrinsics, depth_to_points
 from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
 from graspd.client.render import render_grasps
@@ -98,14 +99,14 @@ def _parser() -> argparse.ArgumentParser:
                                  description="FILE: a .ply/.pcd cloud, an (N, 3) .npy of camera-frame "
                                              "points in metres, or a 16-bit depth .png with --intrinsics.")
     detect.add_argument("file", type=Path, metavar="FILE")
-    detect.add_argument("--top-k", type=_non_negative(int), default=0,
+    detect.add_argument("--top-k", type=at_least(int, 0), default=0,
                         help="most grasps (0 = server default)")
-    detect.add_argument("--min-score", type=_non_negative(float), default=0.0)
-    detect.add_argument("--max-width", type=_non_negative(float), default=0.0,
+    detect.add_argument("--min-score", type=at_least(float, 0.0), default=0.0)
+    detect.add_argument("--max-width", type=at_least(float, 0.0), default=0.0,
                         help="widest gripper opening, metres (0 = the server gripper's)")
     detect.add_argument("--no-collision", action="store_true", help="skip the server's collision check")
     detect.add_argument("--balanced", action="store_true", help="graspable balance sampling")
-    detect.add_argument("--seeds", type=_non_negative(int), default=0,
+    detect.add_argument("--seeds", type=at_least(int, 0), default=0,
                         help="seed points the network samples (0 = the model's; more: better, slower)")
     detect.add_argument("--intrinsics", type=Path, metavar="JSON",
                         help="camera intrinsics of a depth .png: width, height, fx, fy, cx, cy")
@@ -125,14 +126,6 @@ def _parser() -> argparse.ArgumentParser:
     health.set_defaults(run=_health)
     return parser
 
-
-def _non_negative(kind: type) -> Any:
-    def parse(text: str) -> Any:
-        value = kind(text)
-        if not value >= 0:
-            raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
-        return value
-    return parse
 
 
 # -- commands --------------------------------------------------------------------------------

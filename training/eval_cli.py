@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from graspd.client.argtypes import at_least
 from graspd.client.camera import depth_to_points
 from graspd.client.discretisation import DEPTHS, bin_rotations
 from graspd.client.grasp_set import GraspSet
@@ -243,10 +244,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--seed", type=int, default=0, help="seed of --random")
     collision = parser.add_mutually_exclusive_group()
     collision.add_argument("--no-collision", action="store_true", help="--checkpoint without collision check")
-    collision.add_argument("--collision-thresh", type=_at_least(float, 0), default=COLLISION_THRESH,
+    collision.add_argument("--collision-thresh", type=at_least(float, 0), default=COLLISION_THRESH,
                            help="--checkpoint: occupied fraction of the gripper that is a collision "
                                 f"(default {COLLISION_THRESH:g}; GSNet's is {GSNET_COLLISION_THRESH:g})")
-    parser.add_argument("--num-seeds", type=_at_least(int, 1), default=None,
+    parser.add_argument("--num-seeds", type=at_least(int, 1), default=None,
                         help="--checkpoint: seed points the network samples (default: the model's)")
     parser.add_argument("--balanced", action="store_true",
                         help="--checkpoint with graspable balance sampling (GBS)")
@@ -260,14 +261,6 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         parser.error("--no-collision, --collision-thresh, --num-seeds and --balanced need --checkpoint")
     return args
 
-
-def _at_least(kind: type, least: float) -> Callable[[str], float]:
-    def parse(text: str) -> float:
-        value = kind(text)
-        if not value >= least:
-            raise argparse.ArgumentTypeError(f"must be >= {least}, got {text}")
-        return value
-    return parse
 
 
 def main(argv: list[str] | None = None) -> int:
