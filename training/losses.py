@@ -43,22 +43,25 @@ class GraspTargets:
 def grasp_targets(out: NetworkOutput, batch: dict[str, torch.Tensor]) -> GraspTargets:
     rows = torch.gather(batch["label_index"], 1, out.seed_index)  # (B, M)
     has_label = rows >= 0
-    codes = batch["label_mu"].index_select(0, rows.clamp(min=0).reshape(-1))
-    codes = codes.view(*rows.shape, *codes.shape[1:])  # (B, M, V, A, D) uint8
-    codes = codes * has_label[..., None, None, None].to(codes.dtype)
+    flat_rows = rows.clamp(min=0).reshape(-1)
+    codes = batch["label_mu"].index_select(0, flat_rows)  # (B M, V, A, D) uint8
     view_code_max = MU_LABEL.index(VIEW_MAX_MU) + 1
-    good = ((codes > 0) & (codes <= view_code_max)).float().mean(dim=(-1, -2))  # (B, M, V)
+    # codes - 1 wraps 0 (no force closure) to 255: one comparison counts 0 < code <= max
+    good_bins = (codes - 1 < view_code_max).sum(dim=(-1, -2), dtype=torch.int16)
+    good = good_bins.float() / (codes.shape[-1] * codes.shape[-2])  # (B M, V)
+    good = good.view(*rows.shape, -1) * has_label[..., None]
     lo, hi = good.amin(dim=-1, keepdim=True), good.amax(dim=-1, keepdim=True)
     view = (good - lo) / (hi - lo).clamp(min=1e-8)
-    pick = out.view_index[..., None, None, None].expand(-1, -1, 1, *codes.shape[-2:])
-    chosen = torch.gather(codes, 2, pick).squeeze(2).long()  # (B, M, A, D)
+    # score and width only at the chosen view: indexing that one view, not all 300, saves a
+    # gather of the (B M, 300, 12, 4) width table per step
+    chosen_view = out.view_index.reshape(-1)
+    chosen = codes[torch.arange(len(flat_rows), device=codes.device), chosen_view]
+    chosen = chosen.view(*rows.shape, *chosen.shape[1:]).long() * has_label[..., None, None]  # (B, M, A, D)
     levels = torch.tensor((0.0, *MU_LABEL), device=chosen.device)
     mu = levels[chosen]
     score_of_mu = torch.log(MU_MAX / mu.clamp(min=MU_MIN)) / float(np.log(MU_MAX / MU_MIN))
     score = torch.where(chosen > 0, score_of_mu, torch.zeros_like(mu))
-    widths = batch["label_width"].index_select(0, rows.clamp(min=0).reshape(-1))
-    widths = widths.view(*rows.shape, *widths.shape[1:])
-    width = torch.gather(widths, 2, pick).squeeze(2).float() * WIDTH_QUANTUM
+    width = batch["label_width"][flat_rows, chosen_view].view(chosen.shape).float() * WIDTH_QUANTUM
     return GraspTargets(view, score, width, has_label)
 
 
