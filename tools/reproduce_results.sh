@@ -2,21 +2,22 @@
 # Regenerate what docs/RESULTS.md reports, stage by stage, with the commands of the repo's .venv:
 #   bash tools/reproduce_results.sh data     # the dataset splits, test and val (deterministic)
 #   bash tools/reproduce_results.sh train    # the grasp networks at the study budget, and the segmenter
-#   BUDGET=2240 bash tools/reproduce_results.sh train erf-cpu gsnet-cpu   # the shipped, longer runs
+#   BUDGET=4160 bash tools/reproduce_results.sh train erf-cpu gsnet-cpu   # the shipped runs (13 epochs)
 #   bash tools/reproduce_results.sh eval [anchors|gbs|segmenters|CONFIG ...]  # the reports -> reports/
-#   BUDGET=2240 bash tools/reproduce_results.sh val   # inference settings (collision, seeds) on data/val
+#   BUDGET=4160 bash tools/reproduce_results.sh val   # inference settings (collision, seeds) on data/val
+#   BUDGET=4160 bash tools/reproduce_results.sh fit   # erf-cpu, gsnet-cpu and the oracle on 48 training frames
 #   bash tools/reproduce_results.sh tables   # the RESULTS.md tables from reports/
 # BUDGET (steps, default 480: the four-network study) picks the runs and reports: 480 uses
 # runs/CONFIG and reports/; another budget uses runs/CONFIG-BUDGET, which starts from the
 # last.pt of the longest shorter run (runs/CONFIG-B, B < BUDGET, else the study's: a longer
-# run continues a shorter one), and reports/budget-BUDGET/.
+# run continues a shorter one; with none, it starts afresh), and reports/budget-BUDGET/.
 # Stages resume: datagen skips finished scenes, training resumes from last.pt.
 # The study was scored with GSNet's collision threshold, 0.01; other budgets with the detector's
 # default (0, chosen on data/val). COLLISION_THRESH=T overrides it, into $REPORTS/collision-T/;
 # NUM_SEEDS=M scores with M seed points instead of the model's, into $REPORTS/seeds-M/.
 # A grasp config without trained weights in runs/ is scored from its committed ones
 # (models/checkpoints/budget-480/NAME.pt for the study; at the shipped budget
-# models/checkpoints/NAME.pt, the ablations models/checkpoints/budget-2240/NAME.pt).
+# models/checkpoints/NAME.pt, else models/checkpoints/budget-BUDGET/NAME.pt).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 [[ -d .venv/bin ]] && PATH=$PWD/.venv/bin:$PATH
@@ -26,15 +27,15 @@ WORKERS=${WORKERS:-2}
 GRASP_CONFIGS=(erf-cpu gsnet-cpu erf-no-pa-cpu erf-no-mrcg-cpu)
 SPLITS=(seen similar novel)
 # One budget for every network of a comparison (paper ablations compare at equal training).
-STUDY_STEPS=480 SHIPPED_STEPS=2240 BATCH=4 EPOCHS=13 SEED=0
+STUDY_STEPS=480 SHIPPED_STEPS=4160 BATCH=4 EPOCHS=13 SEED=0
 BUDGET=${BUDGET:-$STUDY_STEPS}
 SEG_STEPS=640
-COMMITTED=()  # folders of committed weights at this budget
+COMMITTED=("models/checkpoints/budget-$BUDGET")  # folders of committed weights at this budget
+[[ $BUDGET != "$SHIPPED_STEPS" ]] || COMMITTED=(models/checkpoints "${COMMITTED[@]}")
 if [[ $BUDGET == "$STUDY_STEPS" ]]; then
-  RUN_SUFFIX="" REPORTS=reports COMMITTED=(models/checkpoints/budget-480)
+  RUN_SUFFIX="" REPORTS=reports
 else
   RUN_SUFFIX=-$BUDGET REPORTS=reports/budget-$BUDGET
-  [[ $BUDGET != "$SHIPPED_STEPS" ]] || COMMITTED=(models/checkpoints "models/checkpoints/budget-$BUDGET")
 fi
 VAL_REPORTS=$REPORTS/val  # before the suffixes below: the val stage names its settings itself
 STUDY_COLLISION_THRESH=0.01
@@ -86,8 +87,8 @@ stage_train() {  # one thread each, all at once: they share the machine alike
   [[ ${#configs[@]} -gt 0 ]] || configs=("${GRASP_CONFIGS[@]}")
   for config in "${configs[@]}"; do
     out=$(run_dir "$config")
-    if [[ -n $RUN_SUFFIX && ! -f $out/last.pt ]]; then  # continue a shorter run
-      from=$(shorter_run "$config")
+    from=$(shorter_run "$config")
+    if [[ -n $RUN_SUFFIX && ! -f $out/last.pt && -f $from/last.pt ]]; then  # continue a shorter run
       mkdir -p "$out" && cp "$from/last.pt" "$from/curves.csv" "$out/"
     fi
     OMP_NUM_THREADS=1 grasp-train --data data/train --config "$config" --out "$out" --epochs $EPOCHS \
@@ -144,11 +145,23 @@ stage_val() {  # erf-cpu on data/val: GSNet's collision threshold, the default, 
   done
 }
 
+stage_fit() {  # how well the networks fit their training frames: the first 48 (6 scenes), like a test split
+  local item fit=$REPORTS/train48
+  for item in oracle erf-cpu gsnet-cpu; do
+    if [[ $item == oracle ]]; then
+      grasp-eval --data data/train --max-frames 48 --oracle --out "$fit/train_oracle.json"
+    else
+      grasp-eval --data data/train --max-frames 48 --checkpoint "$(checkpoint "$item")" \
+        ${DETECTOR_FLAGS[@]+"${DETECTOR_FLAGS[@]}"} --out "$fit/train_$item.json"
+    fi
+  done
+}
+
 stage_tables() {
   python tools/results_tables.py "$REPORTS"
 }
 
-stage=${1:?usage: reproduce_results.sh data|train|train-segmenter|eval|val|tables [CONFIG...]}
+stage=${1:?usage: reproduce_results.sh data|train|train-segmenter|eval|val|fit|tables [CONFIG...]}
 shift
 case $stage in
   data) stage_data ;;
@@ -156,6 +169,7 @@ case $stage in
   train-segmenter) stage_train_segmenter ;;
   eval) stage_eval "$@" ;;
   val) stage_val ;;
+  fit) stage_fit ;;
   tables) stage_tables ;;
   *) echo "reproduce_results.sh: unknown stage $stage" >&2; exit 2 ;;
 esac

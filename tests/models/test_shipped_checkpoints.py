@@ -15,11 +15,11 @@ from graspd.models.shipped import SHIPPED_DIR, SHIPPED_GRASP_CHECKPOINT, SHIPPED
 SHIPPED_TOTAL_LIMIT = 60 * 1024 * 1024  # bytes, issue 4
 YCB_PILE = ("011_banana", "025_mug", "006_mustard_bottle", "037_scissors")  # small to large
 TOP = 10
-# Measured for the shipped erf-cpu (2240 steps) on packed piles of these objects, scene seeds
-# 0-3: 9, 8, 10 and 10 of the top 10 pass, at the detector's collision threshold 0 and at
-# GSNet's 0.01 alike (the 480-step weights at 0.01: 7, 9, 7, 5); the network's model-free
-# check sees only the visible cloud. The test renders seed 0.
-MIN_PASSING = 7
+# Measured for the shipped erf-cpu (4160 steps) on packed piles of these objects, scene seeds
+# 0-3: 10 of the top 10 pass on each, at the detector's collision threshold 0 and at GSNet's
+# 0.01 alike (the 2240-step weights: 9, 8, 10, 10; the 480-step ones at 0.01: 7, 9, 7, 5); the
+# network's model-free check sees only the visible cloud. The test renders seed 0.
+MIN_PASSING = 8
 
 
 def test_model_cards_and_sizes() -> None:
