@@ -127,7 +127,6 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-
 # -- commands --------------------------------------------------------------------------------
 def _detect(args: argparse.Namespace) -> int:
     scene = load_scene(args.file, args.intrinsics)

@@ -46,10 +46,9 @@ def grasp_targets(out: NetworkOutput, batch: dict[str, torch.Tensor]) -> GraspTa
     flat_rows = rows.clamp(min=0).reshape(-1)
     codes = batch["label_mu"].index_select(0, flat_rows)  # (B M, V, A, D) uint8
     view_code_max = MU_LABEL.index(VIEW_MAX_MU) + 1
-    # codes - 1 wraps 0 (no force closure) to 255: one comparison counts 0 < code <= max
-    good_bins = (codes - 1 < view_code_max).sum(dim=(-1, -2), dtype=torch.int16)
+    good_bins = ((codes > 0) & (codes <= view_code_max)).sum(dim=(-1, -2), dtype=torch.int16)
     good = good_bins.float() / (codes.shape[-1] * codes.shape[-2])  # (B M, V)
-    good = good.view(*rows.shape, -1) * has_label[..., None]
+    good = good.view(*rows.shape, codes.shape[1]) * has_label[..., None]
     lo, hi = good.amin(dim=-1, keepdim=True), good.amax(dim=-1, keepdim=True)
     view = (good - lo) / (hi - lo).clamp(min=1e-8)
     # score and width only at the chosen view: indexing that one view, not all 300, saves a
