@@ -88,8 +88,13 @@ stage_train() {  # one thread each, all at once: they share the machine alike
   for config in "${configs[@]}"; do
     out=$(run_dir "$config")
     from=$(shorter_run "$config")
-    if [[ -n $RUN_SUFFIX && ! -f $out/last.pt && -f $from/last.pt ]]; then  # continue a shorter run
-      mkdir -p "$out" && cp "$from/last.pt" "$from/curves.csv" "$out/"
+    if [[ -n $RUN_SUFFIX && ! -f $out/last.pt ]]; then  # continue a shorter run
+      if [[ -f $from/last.pt ]]; then
+        mkdir -p "$out" && cp "$from/last.pt" "$from/curves.csv" "$out/"
+      else
+        echo "reproduce_results.sh: no shorter run of $config in runs/: $out starts from step 0" \
+          "(the committed weights continued the shorter runs)" >&2
+      fi
     fi
     OMP_NUM_THREADS=1 grasp-train --data data/train --config "$config" --out "$out" --epochs $EPOCHS \
       --batch-size $BATCH --seed $SEED --checkpoint-every 20 --max-steps "$BUDGET" --resume \
@@ -132,8 +137,9 @@ stage_eval() {  # what to score: anchors, gbs, segmenters and/or grasp configs (
   done
 }
 
-stage_val() {  # erf-cpu on data/val: GSNet's collision threshold, the default, more seeds
+stage_val() {  # erf-cpu on data/val: GSNet's collision threshold, the default, more seeds; the oracle
   local setting flags=()
+  grasp-eval --data data/val --split seen --oracle --out "$VAL_REPORTS/seen_oracle.json"
   for setting in collision-$STUDY_COLLISION_THRESH default seeds-768 seeds-1024 seeds-2048; do
     case $setting in
       collision-*) flags=(--collision-thresh "${setting#collision-}") ;;
@@ -149,9 +155,9 @@ stage_fit() {  # how well the networks fit their training frames: the first 48 (
   local item fit=$REPORTS/train48
   for item in oracle erf-cpu gsnet-cpu; do
     if [[ $item == oracle ]]; then
-      grasp-eval --data data/train --max-frames 48 --oracle --out "$fit/train_oracle.json"
+      grasp-eval --data data/train --split train --max-frames 48 --oracle --out "$fit/train_oracle.json"
     else
-      grasp-eval --data data/train --max-frames 48 --checkpoint "$(checkpoint "$item")" \
+      grasp-eval --data data/train --split train --max-frames 48 --checkpoint "$(checkpoint "$item")" \
         ${DETECTOR_FLAGS[@]+"${DETECTOR_FLAGS[@]}"} --out "$fit/train_$item.json"
     fi
   done
