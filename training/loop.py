@@ -15,6 +15,7 @@ from __future__ import annotations
 import csv
 import os
 import time
+import warnings
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict
 from pathlib import Path
@@ -192,7 +193,11 @@ def run_training(cfg: Any, *, dataset: Dataset, collate_fn: Callable, model: nn.
                         break
             if not done:
                 epoch += 1
-                scheduler.step()
+                with warnings.catch_warnings():
+                    # a run resumed at an epoch's end steps the schedule before this process's
+                    # first optimizer step; the lr restored from last.pt makes that step right
+                    warnings.filterwarnings("ignore", message=r"Detected call of `lr_scheduler\.step\(\)`")
+                    scheduler.step()
             if rank == 0:
                 save_resume()
     finally:
