@@ -23,6 +23,7 @@ import numpy as np
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
+from graspd.client.argtypes import at_least
 from graspd.client.camera import REALSENSE_D435, depth_to_points
 from graspd.models.config import model_config
 from graspd.models.detector import DetectOptions, GraspDetector
@@ -70,10 +71,9 @@ def main() -> int:
     parser.add_argument("--data", type=Path, default=Path("data/seen"))
     parser.add_argument("--runs", type=int, default=20)
     parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--num-seeds", type=int, default=None, help="seed points (default: the model's)")
+    parser.add_argument("--num-seeds", type=at_least(int, 1), default=None,
+                        help="seed points (default: the model's)")
     args = parser.parse_args()
-    if args.num_seeds is not None and args.num_seeds < 1:
-        parser.error(f"--num-seeds must be >= 1, got {args.num_seeds}")
     torch.set_num_threads(args.threads)
     detector = (GraspDetector.from_checkpoint(args.checkpoint) if args.checkpoint
                 else GraspDetector(GraspNetwork(model_config(args.config))))

@@ -29,9 +29,9 @@ from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
 from graspd.client.sdk import GraspClient
 from graspd.models.segmentation import PLANE_DBSCAN
 from graspd.models.shipped import SHIPPED_GRASP_CHECKPOINT, SHIPPED_SEGMENTATION_CHECKPOINT
-from graspd.server.config import DEFAULT_MAX_GRASPS, MAX_DEPTH_PIXELS, MAX_GRASPS, MAX_POINTS, MAX_SEEDS
+from graspd.server.config import SERVER_LIMITS
 from graspd.server.engine import DetectionEngine
-from graspd.server.requests import InputLimits, decode_request
+from graspd.server.requests import decode_request
 
 
 def load_frame(data: Path) -> tuple[np.ndarray, CameraIntrinsics]:
@@ -68,12 +68,11 @@ def main() -> None:
     segmentation = None if args.segmentation == PLANE_DBSCAN else Path(args.segmentation)
     engine = DetectionEngine.load(args.checkpoint, segmentation)
     engine.warm_up()
-    limits = InputLimits(MAX_POINTS, MAX_DEPTH_PIXELS, MAX_GRASPS, DEFAULT_MAX_GRASPS, MAX_SEEDS)
     gripper = engine.detector.collision.gripper
 
     def in_process() -> float:
         start = time.perf_counter()
-        engine.detect(decode_request(request, limits, gripper), lambda: None, lambda: True)
+        engine.detect(decode_request(request, SERVER_LIMITS, gripper), lambda: None, lambda: True)
         return time.perf_counter() - start
 
     flags = ["--checkpoint", str(args.checkpoint), "--segmentation", args.segmentation,

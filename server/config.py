@@ -15,6 +15,7 @@ from pathlib import Path
 from graspd.models.collision_detector import COLLISION_THRESH, GSNET_COLLISION_THRESH
 from graspd.models.segmentation import PLANE_DBSCAN
 from graspd.models.shipped import SHIPPED_GRASP_CHECKPOINT, SHIPPED_SEGMENTATION_CHECKPOINT
+from graspd.server.requests import InputLimits
 
 # Inputs sized for a 1280 x 720 float32 depth image (3.7 MB) or 1 M points with colour (15 MB).
 MAX_POINTS = 1_000_000
@@ -23,6 +24,7 @@ MAX_MESSAGE_BYTES = 16 * 1024 * 1024 + 64 * 1024  # 1 M xyz + rgb, plus the rest
 DEFAULT_MAX_GRASPS = 50
 MAX_GRASPS = 1000
 MAX_SEEDS = 2048  # 4x the CPU models' 512 seeds; the cost: bench/bench_detector.py --num-seeds
+SERVER_LIMITS = InputLimits(MAX_POINTS, MAX_DEPTH_PIXELS, MAX_GRASPS, DEFAULT_MAX_GRASPS, MAX_SEEDS)
 
 
 @dataclass(frozen=True)

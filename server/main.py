@@ -25,19 +25,9 @@ from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
 from graspd.client.proto.graspd.v1 import graspd_pb2_grpc as pb_grpc
 from graspd.models.checkpoint_io import CheckpointError
 from graspd.models.collision_detector import CollisionConfig
-from graspd.server.config import (
-    DEFAULT_MAX_GRASPS,
-    MAX_DEPTH_PIXELS,
-    MAX_GRASPS,
-    MAX_MESSAGE_BYTES,
-    MAX_POINTS,
-    MAX_SEEDS,
-    ServerConfig,
-    parse_config,
-)
+from graspd.server.config import MAX_MESSAGE_BYTES, SERVER_LIMITS, ServerConfig, parse_config
 from graspd.server.engine import DetectionEngine
 from graspd.server.metrics import ServerMetrics
-from graspd.server.requests import InputLimits
 from graspd.server.servicer import GraspDetectorServicer, TokenAuthInterceptor
 
 LOG = logging.getLogger("graspd.server")
@@ -63,8 +53,7 @@ class GraspServer:
                                            CollisionConfig(collision_thresh=config.collision_thresh))
         for m in self.engine.models:
             self.metrics.model_info.labels(m.kind).info({"name": m.name, "version": m.version})
-        limits = InputLimits(MAX_POINTS, MAX_DEPTH_PIXELS, MAX_GRASPS, DEFAULT_MAX_GRASPS, MAX_SEEDS)
-        self.servicer = GraspDetectorServicer(self.engine, limits, self.metrics)
+        self.servicer = GraspDetectorServicer(self.engine, SERVER_LIMITS, self.metrics)
         self.health = health.HealthServicer()
         self._set_health(health_pb2.HealthCheckResponse.NOT_SERVING)
         interceptors = [TokenAuthInterceptor(token, self.metrics)] if token else []
