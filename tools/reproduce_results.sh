@@ -87,8 +87,8 @@ stage_train() {  # one thread each, all at once: they share the machine alike
   [[ ${#configs[@]} -gt 0 ]] || configs=("${GRASP_CONFIGS[@]}")
   for config in "${configs[@]}"; do
     out=$(run_dir "$config")
-    from=$(shorter_run "$config")
     if [[ -n $RUN_SUFFIX && ! -f $out/last.pt ]]; then  # continue a shorter run
+      from=$(shorter_run "$config")
       if [[ -f $from/last.pt ]]; then
         mkdir -p "$out" && cp "$from/last.pt" "$from/curves.csv" "$out/"
       else
@@ -152,14 +152,11 @@ stage_val() {  # erf-cpu on data/val: GSNet's collision threshold, the default, 
 }
 
 stage_fit() {  # how well the networks fit their training frames: the first 48 (6 scenes), like a test split
-  local item fit=$REPORTS/train48
-  for item in oracle erf-cpu gsnet-cpu; do
-    if [[ $item == oracle ]]; then
-      grasp-eval --data data/train --split train --max-frames 48 --oracle --out "$fit/train_oracle.json"
-    else
-      grasp-eval --data data/train --split train --max-frames 48 --checkpoint "$(checkpoint "$item")" \
-        ${DETECTOR_FLAGS[@]+"${DETECTOR_FLAGS[@]}"} --out "$fit/train_$item.json"
-    fi
+  local config fit=$REPORTS/train48 common=(--data data/train --split train --max-frames 48)
+  grasp-eval "${common[@]}" --oracle --out "$fit/train_oracle.json"
+  for config in erf-cpu gsnet-cpu; do
+    grasp-eval "${common[@]}" ${DETECTOR_FLAGS[@]+"${DETECTOR_FLAGS[@]}"} --checkpoint "$(checkpoint "$config")" \
+      --out "$fit/train_$config.json"
   done
 }
 
