@@ -23,6 +23,9 @@ OBJECT_ID = 16
 NMS_TRANSLATION_THRESH = 0.03  # metres, graspnetAPI eval
 NMS_ROTATION_THRESH = np.deg2rad(30.0)  # radians, graspnetAPI eval
 _NMS_BLOCK = 512
+SCALE_SMALL_MAX = 0.04  # metres, Ma et al. (Scale-Balanced-Grasp): small < 0.04
+SCALE_LARGE_MIN = 0.07  # metres, Ma et al.: medium [0.04, 0.07), large >= 0.07
+WIDTH_CLASSES = ("small", "medium", "large")
 
 
 class GraspSet:
@@ -256,3 +259,11 @@ def quaternion_xyzw_to_rotation(quaternions: np.ndarray) -> np.ndarray:
         2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
         2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
     ], axis=1).reshape(-1, 3, 3).astype(np.float32)
+
+
+def width_class_masks(widths: np.ndarray) -> dict[str, np.ndarray]:
+    """Width class (Ma et al.) -> (N,) bool mask: small < 0.04 <= medium < 0.07 <= large, metres."""
+    # float32 thresholds: the widths are float32, and float32(0.04) < 0.04 would bin 0.04 as small.
+    w = np.asarray(widths, dtype=np.float32)
+    small, large = np.float32(SCALE_SMALL_MAX), np.float32(SCALE_LARGE_MIN)
+    return {"small": w < small, "medium": (w >= small) & (w < large), "large": w >= large}

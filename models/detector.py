@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from graspd.client.grasp_set import GraspSet
+from graspd.client.workspace import inside_box
 from graspd.models.checkpoint_io import load_checkpoint
 from graspd.models.collision_detector import CollisionConfig, ModelFreeCollisionDetector
 from graspd.models.config import ModelConfig
@@ -85,8 +86,7 @@ class GraspDetector:
         cloud = np.asarray(points, dtype=np.float32)
         keep = np.ones(len(cloud), dtype=bool)
         if options.workspace is not None:
-            lo, hi = np.asarray(options.workspace, dtype=np.float32)
-            keep = ((cloud >= lo) & (cloud <= hi)).all(axis=1)
+            keep = inside_box(cloud, options.workspace)
         idx = np.flatnonzero(keep)
         if not len(idx):
             return Detection(GraspSet(), timer.ms)

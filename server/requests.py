@@ -12,6 +12,7 @@ from graspd.client import wire
 from graspd.client.camera import depth_to_points
 from graspd.client.gripper import GripperSpec
 from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
+from graspd.client.workspace import inside_box
 
 
 @dataclass(frozen=True)
@@ -69,8 +70,7 @@ def decode_request(request: pb.DetectGraspsRequest, limits: InputLimits, gripper
     input_points = len(points)
 
     if request.HasField("workspace"):
-        lo, hi = wire.box_from_proto(request.workspace).astype(np.float32)
-        inside = ((points >= lo) & (points <= hi)).all(axis=1)
+        inside = inside_box(points, wire.box_from_proto(request.workspace))
         if not inside.any():
             raise ValueError(f"workspace: none of the {len(points)} input points lies inside the box")
         points = points[inside]

@@ -12,8 +12,6 @@ builder, the renderer and the labeller all place the same geometry.
 from __future__ import annotations
 
 import functools
-import os
-import tempfile
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,6 +19,8 @@ from pathlib import Path
 import numpy as np
 import pybullet_data
 import trimesh
+
+from graspd.client.files import write_text_atomic
 
 SOURCES = ("random_urdfs", "primitive", "ycb")
 SPLITS = ("train", "seen", "similar", "novel")
@@ -153,14 +153,14 @@ def urdf_visual(urdf: Path) -> tuple[Path, float, np.ndarray]:
     T = np.eye(4)
     origin = visual.find("origin")
     if origin is not None:
-        T[:3, :3] = _rotation_from_rpy(*(float(v) for v in origin.attrib.get("rpy", "0 0 0").split()))
+        T[:3, :3] = rotation_from_rpy(*(float(v) for v in origin.attrib.get("rpy", "0 0 0").split()))
         T[:3, 3] = [float(v) for v in origin.attrib.get("xyz", "0 0 0").split()]
     T.setflags(write=False)
     filename = mesh.attrib["filename"].removeprefix("package://")
     return (urdf.parent / filename).resolve(), scale_xyz[0], T
 
 
-def _rotation_from_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
+def rotation_from_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
     """URDF fixed-axis roll-pitch-yaw: R = Rz(yaw) @ Ry(pitch) @ Rx(roll)."""
     cr, sr = np.cos(roll), np.sin(roll)
     cp, sp = np.cos(pitch), np.sin(pitch)
@@ -194,8 +194,8 @@ def primitive_model(index: int, *, cache_dir: Path, seed: int = 0) -> ObjectMode
         mesh = _primitive_mesh(kind, rng)
         colour = rng.uniform(0.15, 0.95, 3)
         folder.mkdir(parents=True, exist_ok=True)
-        _write_atomic(mesh_path, mesh.export(file_type="obj"))
-        _write_atomic(urdf_path, _primitive_urdf(name, mesh, mesh_path.name, colour))
+        write_text_atomic(mesh_path, mesh.export(file_type="obj"))
+        write_text_atomic(urdf_path, _primitive_urdf(name, mesh, mesh_path.name, colour))
     return ObjectModel(name, urdf_path, mesh_path, 1.0, "primitive")
 
 
@@ -259,15 +259,3 @@ def _primitive_urdf(name: str, mesh: trimesh.Trimesh, mesh_file: str, colour: np
   </link>
 </robot>
 """
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    """Write via a temporary file and rename, so parallel workers never read half a file."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise

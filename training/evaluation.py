@@ -37,6 +37,7 @@ from graspd.client.grasp_set import (
     OBJECT_ID,
     WIDTH,
     GraspSet,
+    width_class_masks,
 )
 from graspd.client.gripper import GRASPNET_GRIPPER, GripperSpec
 from graspd.training.force_closure import MU_EVAL, grasp_friction
@@ -53,8 +54,6 @@ COLLISION_OUTLIER = 0.05  # metres, graspnetAPI collision_detection outlier
 TABLE_SIZE = 1.0  # metres along x and y
 TABLE_THICKNESS = 0.05  # metres
 TABLE_GRID = 0.008  # metres
-SCALE_SMALL_MAX = 0.04  # metres, Ma et al. (Scale-Balanced-Grasp): small < 0.04
-SCALE_LARGE_MIN = 0.07  # metres, Ma et al.: medium [0.04, 0.07), large >= 0.07
 REPORTED_MU = (0.8, 0.4)  # the per-mu APs the GraspNet papers report (AP0.8, AP0.4)
 
 _SURFACE_SAMPLES_PER_VOXEL = 16  # dense sampling: about 4 x 4 samples per voxel face
@@ -375,10 +374,7 @@ def summarize(results: Sequence[FrameResult], config: EvalConfig = EVAL_CONFIG) 
 
 def scale_filter(grasps: GraspSet, scale: Scale) -> GraspSet:
     """The grasps of one width class (Ma et al.): small < 0.04 <= medium < 0.07 <= large, metres."""
-    # float32 thresholds: the widths are float32, and float32(0.04) < 0.04 would bin 0.04 as small.
-    w = grasps.widths
-    small, large = np.float32(SCALE_SMALL_MAX), np.float32(SCALE_LARGE_MIN)
-    masks = {"small": w < small, "medium": (w >= small) & (w < large), "large": w >= large}
+    masks = width_class_masks(grasps.widths)
     if scale not in masks:
         raise ValueError(f"scale must be one of {sorted(masks)}, got {scale!r}")
     return grasps[masks[scale]]
