@@ -115,10 +115,11 @@ class Scene:
     removing an object leaves the other ids unchanged.
     """
 
-    def __init__(self, mode: str = "pile", seed: int = 0) -> None:
+    def __init__(self, mode: str = "pile", seed: int = 0, gui: bool = False) -> None:
         self.mode = mode
         self.seed = seed
-        self.client = BulletClient(connection_mode=pybullet.DIRECT)
+        # gui: pybullet's own window (needs a display), to watch a scene; DIRECT otherwise.
+        self.client = BulletClient(connection_mode=pybullet.GUI if gui else pybullet.DIRECT)
         self.client.setGravity(0.0, 0.0, -GRAVITY)
         self.client.setPhysicsEngineParameter(fixedTimeStep=TIME_STEP, numSolverIterations=SOLVER_ITERATIONS)
         c = self.client
@@ -250,7 +251,8 @@ class Scene:
         return T
 
 
-def build_scene(models: list[ObjectModel], config: SceneConfig | None = None, seed: int = 0) -> Scene:
+def build_scene(models: list[ObjectModel], config: SceneConfig | None = None, seed: int = 0,
+                gui: bool = False) -> Scene:
     """Build and settle a scene; deterministic in (models, config, seed).
 
     The number of objects is uniform in [min_objects, max_objects]; models are drawn
@@ -264,7 +266,7 @@ def build_scene(models: list[ObjectModel], config: SceneConfig | None = None, se
     rng = np.random.default_rng(seed)
     n = int(rng.integers(config.min_objects, config.max_objects + 1))
     chosen = rng.choice(len(models), size=n, replace=n > len(models))
-    scene = Scene(config.mode, seed)
+    scene = Scene(config.mode, seed, gui)
     try:
         settle = {"max_steps": config.settle_max_steps, "linear_velocity": config.settle_linear_velocity,
                   "angular_velocity": config.settle_angular_velocity}
