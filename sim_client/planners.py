@@ -1,0 +1,64 @@
+"""Grasp planners for the simulated benchmark: plain callables ``(Observation) -> GraspSet``.
+
+A planner gets one ``graspd.sim_client.observation.Observation`` (noisy depth in metres,
+intrinsics, ``T_world_cam`` and a camera-frame workspace box) and returns grasps in the
+**world** frame (GraspNet grasp frame: x approach, y closing), ranked or not: the client
+executes the best-scored one that passes its reach, width and collision filters. graspd
+itself is ``ServerPlanner`` (a grasp-server through the SDK); any other detector plugs in
+as ``--planner module:function`` with that signature.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from graspd.client.grasp_set import GraspSet
+from graspd.client.sdk import GraspClient
+from graspd.sim_client.observation import Observation
+from graspd.sim_client.panda_hand import PANDA_MAX_OPENING
+
+Planner = Callable[[Observation], GraspSet]
+SERVER_TOP_K = 100  # grasps asked for: enough that some survive the reach and collision filters
+
+
+@dataclass
+class ServerPlanner:
+    """graspd through a grasp-server: depth, camera_to_world and the workspace go in, world-frame
+    grasps no wider than the Panda's stroke come back. ``timings_ms`` holds the last answer's."""
+
+    client: GraspClient
+    balanced: bool = False
+    num_seeds: int = 0
+    top_k: int = SERVER_TOP_K
+
+    def __post_init__(self) -> None:
+        self.timings_ms: dict[str, float] = {}
+        self.model = ""
+
+    def __call__(self, observation: Observation) -> GraspSet:
+        detection = self.client.detect_depth(
+            observation.depth, observation.intrinsics, camera_to_world=observation.T_world_cam,
+            workspace=observation.workspace, top_k=self.top_k, max_width=PANDA_MAX_OPENING,
+            balanced=self.balanced, num_seeds=self.num_seeds, request_id=observation.label)
+        if detection.frame_id != "world":
+            raise RuntimeError(f"the server answered in frame {detection.frame_id!r}, not 'world'")
+        self.timings_ms = detection.timings_ms
+        self.model = f"{detection.model_name} {detection.model_version}"
+        return detection.grasps
+
+
+def load_planner(spec: str) -> Planner:
+    """``module:function`` (e.g. ``my_pkg.planners:plan``) -> that callable."""
+    module_name, sep, attribute = spec.partition(":")
+    if not sep or not module_name or not attribute:
+        raise ValueError(f"planner {spec!r}: expected module:function")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as err:
+        raise ValueError(f"planner {spec!r}: cannot import {module_name!r} ({err})") from None
+    planner = getattr(module, attribute, None)
+    if not callable(planner):
+        raise ValueError(f"planner {spec!r}: {module_name} has no callable {attribute!r}")
+    return planner

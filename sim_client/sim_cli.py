@@ -1,0 +1,204 @@
+"""grasp-sim: clutter removal in pybullet with a floating Panda hand against a grasp planner.
+
+    grasp-sim --scenes small --rounds 20 --seed 0 --ycb ../shared/ycb --out sim_out/erf-small
+    grasp-sim --scenes pile --rounds 5 --checkpoint models/checkpoints/gsnet-cpu.pt
+    grasp-sim --scenes packed --server localhost:50051 --balanced
+    grasp-sim --scenes pile --planner my_pkg.planners:plan
+
+Rounds use the scene seeds S, S+1, ..., S+N-1, so two runs with the same --seed meet the
+same scenes. Without --server or --planner a grasp-server is started here on the shipped
+models (or --checkpoint). Writes OUT/report.json (every attempt: scene, grasp, score,
+width, outcome, timings), OUT/report.md (the table) and, with --video, a GIF and a PNG
+strip of each attempt in OUT/videos/. Exit codes: 0 ok, 2 bad arguments, 1 the run failed (server, planner).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import asdict
+from pathlib import Path
+
+from tqdm import tqdm
+
+from graspd.client.argtypes import at_least
+from graspd.client.files import write_text_atomic
+from graspd.client.local_server import LocalServer
+from graspd.client.sdk import GraspClient, GraspdError
+from graspd.sim_client.clutter_removal import (
+    SCENE_KINDS,
+    YCB_KINDS,
+    AttemptRecord,
+    BenchmarkConfig,
+    run_round,
+    scene_models,
+)
+from graspd.sim_client.grasp_choice import MAX_APPROACH_ANGLE_DEG, ChoiceConfig
+from graspd.sim_client.grasp_execution import ExecutionConfig
+from graspd.sim_client.objects import ObjectModel
+from graspd.sim_client.panda_hand import FINGER_FORCE
+from graspd.sim_client.planners import Planner, ServerPlanner, load_planner
+from graspd.sim_client.rendering import DepthNoise
+from graspd.sim_client.scene import Scene
+from graspd.sim_client.sim_metrics import markdown_table, summarize
+from graspd.sim_client.video import AttemptVideo
+
+PROG = "grasp-sim"
+EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+REPORT_VERSION = 1
+
+
+def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--scenes", choices=SCENE_KINDS, default="pile",
+                        help="small / mixed: YCB objects (paper Table V, needs --ycb); pile / packed: "
+                             "pybullet_data objects (default pile)")
+    parser.add_argument("--rounds", type=at_least(int, 1), default=5, help="scenes to clear (default 5)")
+    parser.add_argument("--seed", type=at_least(int, 0), default=0, help="first scene seed (default 0)")
+    parser.add_argument("--ycb", type=Path, default=None, help="YCB folder (<name>/model.urdf)")
+    source = parser.add_mutually_exclusive_group()
+    source.add_argument("--server", default=None, metavar="HOST:PORT", help="a running grasp-server")
+    source.add_argument("--checkpoint", type=Path, default=None,
+                        help="start a grasp-server here on this grasp network (default: the shipped erf-cpu)")
+    source.add_argument("--planner", default=None, metavar="MODULE:FUNCTION",
+                        help="any planner: a callable (Observation) -> world-frame GraspSet")
+    parser.add_argument("--balanced", action="store_true", help="graspable balance sampling on the server")
+    parser.add_argument("--seeds", type=at_least(int, 0), default=0,
+                        help="seed points per detection (0 = the model's)")
+    parser.add_argument("--max-angle", type=float, default=MAX_APPROACH_ANGLE_DEG,
+                        help=f"largest angle of the approach from world -Z, degrees (default "
+                             f"{MAX_APPROACH_ANGLE_DEG:g})")
+    parser.add_argument("--finger-force", type=at_least(float, 1.0), default=FINGER_FORCE,
+                        help=f"grasping force per finger, N (default {FINGER_FORCE:g}, the Franka Hand's)")
+    parser.add_argument("--pad-shift-steps", type=at_least(int, 0), default=ChoiceConfig.pad_shift_steps,
+                        help="backed-off hand poses tried where the pad-centre pose collides "
+                             f"(default {ChoiceConfig.pad_shift_steps}; 0 = the pad centre only)")
+    parser.add_argument("--no-open-wide", action="store_true",
+                        help="open the fingers to the grasp's width only "
+                             "(default: the full stroke where the collision check allows it)")
+    parser.add_argument("--max-attempts", type=at_least(int, 1), default=BenchmarkConfig.max_attempts,
+                        help=f"attempts per round at most (default {BenchmarkConfig.max_attempts})")
+    parser.add_argument("--no-noise", action="store_true", help="perfect depth (default: D435-like noise)")
+    parser.add_argument("--server-flag", action="append", default=[], metavar="FLAG",
+                        help="extra grasp-server flag when starting one (repeat)")
+    parser.add_argument("--label", default=None, help="the planner's name in the report")
+    parser.add_argument("--out", type=Path, default=Path("sim_out"))
+    parser.add_argument("--gui", action="store_true", help="watch in pybullet's window (needs a display)")
+    parser.add_argument("--video", action="store_true",
+                        help="a GIF and a PNG strip of every attempt in OUT/videos/")
+    args = parser.parse_args(argv)
+    if args.scenes in YCB_KINDS and args.ycb is None:
+        parser.error(f"--scenes {args.scenes} needs --ycb DIR (the YCB objects)")
+    if args.planner is not None and (args.balanced or args.seeds or args.server_flag):
+        parser.error("--balanced, --seeds and --server-flag are options of graspd's server, not of --planner")
+    return args
+
+
+@contextmanager
+def _planner(args: argparse.Namespace, user_planner: Planner | None) -> Iterator[tuple[Planner, str]]:
+    """The planner and its label; a started server lives as long as the context."""
+    if user_planner is not None:
+        yield user_planner, args.label or args.planner
+        return
+    server = None
+    target = args.server
+    if target is None:
+        flags = [*(["--checkpoint", str(args.checkpoint)] if args.checkpoint else []), *args.server_flag]
+        args.out.mkdir(parents=True, exist_ok=True)
+        server = LocalServer(flags, log=args.out / "server.log")
+    try:
+        if server is not None:
+            server.wait_serving()
+            target = server.target
+        with GraspClient(target, timeout=120.0) as client:
+            model = next(m for m in client.model_info().models if m.kind == "grasp")
+            label = args.label or model.name + ("+GBS" if args.balanced else "")
+            yield ServerPlanner(client, balanced=args.balanced, num_seeds=args.seeds), label
+    finally:
+        if server is not None:
+            server.stop()
+
+
+def _attempt_line(record: AttemptRecord) -> str:
+    g = record.grasp
+    grasp = (f"score {g['score']:.3f} width {100 * g['width']:.1f} cm angle {g['approach_angle_deg']:.0f} deg"
+             if g else f"{record.candidates} candidates, rejected {record.rejected}")
+    target = f" on {record.target}" if record.target else ""
+    seconds = " ".join(f"{k} {v:.2f}" for k, v in record.seconds.items())
+    return (f"{record.scene} seed {record.seed} attempt {record.attempt}: {record.outcome}{target} "
+            f"({grasp}; s: {seconds})")
+
+
+def run(args: argparse.Namespace, config: BenchmarkConfig, models: list[ObjectModel],
+        user_planner: Planner | None) -> int:
+    args.out.mkdir(parents=True, exist_ok=True)
+    videos = args.out / "videos"
+    if args.video:
+        videos.mkdir(exist_ok=True)
+    started = time.perf_counter()
+    with _planner(args, user_planner) as (planner, label):
+        current: dict[str, AttemptVideo] = {}
+
+        def hook_factory(scene: Scene, attempt: int) -> Callable[[int], None] | None:
+            if not args.video:
+                return None
+            current["video"] = AttemptVideo(scene)
+            return current["video"]
+
+        rounds = []
+        progress = tqdm(range(args.seed, args.seed + args.rounds), desc=f"{label} {args.scenes}",
+                        unit="round", file=sys.stderr)
+
+        def on_attempt(record: AttemptRecord) -> None:
+            tqdm.write(_attempt_line(record), file=sys.stdout)
+            if args.video and record.grasp is not None:
+                name = f"{record.scene}-seed{record.seed:04d}-attempt{record.attempt:02d}-{record.outcome}"
+                current["video"].save(videos / f"{name}.gif")
+                current["video"].save_strip(videos / f"{name}.png")
+
+        for seed in progress:
+            record = run_round(args.scenes, seed, planner, models, config, on_attempt, hook_factory, args.gui)
+            rounds.append(record.to_dict())
+            summary = summarize(rounds)
+            progress.set_postfix(sr=f"{summary['sr']['rate'] or 0:.2f}",
+                                 completion=f"{summary['completion']['rate'] or 0:.2f}")
+    summary = summarize(rounds)
+    report = {"version": REPORT_VERSION, "planner": label, "scenes": args.scenes, "first_seed": args.seed,
+              "config": asdict(config), "wall_seconds": time.perf_counter() - started,
+              "summary": summary, "rounds": rounds}
+    write_text_atomic(args.out / "report.json", json.dumps(report, indent=1))
+    table = markdown_table([(label, summary)])
+    write_text_atomic(args.out / "report.md", f"# {label} on {args.rounds} {args.scenes} scenes "
+                                          f"(seeds {args.seed}..{args.seed + args.rounds - 1})\n\n{table}")
+    print(table, end="")
+    print(f"wrote {args.out / 'report.json'} and {args.out / 'report.md'}")
+    return EXIT_OK
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = parse_args(argv)
+    try:
+        choice = ChoiceConfig(max_approach_angle_deg=args.max_angle, pad_shift_steps=args.pad_shift_steps,
+                              open_wide=not args.no_open_wide)
+        config = BenchmarkConfig(scenes=args.scenes, max_attempts=args.max_attempts,
+                                 noise=DepthNoise(enabled=not args.no_noise), choice=choice,
+                                 execution=ExecutionConfig(finger_force=args.finger_force))
+        models = scene_models(args.scenes, args.ycb)
+        user_planner = load_planner(args.planner) if args.planner is not None else None
+    except (ValueError, FileNotFoundError) as err:
+        print(f"{PROG}: {err}", file=sys.stderr)
+        return EXIT_USAGE
+    try:
+        return run(args, config, models, user_planner)
+    except (GraspdError, RuntimeError, TimeoutError, OSError) as err:
+        print(f"{PROG}: {' '.join(str(err).split())}", file=sys.stderr)
+        return EXIT_FAILED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

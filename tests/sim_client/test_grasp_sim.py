@@ -1,0 +1,98 @@
+"""grasp-sim end to end: a real grasp-server on the shipped erf-cpu, rendered pybullet scenes,
+the Panda hand, the report; a plugged-in planner; bad arguments."""
+
+from __future__ import annotations
+
+import json
+import signal
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from graspd.client.local_server import LocalServer
+from graspd.models.shipped import SHIPPED_GRASP_CHECKPOINT
+from graspd.sim_client.grasp_execution import OUTCOMES
+from graspd.sim_client.sim_cli import main
+
+HERE = Path(__file__).parent
+
+
+@pytest.fixture(scope="module")
+def erf_server(tmp_path_factory) -> Iterator[LocalServer]:
+    log = tmp_path_factory.mktemp("sim_server") / "server.log"
+    server = LocalServer(["--checkpoint", str(SHIPPED_GRASP_CHECKPOINT), "--torch-threads", "1"], log=log,
+                         env={"OMP_NUM_THREADS": "1"})
+    try:
+        server.wait_serving()
+        yield server
+    finally:
+        server.stop(signal.SIGKILL)
+
+
+def run_sim(out: Path, *args: str) -> dict:
+    assert main(["--out", str(out), *args]) == 0
+    return json.loads((out / "report.json").read_text())
+
+
+def test_a_round_against_the_server_is_recorded_and_repeats_exactly(erf_server, tmp_path, capsys):
+    args = ("--scenes", "pile", "--rounds", "1", "--seed", "3", "--max-attempts", "3",
+            "--server", erf_server.target)
+    first = run_sim(tmp_path / "first", *args)
+    printed = capsys.readouterr().out
+    (round_,) = first["rounds"]
+    attempts = round_["attempts"]
+    assert first["planner"] == "erf-cpu" and first["scenes"] == "pile" and len(round_["placed"]) >= 4
+    assert 1 <= len(attempts) <= 3 and all(a["outcome"] in OUTCOMES for a in attempts)
+    assert printed.count("pile seed 3 attempt") == len(attempts)
+    executed = [a for a in attempts if a["grasp"] is not None]
+    assert executed, "the shipped erf-cpu found no feasible grasp on a 6-object pile"
+    for a in executed:
+        assert 0 < a["grasp"]["width"] <= 0.08 and a["grasp"]["approach_angle_deg"] <= 60.0
+        assert set(a["seconds"]) == {"render", "detect", "check", "physics"}
+        assert a["detector_ms"]["total"] > 0
+    summary = first["summary"]
+    assert summary["attempts"] == len(executed)
+    assert summary["sr"]["successes"] == sum(a["outcome"] == "success" for a in attempts)
+    assert len(round_["removed"]) == summary["sr"]["successes"]
+    assert "| erf-cpu | 1 |" in (tmp_path / "first" / "report.md").read_text()
+    # The same seed: the same scene, observations, grasps and outcomes.
+    second = run_sim(tmp_path / "second", *args)
+    strip = ("seconds", "detector_ms")
+    assert [{k: v for k, v in a.items() if k not in strip} for a in second["rounds"][0]["attempts"]] == \
+           [{k: v for k, v in a.items() if k not in strip} for a in attempts]
+
+
+def test_a_plugged_in_planner_runs_without_a_server_and_films_its_attempts(tmp_path, monkeypatch):
+    monkeypatch.syspath_prepend(str(HERE))
+    report = run_sim(tmp_path, "--scenes", "packed", "--rounds", "1", "--seed", "0", "--max-attempts", "2",
+                     "--planner", "toy_planner:highest_point", "--video")
+    attempts = report["rounds"][0]["attempts"]
+    assert report["planner"] == "toy_planner:highest_point" and len(attempts) >= 1
+    gifs = sorted((tmp_path / "videos").glob("*.gif"))
+    executed = [a for a in attempts if a["grasp"] is not None]
+    assert len(gifs) == len(executed)
+    for gif, a in zip(gifs, executed, strict=True):
+        assert gif.name.endswith(f"attempt{a['attempt']:02d}-{a['outcome']}.gif")
+        assert gif.read_bytes()[:6] == b"GIF89a"
+        assert gif.with_suffix(".png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--rounds", "0"], "--rounds: must be >= 1"),
+    (["--scenes", "small"], "--scenes small needs --ycb"),
+    (["--scenes", "mixed", "--ycb", "/nonexistent/ycb"], "YCB directory not found"),
+    (["--planner", "no_such_module_here:plan"], "cannot import"),
+    (["--planner", "json"], "expected module:function"),
+    (["--planner", "json:dumps", "--balanced"], "options of graspd's server"),
+    (["--server", "localhost:1", "--checkpoint", "x.pt"], "not allowed with argument"),
+    (["--max-angle", "0"], "max_approach_angle_deg must lie in (0, 180]"),
+])
+def test_bad_arguments_exit_2_with_one_line(args, message, tmp_path, capsys):
+    try:
+        code = main(["--out", str(tmp_path), *args])
+    except SystemExit as exit_:
+        code = exit_.code
+    err = capsys.readouterr().err
+    assert code == 2 and message in err, err
+    assert "Traceback" not in err

@@ -1,0 +1,48 @@
+#!/usr/bin/env bash
+# The pybullet clutter-removal benchmark of docs/RESULTS.md (the paper's Table VI analogue):
+#   bash tools/reproduce_sim.sh run      # every planner on every scene kind -> reports/sim/PLANNER-SCENES/
+#   bash tools/reproduce_sim.sh tables   # the RESULTS tables from those reports
+# ROUNDS (default 20) scenes per kind, seeds 0..ROUNDS-1, the same for every planner; JOBS
+# (default 2) runs at a time, each with its own grasp-server on one torch thread. A run whose
+# report exists is skipped, so the stage resumes.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+[[ -d .venv/bin ]] && PATH=$PWD/.venv/bin:$PATH
+
+YCB=${YCB:-../shared/ycb}
+ROUNDS=${ROUNDS:-20}
+JOBS=${JOBS:-2}
+OUT=${OUT:-reports/sim}
+CKPT=models/checkpoints
+# planner name -> grasp-sim flags
+declare -A PLANNERS=(
+  [erf-cpu]="--checkpoint $CKPT/erf-cpu.pt"
+  [gsnet-cpu]="--checkpoint $CKPT/gsnet-cpu.pt"
+  [erf-cpu+GBS]="--checkpoint $CKPT/erf-cpu.pt --balanced"
+)
+RUNS=(  # planner:scenes, in the order they run
+  erf-cpu:small gsnet-cpu:small erf-cpu+GBS:small
+  erf-cpu:mixed gsnet-cpu:mixed erf-cpu+GBS:mixed
+  erf-cpu:pile gsnet-cpu:pile erf-cpu:packed gsnet-cpu:packed
+)
+
+one_run() {  # $1 = planner:scenes
+  local planner=${1%%:*} scenes=${1#*:} out
+  out=$OUT/$planner-$scenes
+  [[ -f $out/report.json ]] && return 0
+  mkdir -p "$out"
+  # shellcheck disable=SC2086 - the flags are words
+  OMP_NUM_THREADS=1 grasp-sim --scenes "$scenes" --rounds "$ROUNDS" --seed 0 --ycb "$YCB" --label "$planner" \
+    ${PLANNERS[$planner]} --server-flag=--torch-threads=1 --out "$out" > "$out/log.txt" 2>&1
+}
+
+case ${1:-} in
+  run)
+    for run in "${RUNS[@]}"; do
+      while (( $(jobs -rp | wc -l) >= JOBS )); do wait -n || true; done
+      { one_run "$run" || echo "failed: $run (see $OUT/${run%%:*}-${run#*:}/log.txt)" >&2; } &
+    done
+    wait ;;
+  tables) python tools/sim_tables.py "$OUT" ;;
+  *) echo "usage: bash tools/reproduce_sim.sh run|tables" >&2; exit 2 ;;
+esac
