@@ -19,7 +19,8 @@ $(STAMP): pyproject.toml constraints.txt tools/system-deps.sh
 setup: $(STAMP)
 
 # The main job: grasp-server on the shipped models, a rendered pybullet pile, grasps through
-# the SDK, demo_out/grasps.png + grasps.json, the server stopped.
+# the SDK, demo_out/grasps.png + grasps.json, the best feasible grasp executed by a Panda
+# hand (demo_out/before.png, after.png, grasp.gif), the server stopped.
 demo: setup
 	$(PY) -m graspd.sim_client.demo --out $(DEMO_OUT)
 

@@ -41,10 +41,11 @@ def load_frame(data: Path) -> tuple[np.ndarray, CameraIntrinsics]:
 
         record = FrameRecord.load(frame_path(data, 0, 0))
         return record.depth_m.astype(np.float32), intrinsics_from_matrix(record.K, record.depth.shape)
-    from graspd.client.camera import REALSENSE_D435
-    from graspd.sim_client.demo import render_scene
+    from graspd.sim_client.demo import demo_observation
 
-    return render_scene(8, seed=0)[0], REALSENSE_D435
+    scene, observation = demo_observation(8, seed=0)
+    scene.close()
+    return observation.depth, observation.intrinsics
 
 
 def main() -> None:

@@ -1,8 +1,10 @@
 """grasp-demo: the main job end to end. Start a grasp-server on the shipped models, build and
 render a cluttered pybullet scene, detect grasps in its depth image through the SDK, write
-a PNG of the top grasps and the JSON answer, print the ranking, stop the server.
+a PNG of the top grasps and the JSON answer, print the ranking, then execute the best
+feasible grasp with a floating Panda hand and say whether the object came up (before /
+after pictures and a GIF), and stop the server.
 
-    grasp-demo --out demo_out [--objects 8] [--seed 0] [--top-k 10] [--server HOST:PORT]
+    grasp-demo --out demo_out [--objects 8] [--seed 0] [--top-k 50] [--server HOST:PORT]
 
 With --server the demo uses a running server instead of starting one. Objects come from
 pybullet_data's random_urdfs (the "seen" pool), so the demo needs no downloaded data.
@@ -19,37 +21,21 @@ from pathlib import Path
 
 import numpy as np
 
-from graspd.client.camera import REALSENSE_D435, depth_to_points
+from graspd.client.camera import depth_to_points
 from graspd.client.cli import grasp_table
 from graspd.client.local_server import LocalServer
 from graspd.client.render import render_grasps
 from graspd.client.sdk import Detection, GraspClient, GraspdError
+from graspd.client.workspace import inside_box
+from graspd.sim_client.grasp_choice import choose_grasp
+from graspd.sim_client.grasp_execution import SUCCESS, execute_grasp
+from graspd.sim_client.hand_collision import HandCollisionChecker
 from graspd.sim_client.objects import random_urdf_ids, random_urdf_model
-from graspd.sim_client.rendering import DepthNoise, apply_depth_noise, render_frame, sample_camera_poses
-from graspd.sim_client.scene import SceneConfig, build_scene
+from graspd.sim_client.observation import Observation, fixed_camera, observe
+from graspd.sim_client.scene import Scene, SceneConfig, build_scene
+from graspd.sim_client.video import AttemptVideo, save_png
 
 SHOWN = 10  # grasps printed and drawn
-WORKSPACE_HALF_SIZE = 0.2  # m: the scene builder drops objects within 0.15 m of the table centre
-
-
-def render_scene(num_objects: int, seed: int) -> tuple[np.ndarray, np.ndarray, int]:
-    """A settled pile of ``num_objects`` random_urdfs seen by a D435-like camera: noisy depth
-    (H, W) float32 metres, the camera pose (4, 4, world <- camera) and the objects on the table."""
-    rng = np.random.default_rng(seed)
-    ids = rng.choice(random_urdf_ids("seen"), size=num_objects, replace=False)
-    models = [random_urdf_model(int(i)) for i in ids]
-    config = replace(SceneConfig(), min_objects=num_objects, max_objects=num_objects)
-    with build_scene(models, config, seed=seed) as scene:
-        T_world_cam = sample_camera_poses(1, rng, elevation_deg=(60.0, 75.0))[0]
-        frame = render_frame(scene, REALSENSE_D435, T_world_cam)
-        count = len(scene.objects)
-    return apply_depth_noise(frame.depth, rng, DepthNoise()), T_world_cam, count
-
-
-def table_workspace(T_world_cam: np.ndarray, half_size: float = WORKSPACE_HALF_SIZE) -> np.ndarray:
-    """A camera-frame box (2, 3) around the table centre: the pile, not the far table edges."""
-    centre = np.linalg.inv(T_world_cam)[:3, 3]  # the world origin, in the camera frame
-    return np.stack([centre - half_size, centre + half_size])
 
 
 def stage_line(detection: Detection, count: int = 6) -> str:
@@ -57,22 +43,58 @@ def stage_line(detection: Detection, count: int = 6) -> str:
     return "slowest stages (ms): " + ", ".join(f"{k} {v:.0f}" for k, v in slowest)
 
 
+def demo_observation(scene_objects: int, seed: int) -> tuple[Scene, Observation]:
+    """The demo's settled pile of random_urdfs ("seen" pool) and its noisy D435-like view; the
+    caller closes the scene."""
+    rng = np.random.default_rng(seed)
+    ids = rng.choice(random_urdf_ids("seen"), size=scene_objects, replace=False)
+    models = [random_urdf_model(int(i)) for i in ids]
+    config = replace(SceneConfig(), min_objects=scene_objects, max_objects=scene_objects)
+    scene = build_scene(models, config, seed=seed)
+    return scene, observe(scene, fixed_camera(rng), rng, f"demo-seed-{seed}")[0]
+
+
 def run_demo(client: GraspClient, out: Path, num_objects: int, seed: int, top_k: int) -> Detection:
+    """Detect on a rendered pile, draw and save the answer, execute the best feasible grasp."""
     out.mkdir(parents=True, exist_ok=True)
-    depth, T_world_cam, count = render_scene(num_objects, seed)
-    workspace = table_workspace(T_world_cam)
-    detection = client.detect_depth(depth, REALSENSE_D435, top_k=top_k, balanced=True, workspace=workspace,
-                                    request_id=f"demo-seed-{seed}")
-    points = depth_to_points(depth, REALSENSE_D435)[0]
-    points = points[((points >= workspace[0]) & (points <= workspace[1])).all(axis=1)]
-    render_grasps(points, detection.grasps[:SHOWN], out / "grasps.png")
-    (out / "grasps.json").write_text(json.dumps(detection.to_json_dict(), indent=1))
-    np.save(out / "depth.npy", depth)
-    np.save(out / "camera_pose.npy", T_world_cam)
-    print(f"scene: {count} objects on the table, {len(points)} depth points in the workspace")
-    print(grasp_table(detection, SHOWN))
-    print(stage_line(detection))
+    scene, observation = demo_observation(num_objects, seed)
+    with scene:
+        T_world_cam = observation.T_world_cam
+        detection = client.detect_depth(observation.depth, observation.intrinsics, top_k=top_k, balanced=True,
+                                        workspace=observation.workspace, camera_to_world=T_world_cam,
+                                        request_id=observation.label)
+        points = depth_to_points(observation.depth, observation.intrinsics)[0]
+        points = points[inside_box(points, observation.workspace)]
+        camera_grasps = detection.grasps.transformed(np.linalg.inv(T_world_cam))
+        render_grasps(points, camera_grasps[:SHOWN], out / "grasps.png")
+        (out / "grasps.json").write_text(json.dumps(detection.to_json_dict(), indent=1))
+        np.save(out / "depth.npy", observation.depth)
+        np.save(out / "camera_pose.npy", T_world_cam)
+        print(f"scene: {len(scene.objects)} objects on the table, {len(points)} depth points in the "
+              "workspace")
+        print(grasp_table(detection, SHOWN))
+        print(stage_line(detection))
+        execute_best(scene, observation, detection, out)
     return detection
+
+
+def execute_best(scene: Scene, observation: Observation, detection: Detection, out: Path) -> None:
+    """The Panda hand executes the best grasp that passes the reach, width and fcl checks."""
+    choice = choose_grasp(detection.grasps, HandCollisionChecker(observation.points_world()))
+    if choice.index is None:
+        print(f"no feasible grasp for the Panda hand among {len(detection.grasps)} "
+              f"(rejected: {choice.rejected})")
+        return
+    grasp = detection.grasps[choice.index]
+    video = AttemptVideo(scene)
+    save_png(out / "before.png", video.frames[0])
+    result = execute_grasp(scene, choice.T_world_hand, choice.opening, hook=video)
+    save_png(out / "after.png", video.frames[-1])
+    video.save(out / "grasp.gif")
+    verdict = "the object came up" if result.outcome == SUCCESS else "the object did not come up"
+    print(f"executed grasp {choice.index + 1} (score {grasp.scores[0]:.3f}, width {grasp.widths[0]:.3f} m) "
+          f"with the Panda hand: {result.outcome}, {verdict}; pictures: {out / 'before.png'}, "
+          f"{out / 'after.png'}, {out / 'grasp.gif'}")
 
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:

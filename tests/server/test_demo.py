@@ -24,3 +24,10 @@ def test_demo_starts_a_server_detects_on_a_rendered_scene_and_stops_it(server_ch
     assert (out / "grasps.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     depth = np.load(out / "depth.npy")
     assert depth.shape == (480, 640) and (depth > 0).mean() > 0.5
+    # The untrained network's grasps may or may not suit the Panda; either way the demo says so.
+    executed = "with the Panda hand: " in printed
+    assert executed or "no feasible grasp for the Panda hand among" in printed, printed
+    if executed:
+        for name in ("before.png", "after.png"):
+            assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert (out / "grasp.gif").read_bytes()[:6] == b"GIF89a"
