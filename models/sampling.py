@@ -43,6 +43,21 @@ def farthest_point_sample(xyz: torch.Tensor, m: int, mask: torch.Tensor | None =
 
 
 def _fps(xyz: torch.Tensor, m: int, mask: torch.Tensor, num_valid: torch.Tensor) -> torch.Tensor:
+    # Compact each item's candidates to the front, in index order, so every step works on the
+    # largest candidate count, not N (typically a third of it); the picks are the same.
+    B = xyz.shape[0]
+    width = int(num_valid.max())
+    rank = torch.cumsum(mask, dim=1) - 1  # slot of each candidate among its item's candidates
+    slots = torch.arange(width, device=xyz.device)
+    source = torch.zeros(B, width, dtype=torch.int64, device=xyz.device)
+    rows, cols = mask.nonzero(as_tuple=True)
+    source[rows, rank[rows, cols]] = cols
+    compact = xyz.gather(1, source[:, :, None].expand(B, width, 3))
+    picks = _fps_compact(compact, m, slots[None, :] < num_valid[:, None], num_valid)
+    return source.gather(1, picks)
+
+
+def _fps_compact(xyz: torch.Tensor, m: int, mask: torch.Tensor, num_valid: torch.Tensor) -> torch.Tensor:
     B = xyz.shape[0]
     planes = xyz.permute(2, 0, 1).contiguous()  # (3, B, N): per-axis rows keep each step to a few ops
     # Non-candidates sit at distance -1 forever, so argmax never picks them.
