@@ -28,6 +28,7 @@ from graspd.client.grasp_set import DEPTH, HEIGHT, ROTATION, TRANSLATION, WIDTH,
 from graspd.client.gripper import GRASPNET_GRIPPER, GripperSpec
 
 VOXEL_SIZE = 0.01  # metres, GSNet ModelFreeCollisionDetector
+DENSE_CELLS_PER_POINT = 16  # voxel_downsample counts per cell up to this grid size per point
 GSNET_COLLISION_THRESH = 0.01  # occupied fraction of the gripper volume, GSNet inference, BRIEF.md "Network"
 # Any occupied voxel in the gripper is a collision: chosen on the validation split data/val
 # (seen objects, other scenes; never the test splits), where it gives erf-cpu +2.1 AP over
@@ -84,10 +85,27 @@ def voxel_downsample(points: torch.Tensor, voxel_size: float) -> torch.Tensor:
     cells -= cells.amin(dim=0)
     extent = cells.amax(dim=0) + 1
     keys = (cells[:, 0] * extent[1] + cells[:, 1]) * extent[2] + cells[:, 2]
-    _, inverse, counts = torch.unique(keys, return_inverse=True, return_counts=True)
+    inverse, counts = _voxel_groups(keys, int(extent.prod()))
     sums = torch.zeros(len(counts), 3, dtype=points.dtype, device=points.device)
     sums.index_add_(0, inverse, points)
     return sums / counts[:, None].to(points.dtype)
+
+
+def _voxel_groups(keys: torch.Tensor, num_cells: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """torch.unique(keys, return_inverse, return_counts) minus the unique values: the rank of
+    each key among the distinct keys, in key order, and each distinct key's count.
+
+    Keys in [0, num_cells): while the grid is at most DENSE_CELLS_PER_POINT cells a point, a
+    count per cell (bincount) finds them without unique's sort of every point, which took
+    half the collision stage on a 640 x 480 frame (docs/RESULTS.md); same result either way.
+    """
+    if num_cells > DENSE_CELLS_PER_POINT * len(keys):
+        _, inverse, counts = torch.unique(keys, return_inverse=True, return_counts=True)
+        return inverse, counts
+    per_cell = torch.bincount(keys, minlength=num_cells)
+    occupied = per_cell > 0
+    rank = torch.cumsum(occupied, dim=0) - 1
+    return rank.index_select(0, keys), per_cell[occupied]
 
 
 class ModelFreeCollisionDetector:

@@ -121,6 +121,17 @@ def test_voxel_downsample_averages_each_voxel() -> None:
     torch.testing.assert_close(out, torch.tensor([[0.005, 0.005, 0.005], [0.015, 0.0, 0.0]]))
 
 
+@pytest.mark.parametrize("spread", [0.3, 30.0])  # a table-top grid (counted per cell), a sparse one (unique)
+def test_voxel_downsample_is_the_mean_per_voxel_in_key_order(spread) -> None:
+    gen = torch.Generator().manual_seed(0)
+    pts = torch.rand(5000, 3, generator=gen) * spread
+    pts[2500:] = pts[:2500] + 0.001  # shared voxels
+    cells = torch.floor(pts / 0.01).to(torch.int64)
+    _, inverse, counts = torch.unique(cells, dim=0, return_inverse=True, return_counts=True)
+    expected = torch.zeros(len(counts), 3).index_add_(0, inverse, pts) / counts[:, None]
+    assert torch.equal(voxel_downsample(pts, 0.01), expected)
+
+
 def test_config_validation() -> None:
     with pytest.raises(ValueError, match="voxel_size"):
         CollisionConfig(voxel_size=0.0)
