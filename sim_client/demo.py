@@ -21,12 +21,10 @@ from pathlib import Path
 
 import numpy as np
 
-from graspd.client.camera import depth_to_points
 from graspd.client.cli import grasp_table
 from graspd.client.local_server import LocalServer
 from graspd.client.render import render_grasps
 from graspd.client.sdk import Detection, GraspClient, GraspdError
-from graspd.client.workspace import inside_box
 from graspd.sim_client.grasp_choice import choose_grasp
 from graspd.sim_client.grasp_execution import SUCCESS, execute_grasp
 from graspd.sim_client.hand_collision import HandCollisionChecker
@@ -63,8 +61,7 @@ def run_demo(client: GraspClient, out: Path, num_objects: int, seed: int, top_k:
         detection = client.detect_depth(observation.depth, observation.intrinsics, top_k=top_k, balanced=True,
                                         workspace=observation.workspace, camera_to_world=T_world_cam,
                                         request_id=observation.label)
-        points = depth_to_points(observation.depth, observation.intrinsics)[0]
-        points = points[inside_box(points, observation.workspace)]
+        points = observation.points_camera()
         camera_grasps = detection.grasps.transformed(np.linalg.inv(T_world_cam))
         render_grasps(points, camera_grasps[:SHOWN], out / "grasps.png")
         (out / "grasps.json").write_text(json.dumps(detection.to_json_dict(), indent=1))

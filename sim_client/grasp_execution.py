@@ -20,7 +20,6 @@ from graspd.sim_client.scene import TIME_STEP, Scene
 SUCCESS, SLIPPED, NOTHING_GRASPED, COLLISION, NO_FEASIBLE_GRASP = (
     "success", "slipped", "nothing_grasped", "collision", "no_feasible_grasp")
 OUTCOMES = (SUCCESS, SLIPPED, NOTHING_GRASPED, COLLISION, NO_FEASIBLE_GRASP)
-FAILURES = OUTCOMES[1:]
 CLOSED_OPENING = 0.001  # m: fingers nearer than this hold nothing
 
 

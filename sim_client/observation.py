@@ -48,10 +48,15 @@ class Observation:
     workspace: np.ndarray
     label: str
 
+    def points_camera(self) -> np.ndarray:
+        """(N, 3) float32 camera-frame points of the depth image inside the workspace: what
+        the server keeps of the request."""
+        points = depth_to_points(self.depth, self.intrinsics)[0]
+        return points[inside_box(points, self.workspace)]
+
     def points_world(self) -> np.ndarray:
         """(N, 3) float64 world-frame points of the depth image inside the workspace."""
-        points = depth_to_points(self.depth, self.intrinsics)[0]
-        points = points[inside_box(points, self.workspace)].astype(np.float64)
+        points = self.points_camera().astype(np.float64)
         return points @ self.T_world_cam[:3, :3].T + self.T_world_cam[:3, 3]
 
 

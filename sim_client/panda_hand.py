@@ -43,12 +43,10 @@ GEAR_MAX_FORCE = 50.0  # N: the constraint keeping the fingers symmetric (VGN)
 class HandGeometry:
     """The hand's numbers as panda.urdf gives them (metres).
 
-    pad_offset: panda_grasptarget along hand z; finger_origin_z: the finger joints' origin
-    along z; max_opening: both fingers' travel together.
+    pad_offset: panda_grasptarget along hand z; max_opening: both fingers' travel together.
     """
 
     pad_offset: float
-    finger_origin_z: float
     max_opening: float
 
 
@@ -76,7 +74,6 @@ def hand_urdf() -> tuple[Path, HandGeometry]:
     finger = joints[FINGER_JOINTS[0]]
     geometry = HandGeometry(
         pad_offset=float(pad.find("origin").get("xyz").split()[2]),
-        finger_origin_z=float(finger.find("origin").get("xyz").split()[2]),
         max_opening=2.0 * float(finger.find("limit").get("upper")))
     folder = Path(tempfile.mkdtemp(prefix="graspd-panda-"))
     path = folder / "panda_hand.urdf"

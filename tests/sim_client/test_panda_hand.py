@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from graspd.sim_client.hand_collision import hand_part_poses
 from graspd.sim_client.panda_hand import PAD_LINK, PandaHand, hand_poses, hand_urdf
 from graspd.sim_client.scene import Scene
 
@@ -19,8 +20,11 @@ def random_rotation(rng: np.random.Generator) -> np.ndarray:
 def test_the_hand_geometry_is_pybullet_datas():
     _, geometry = hand_urdf()
     assert geometry.pad_offset == pytest.approx(0.105)
-    assert geometry.finger_origin_z == pytest.approx(0.0584)
     assert geometry.max_opening == pytest.approx(0.08)
+    # The finger joints sit 0.0584 m along z and slide along +-y (the collision model's reading).
+    fingers = {name: T for name, T in hand_part_poses(np.eye(4), 0.04) if "finger" in name}
+    np.testing.assert_allclose(fingers["panda_leftfinger"][:3, 3], [0.0, 0.02, 0.0584])
+    np.testing.assert_allclose(fingers["panda_rightfinger"][:3, 3], [0.0, -0.02, 0.0584])
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
