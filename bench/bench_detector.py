@@ -1,19 +1,21 @@
 """Detection latency per stage on one 640 x 480 frame, FLOPs and achieved FLOP/s.
 
     python bench/bench_detector.py (--checkpoint CKPT | --config NAME) [--data DIR] [--runs 20]
-                                   [--threads 2] [--num-seeds M]
+                                   [--threads 2] [--num-seeds M] [--malloc-defaults]
 
 The frame is a rendered cluttered scene from a graspd dataset (default data/seen) or, with no
 dataset, one built here with sim_client. Prints the median of each stage over the runs, its
 share of the total, the network's FLOPs (torch's FlopCounterMode: the matmuls of the sparse
-convs and MLPs) and the FLOP/s achieved against a plain float32 matmul on this machine.
-Target (issue 4): p50 <= 300 ms for the shipped CPU model on 2 threads.
+convs and MLPs) and the FLOP/s achieved against a plain float32 matmul on this machine,
+the minor page faults per detection and the peak RSS. Target: p50 <= 150 ms for the shipped
+CPU model on 2 threads (it was 300 ms until the speed work of docs/RESULTS.md).
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import resource
 import statistics
 import sys
 import time
@@ -25,6 +27,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from graspd.client.argtypes import at_least
 from graspd.client.camera import REALSENSE_D435, depth_to_points
+from graspd.models.allocator import retain_freed_memory
 from graspd.models.config import model_config
 from graspd.models.detector import DetectOptions, GraspDetector
 from graspd.models.network import GraspNetwork
@@ -73,7 +76,11 @@ def main() -> int:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--num-seeds", type=at_least(int, 1), default=None,
                         help="seed points (default: the model's)")
+    parser.add_argument("--malloc-defaults", action="store_true",
+                        help="keep glibc's malloc defaults (the CLIs retain freed memory)")
     args = parser.parse_args()
+    if not args.malloc_defaults:
+        retain_freed_memory()
     torch.set_num_threads(args.threads)
     detector = (GraspDetector.from_checkpoint(args.checkpoint) if args.checkpoint
                 else GraspDetector(GraspNetwork(model_config(args.config))))
@@ -82,8 +89,11 @@ def main() -> int:
     detector.detect(points, options)  # warm-up
     stages: dict[str, list[float]] = {}
     totals = []
+    faults = []
     for run in range(args.runs):
+        before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
         result = detector.detect(points, dataclasses.replace(options, seed=run))
+        faults.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
         for k, v in result.timings_ms.items():
             stages.setdefault(k, []).append(v)
         totals.append(sum(result.timings_ms.values()))
@@ -103,6 +113,8 @@ def main() -> int:
         share = 100 * statistics.median(v) / total
         print(f"  {k:<11} median {statistics.median(v):8.1f} ms  ({share:4.1f} %)")
     print(f"  total       median {total:8.1f} ms  (p90 {np.percentile(totals, 90):.1f} ms)")
+    print(f"minor page faults per detection: median {statistics.median(faults):.0f}; "
+          f"peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
     gflops = matmul_gflops()
     print(f"network FLOPs {flops / 1e9:.2f} G -> {flops / net_ms / 1e6:.1f} GFLOP/s achieved; "
           f"plain 1024^3 matmul {gflops:.1f} GFLOP/s ({100 * flops / net_ms / 1e6 / gflops:.0f} %)")

@@ -1,14 +1,17 @@
 """Seconds per training step of the grasp network (data, forward, backward, optimizer) and peak RSS.
 
     python bench/bench_train_step.py [--data DIR] [--config erf-cpu] [--steps 12] [--batch-size 4]
-                                     [--threads 2]
+                                     [--threads 2] [--loader-workers W] [--malloc-defaults]
 
 The batches are GSNet's training samples (training/datasets.py, augmentation on) from a
 graspd dataset; without ``--data`` a small one is generated first with grasp-datagen (1
 scene x 4 views of 8 training objects at 200 label points, a few minutes), so the bench
 runs anywhere. A step is what training/train_loop.py runs: the network with view sampling,
 GSNet's losses, backward, Adam. Prints the median of each part over the steps after the
-first (the first builds caches), and the process's peak resident memory.
+first (the first builds caches), and the process's peak resident memory. With
+``--loader-workers W`` the batches come from a torch DataLoader with W worker processes, as
+``grasp-train --loader-workers W`` loads them, and "data" is the wait for the next batch.
+The malloc settings are grasp-train's (models/allocator.py) unless ``--malloc-defaults``.
 """
 
 from __future__ import annotations
@@ -21,7 +24,9 @@ import time
 from pathlib import Path
 
 import torch
+from torch.utils.data import DataLoader, Subset
 
+from graspd.models.allocator import retain_freed_memory
 from graspd.models.config import model_config
 from graspd.models.network import GraspNetwork
 from graspd.training.datagen_cli import main as datagen_main
@@ -47,7 +52,11 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=12)
     parser.add_argument("--batch-size", type=int, default=4)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--loader-workers", type=int, default=0)
+    parser.add_argument("--malloc-defaults", action="store_true", help="keep glibc's malloc defaults")
     args = parser.parse_args()
+    if not args.malloc_defaults:
+        retain_freed_memory()
     torch.set_num_threads(args.threads)
     with tempfile.TemporaryDirectory() as tmp:
         data = args.data if args.data is not None else small_dataset(Path(tmp) / "data")
@@ -58,10 +67,12 @@ def main() -> None:
         optimizer = torch.optim.Adam(model.parameters(), lr=LEARNING_RATE)
         generator = torch.Generator().manual_seed(0)
         times: dict[str, list[float]] = {p: [] for p in PARTS}
+        picks = [i % len(dataset) for i in range((args.steps + 1) * args.batch_size)]
+        batches = iter(DataLoader(Subset(dataset, picks), batch_size=args.batch_size, collate_fn=collate,
+                                  num_workers=args.loader_workers))
         for step in range(args.steps + 1):
             start = time.perf_counter()
-            picks = [(step * args.batch_size + i) % len(dataset) for i in range(args.batch_size)]
-            batch = collate([dataset[i] for i in picks])
+            batch = next(batches)
             loaded = time.perf_counter()
             losses = grasp_losses(model(batch["points"], generator=generator), batch)
             forward = time.perf_counter()
@@ -76,6 +87,7 @@ def main() -> None:
                     times[part].append(seconds)
     totals = [sum(parts) for parts in zip(*times.values(), strict=True)]
     print(f"{config.name}: batch {args.batch_size}, {config.num_points} points, {args.threads} threads, "
+          f"{args.loader_workers} loader workers, "
           f"{args.steps} steps after one warm-up, {len(dataset)} frames in {data}")
     for part in PARTS:
         print(f"  {part:<10} median {statistics.median(times[part]):7.3f} s")

@@ -28,6 +28,7 @@ import torch
 from torch.nn import functional as F  # noqa: N812 - the torch convention
 
 from graspd.client.camera import depth_to_points
+from graspd.models.allocator import retain_freed_memory
 from graspd.models.checkpoint_io import CheckpointError
 from graspd.models.segmentation import (
     CHECKPOINT_KIND,
@@ -198,6 +199,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
+    retain_freed_memory()
     prog = "segmentation_train"
     if (args.out / "last.pt").is_file() and not args.resume:
         print(f"{prog}: {args.out}/last.pt exists: pass --resume to continue it, or another --out",
