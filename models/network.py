@@ -16,7 +16,7 @@ from torch import nn
 from graspd.models.backbone import ResUNet
 from graspd.models.config import ModelConfig
 from graspd.models.grasp_heads import ApproachNet, SWADNet
-from graspd.models.grouping import GraspGrouping
+from graspd.models.grouping import GraspGrouping, gather_rows
 from graspd.models.sampling import balanced_sample_batch, farthest_point_sample, graspable_mask
 from graspd.models.sparse_conv import SparseTensor, devoxelize, sparse_quantize
 from graspd.models.timing import StageTimer
@@ -49,13 +49,13 @@ class GraspNetwork(nn.Module):
         self.swad = SWADNet(config.grouping.out_dim)
 
     def point_features(self, points: torch.Tensor) -> torch.Tensor:
-        """points (B, N, 3) metres -> (B, C, N) backbone features (features of ones: the
-        geometry enters through the voxel coordinates, GSNet)."""
+        """points (B, N, 3) metres -> (B, N, C) backbone features, point-major (features of
+        ones: the geometry enters through the voxel coordinates, GSNet)."""
         B, N, _ = points.shape
         coords, inverse = sparse_quantize(points, self.config.voxel_size)
         ones = points.new_ones((len(coords), self.config.backbone.in_channels))
         voxel_features = self.backbone(SparseTensor(coords, ones))
-        return devoxelize(voxel_features, inverse).view(B, N, -1).transpose(1, 2)
+        return devoxelize(voxel_features, inverse).view(B, N, -1)
 
     def forward(self, points: torch.Tensor, instance: torch.Tensor | None = None,
                 generator: torch.Generator | None = None, timer: StageTimer | None = None,
@@ -67,8 +67,10 @@ class GraspNetwork(nn.Module):
         lap = timer.lap if timer is not None else (lambda name: None)
         features = self.point_features(points)
         lap("backbone")
-        head = self.graspable(features)
-        objectness_logits, graspness = head[:, :2], head[:, 2]
+        # GSNet's 1x1 conv as one matmul on the point-major features: no (B, C, N) copy of
+        # every point's features, only of the seeds' below (docs/RESULTS.md).
+        head = nn.functional.linear(features, self.graspable.weight[:, :, 0], self.graspable.bias)
+        objectness_logits, graspness = head[..., :2].transpose(1, 2), head[..., 2]
         mask = graspable_mask(objectness_logits, graspness, self.config.graspness_threshold)
         mask = _with_fallback(mask, objectness_logits)
         m = self.config.num_seeds if num_seeds is None else num_seeds
@@ -78,7 +80,7 @@ class GraspNetwork(nn.Module):
             else:
                 seed_index = balanced_sample_batch(points, mask, instance, m)
         seed_xyz = torch.gather(points, 1, seed_index[..., None].expand(-1, -1, 3))
-        seed_features = torch.gather(features, 2, seed_index[:, None, :].expand(-1, features.shape[1], -1))
+        seed_features = gather_rows(features, seed_index[..., None])[:, :, 0].transpose(1, 2).contiguous()
         lap("seeding")
         approach = self.approach(seed_features, generator=generator)
         lap("approach")

@@ -40,9 +40,17 @@ def test_tiny_network_overfits_one_frame(tiny_dataset) -> None:
         total = loss(step + 1)
         optimizer.zero_grad()
         total.backward()
+        if step == 0:  # the losses reach every weight, the backbone's included
+            silent = [name for name, p in net.named_parameters()
+                      if p.grad is None or not bool(torch.isfinite(p.grad).all() and p.grad.any())]
+            assert not silent, silent
         optimizer.step()
     after = float(loss(0).detach())
-    assert after <= before / 10, (before, after)
+    # Over init seeds 0-3 the loss falls 8.8-12.2x in these 150 steps and two float orders of
+    # the same network land anywhere in that spread (docs/RESULTS.md), so the bar sits below
+    # it; the heads alone on a frozen backbone reach 8.5x, which is why the gradients are
+    # checked above.
+    assert after <= before / 6, (before, after)
 
 
 def tiny_config_file(tmp_path) -> str:
