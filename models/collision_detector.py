@@ -35,7 +35,10 @@ GSNET_COLLISION_THRESH = 0.01  # occupied fraction of the gripper volume, GSNet 
 # GSNet's 0.01 at no cost in time (docs/RESULTS.md, "Collision threshold").
 COLLISION_THRESH = 0.0
 EMPTY_THRESH = 0.01  # occupied fraction of the closing region, GSNet
-CHUNK_SIZE = 64  # grasps per chunk: at most 64 x points (grasp, point) pairs in flight
+# (grasp, voxel) distances per chunk of grasps: 16 MB of float32. Chunks this large run the
+# 512 grasps of a 640 x 480 frame (6.4 k voxels) in one pass, 1.3x faster than chunks of 64
+# grasps, with the same results (docs/RESULTS.md).
+CHUNK_PAIRS = 1 << 22
 _CROP_SLACK = 1e-3  # metres added to the crop radius: the |t|^2 - 2 t.p + |p|^2 form rounds
 
 
@@ -49,7 +52,7 @@ class CollisionConfig:
     voxel_size: float = VOXEL_SIZE
     collision_thresh: float = COLLISION_THRESH
     empty_thresh: float = EMPTY_THRESH
-    chunk_size: int = CHUNK_SIZE
+    chunk_pairs: int = CHUNK_PAIRS
 
     def __post_init__(self) -> None:
         if not self.voxel_size > 0:
@@ -57,8 +60,8 @@ class CollisionConfig:
         for name in ("collision_thresh", "empty_thresh"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
-        if self.chunk_size < 1:
-            raise ValueError(f"chunk_size must be >= 1, got {self.chunk_size}")
+        if self.chunk_pairs < 1:
+            raise ValueError(f"chunk_pairs must be >= 1, got {self.chunk_pairs}")
 
     @property
     def approach_distance(self) -> float:
@@ -135,8 +138,9 @@ class ModelFreeCollisionDetector:
         K = len(arr)
         iou = torch.zeros(K, device=self.device)
         inner_fraction = torch.zeros(K, device=self.device)
-        for start in range(0, K, self.config.chunk_size):
-            rows = arr[start:start + self.config.chunk_size]
+        chunk = max(1, self.config.chunk_pairs // max(len(self.points), 1))
+        for start in range(0, K, chunk):
+            rows = arr[start:start + chunk]
             iou[start:start + len(rows)], inner_fraction[start:start + len(rows)] = self._chunk(rows)
         collision = iou > self.config.collision_thresh
         empty = inner_fraction < self.config.empty_thresh

@@ -106,8 +106,9 @@ def test_vectorised_detector_matches_the_per_grasp_reference() -> None:
 
 def test_chunking_gives_identical_results() -> None:
     scene, grasps = random_scene_and_grasps(200, seed=1)
-    small = ModelFreeCollisionDetector(scene, CollisionConfig(chunk_size=7)).detect(grasps)
-    whole = ModelFreeCollisionDetector(torch.from_numpy(scene), CollisionConfig(chunk_size=10_000))
+    voxels = len(ModelFreeCollisionDetector(scene).points)
+    small = ModelFreeCollisionDetector(scene, CollisionConfig(chunk_pairs=7 * voxels)).detect(grasps)
+    whole = ModelFreeCollisionDetector(torch.from_numpy(scene), CollisionConfig(chunk_pairs=1 << 30))
     whole = whole.detect(grasps)
     for a, b in zip(small, whole, strict=True):
         assert np.array_equal(a, b)
@@ -135,5 +136,5 @@ def test_voxel_downsample_is_the_mean_per_voxel_in_key_order(spread) -> None:
 def test_config_validation() -> None:
     with pytest.raises(ValueError, match="voxel_size"):
         CollisionConfig(voxel_size=0.0)
-    with pytest.raises(ValueError, match="chunk_size"):
-        CollisionConfig(chunk_size=0)
+    with pytest.raises(ValueError, match="chunk_pairs"):
+        CollisionConfig(chunk_pairs=0)
