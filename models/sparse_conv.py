@@ -186,6 +186,9 @@ class MapCache:
             sk = self.sorted_keys(coords)
             num_offsets = kernel_size**3
             center = num_offsets // 2
+            if center == 0:  # kernel 1: the identity only
+                empty = coords.new_empty(0)
+                return KernelMap(empty, empty, (), (), num_out=len(coords), identity=0)
             # Offset -d pairs are offset d pairs swapped, and index K^3-1-k holds -d: query half.
             half = _offset_keys(kernel_size, tensor_stride, coords.device)[:center]
             rows, other, counts = _match(sk.keys, half, sk)

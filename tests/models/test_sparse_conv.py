@@ -104,7 +104,9 @@ def assert_same(out, ref, g_feats, g_feats_ref, g_w, g_w_ref) -> None:
     torch.testing.assert_close(g_w, g_w_ref, rtol=1e-10, atol=1e-10)
 
 
-SIZES = [(8, 60, 3, 4), (12, 400, 5, 6)]  # grid size, sites per batch, Cin, Cout
+# grid size, sites per batch, Cin, Cout; the full 4^3 block puts a site in every cell (every
+# kernel offset of an inner site is taken).
+SIZES = [(8, 60, 3, 4), (12, 400, 5, 6), (4, 64, 2, 3)]
 
 
 @pytest.mark.parametrize("size,per_batch,cin,cout", SIZES)
