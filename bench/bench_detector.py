@@ -1,14 +1,16 @@
 """Detection latency per stage on one 640 x 480 frame, FLOPs and achieved FLOP/s.
 
     python bench/bench_detector.py (--checkpoint CKPT | --config NAME) [--data DIR] [--runs 20]
-                                   [--threads 2] [--num-seeds M] [--malloc-defaults]
+                                   [--threads 2] [--num-seeds M] [--malloc-defaults] [--blas-defaults]
 
 The frame is a rendered cluttered scene from a graspd dataset (default data/seen) or, with no
 dataset, one built here with sim_client. Prints the median of each stage over the runs, its
 share of the total, the network's FLOPs (torch's FlopCounterMode: the matmuls of the sparse
 convs and MLPs) and the FLOP/s achieved against a plain float32 matmul on this machine,
-the minor page faults per detection and the peak RSS. Target: p50 <= 150 ms for the shipped
-CPU model on 2 threads (it was 300 ms until the speed work of docs/RESULTS.md).
+the minor page faults per detection and the peak RSS. The process settings are the CLIs'
+(models/process_settings.py) unless ``--malloc-defaults`` / ``--blas-defaults``.
+Target: p50 <= 150 ms for the shipped CPU model on 2 threads (300 ms before the speed work
+of docs/RESULTS.md).
 """
 
 from __future__ import annotations
@@ -27,10 +29,10 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from graspd.client.argtypes import at_least
 from graspd.client.camera import REALSENSE_D435, depth_to_points
-from graspd.models.allocator import retain_freed_memory
 from graspd.models.config import model_config
 from graspd.models.detector import DetectOptions, GraspDetector
 from graspd.models.network import GraspNetwork
+from graspd.models.process_settings import retain_freed_memory, single_threaded_numpy_blas
 
 
 def frame_points(data: Path | None) -> np.ndarray:
@@ -78,9 +80,13 @@ def main() -> int:
                         help="seed points (default: the model's)")
     parser.add_argument("--malloc-defaults", action="store_true",
                         help="keep glibc's malloc defaults (the CLIs retain freed memory)")
+    parser.add_argument("--blas-defaults", action="store_true",
+                        help="keep numpy's BLAS pool at one thread a core (the CLIs set it to one)")
     args = parser.parse_args()
     if not args.malloc_defaults:
         retain_freed_memory()
+    if not args.blas_defaults:
+        single_threaded_numpy_blas()
     torch.set_num_threads(args.threads)
     detector = (GraspDetector.from_checkpoint(args.checkpoint) if args.checkpoint
                 else GraspDetector(GraspNetwork(model_config(args.config))))

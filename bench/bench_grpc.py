@@ -27,6 +27,7 @@ from graspd.client.camera import CameraIntrinsics
 from graspd.client.local_server import LocalServer
 from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
 from graspd.client.sdk import GraspClient
+from graspd.models.process_settings import configure_process
 from graspd.models.segmentation import PLANE_DBSCAN
 from graspd.models.shipped import SHIPPED_GRASP_CHECKPOINT, SHIPPED_SEGMENTATION_CHECKPOINT
 from graspd.server.config import SERVER_LIMITS
@@ -65,6 +66,7 @@ def main() -> None:
     print(f"input: {intrinsics.width} x {intrinsics.height} depth image, {valid} valid pixels; "
           f"{args.threads} torch threads, balanced={args.balanced}")
 
+    configure_process()  # what grasp-server does at start, so both paths run alike
     torch.set_num_threads(args.threads)
     segmentation = None if args.segmentation == PLANE_DBSCAN else Path(args.segmentation)
     engine = DetectionEngine.load(args.checkpoint, segmentation)

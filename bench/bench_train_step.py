@@ -2,6 +2,7 @@
 
     python bench/bench_train_step.py [--data DIR] [--config erf-cpu] [--steps 12] [--batch-size 4]
                                      [--threads 2] [--loader-workers W] [--malloc-defaults]
+                                     [--blas-defaults]
 
 The batches are GSNet's training samples (training/datasets.py, augmentation on) from a
 graspd dataset; without ``--data`` a small one is generated first with grasp-datagen (1
@@ -11,7 +12,8 @@ GSNet's losses, backward, Adam. Prints the median of each part over the steps af
 first (the first builds caches), and the process's peak resident memory. With
 ``--loader-workers W`` the batches come from a torch DataLoader with W worker processes, as
 ``grasp-train --loader-workers W`` loads them, and "data" is the wait for the next batch.
-The malloc settings are grasp-train's (models/allocator.py) unless ``--malloc-defaults``.
+The process settings are grasp-train's (models/process_settings.py) unless
+``--malloc-defaults`` / ``--blas-defaults``.
 """
 
 from __future__ import annotations
@@ -26,9 +28,9 @@ from pathlib import Path
 import torch
 from torch.utils.data import DataLoader, Subset
 
-from graspd.models.allocator import retain_freed_memory
 from graspd.models.config import model_config
 from graspd.models.network import GraspNetwork
+from graspd.models.process_settings import retain_freed_memory, single_threaded_numpy_blas
 from graspd.training.datagen_cli import main as datagen_main
 from graspd.training.datasets import SampleConfig, SceneDataset, collate
 from graspd.training.loop import LEARNING_RATE
@@ -54,9 +56,12 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--loader-workers", type=int, default=0)
     parser.add_argument("--malloc-defaults", action="store_true", help="keep glibc's malloc defaults")
+    parser.add_argument("--blas-defaults", action="store_true", help="keep numpy's BLAS threads")
     args = parser.parse_args()
     if not args.malloc_defaults:
         retain_freed_memory()
+    if not args.blas_defaults:
+        single_threaded_numpy_blas()
     torch.set_num_threads(args.threads)
     with tempfile.TemporaryDirectory() as tmp:
         data = args.data if args.data is not None else small_dataset(Path(tmp) / "data")

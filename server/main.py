@@ -23,9 +23,9 @@ from grpc_reflection.v1alpha import reflection
 
 from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
 from graspd.client.proto.graspd.v1 import graspd_pb2_grpc as pb_grpc
-from graspd.models.allocator import retain_freed_memory
 from graspd.models.checkpoint_io import CheckpointError
 from graspd.models.collision_detector import CollisionConfig
+from graspd.models.process_settings import configure_process
 from graspd.server.config import MAX_MESSAGE_BYTES, SERVER_LIMITS, ServerConfig, parse_config
 from graspd.server.engine import DetectionEngine
 from graspd.server.metrics import ServerMetrics
@@ -135,7 +135,7 @@ def _read_text(path, flag: str) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s grasp-server %(levelname)s %(message)s")
-    retain_freed_memory()
+    configure_process()
     try:
         config = parse_config(argv)
         server = GraspServer(config)

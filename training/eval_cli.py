@@ -37,8 +37,8 @@ from graspd.client.argtypes import at_least
 from graspd.client.camera import depth_to_points
 from graspd.client.discretisation import DEPTHS, bin_rotations
 from graspd.client.grasp_set import GraspSet
-from graspd.models.allocator import retain_freed_memory
 from graspd.models.collision_detector import COLLISION_THRESH, GSNET_COLLISION_THRESH, CollisionConfig
+from graspd.models.process_settings import configure_process
 from graspd.models.segmentation import PLANE_DBSCAN, load_segmenter
 from graspd.training.annotation import ObjectAnnotation
 from graspd.training.dataset_format import (
@@ -265,7 +265,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    retain_freed_memory()
+    configure_process()
     try:
         reader = SplitReader(args.data, args.ycb)
     except (FileNotFoundError, ValueError) as err:

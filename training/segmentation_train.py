@@ -28,8 +28,8 @@ import torch
 from torch.nn import functional as F  # noqa: N812 - the torch convention
 
 from graspd.client.camera import depth_to_points
-from graspd.models.allocator import retain_freed_memory
 from graspd.models.checkpoint_io import CheckpointError
+from graspd.models.process_settings import configure_process
 from graspd.models.segmentation import (
     CHECKPOINT_KIND,
     OFFSET_UNIT,
@@ -199,7 +199,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    retain_freed_memory()
+    configure_process()
     prog = "segmentation_train"
     if (args.out / "last.pt").is_file() and not args.resume:
         print(f"{prog}: {args.out}/last.pt exists: pass --resume to continue it, or another --out",

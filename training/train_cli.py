@@ -13,8 +13,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from graspd.models.allocator import retain_freed_memory
 from graspd.models.config import MODEL_CONFIGS, model_config
+from graspd.models.process_settings import configure_process
 from graspd.training.train_loop import LEARNING_RATE, TrainConfig, train
 
 
@@ -40,7 +40,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    retain_freed_memory()
+    configure_process()
     if (args.out / "last.pt").is_file() and not args.resume:
         print(f"grasp-train: {args.out}/last.pt exists: pass --resume to continue it, or another --out",
               file=sys.stderr)

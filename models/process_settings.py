@@ -1,16 +1,25 @@
-"""glibc malloc settings for long-running torch processes: keep freed memory mapped.
+"""Process settings for torch workloads on a few cores: keep freed memory mapped, and keep
+numpy's BLAS from competing with torch's threads. ``configure_process()`` applies both;
+grasp-server, grasp-train, grasp-eval and the segmenter's trainer call it first.
 
-A detection allocates and frees a few hundred tensors of 0.1-20 MB. With glibc's defaults
+Memory. A detection allocates and frees a few hundred tensors of 0.1-20 MB. With glibc's defaults
 every block above the mmap threshold (128 KiB, adapting up to 32 MiB) is a fresh mmap and
 freed heap tops above 128 KiB go back to the kernel, so each detection faults its whole
 working set in again: 10-30 k minor page faults per detection, each paid in the kernel
-(docs/RESULTS.md "Where a detection's time goes" has the figures). Raising both thresholds
+(docs/RESULTS.md, "Where a detection's time goes"). Raising both thresholds
 keeps those pages mapped from one detection to the next; RSS then stays at the largest
 working set instead of rising and falling. Capping the arenas bounds that plateau: glibc
 would otherwise keep one arena per thread that ran a detection (up to 8 per core).
 
 torch has no CPU caching allocator to switch on, and jemalloc / tcmalloc would be a system
 library to preload; ``mallopt`` is in every glibc. Elsewhere (musl, macOS) this does nothing.
+
+Threads. numpy's OpenBLAS keeps its own pool, one thread a core, whose threads spin for
+about 0.1 s after each call before they sleep. Any numpy matrix product in a detection's
+tail (decode, NMS, frame transforms) thus left a spinning thread on each core while the next
+detection's backbone ran, and torch's two threads got half the machine: the backbone took
+150-200 ms instead of 90 (docs/RESULTS.md). numpy's products here are 3 x 3 to (K, 9): one
+thread is all they need. threadpoolctl is the maintained way to set a loaded BLAS's pool.
 """
 
 from __future__ import annotations
@@ -20,6 +29,11 @@ import ctypes.util
 import logging
 import sys
 from dataclasses import dataclass
+from pathlib import Path
+
+import numpy  # noqa: F401  (loaded first: its BLAS must be in the process to be found)
+import torch
+from threadpoolctl import ThreadpoolController
 
 LOG = logging.getLogger(__name__)
 
@@ -57,3 +71,21 @@ def retain_freed_memory(settings: MallocSettings = MallocSettings()) -> bool:
     if not applied:
         LOG.warning("glibc refused a malloc setting of %s", settings)
     return applied
+
+
+def single_threaded_numpy_blas() -> int:
+    """Set every BLAS pool that is not torch's (numpy's and scipy's OpenBLAS) to one thread.
+    Returns how many pools were set."""
+    torch_libs = Path(torch.__file__).parent
+    controller = ThreadpoolController()
+    others = [c.filepath for c in controller.lib_controllers
+              if c.user_api == "blas" and not Path(c.filepath).is_relative_to(torch_libs)]
+    if others:
+        controller.select(filepath=others).limit(limits=1)
+    return len(others)
+
+
+def configure_process() -> None:
+    """Both settings of the module docstring, for a process that runs torch detections or training."""
+    retain_freed_memory()
+    single_threaded_numpy_blas()
