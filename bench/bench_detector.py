@@ -32,7 +32,7 @@ from graspd.client.camera import REALSENSE_D435, depth_to_points
 from graspd.models.config import model_config
 from graspd.models.detector import DetectOptions, GraspDetector
 from graspd.models.network import GraspNetwork
-from graspd.models.process_settings import retain_freed_memory, single_threaded_numpy_blas
+from graspd.models.process_settings import add_default_flags, configure_process
 
 
 def frame_points(data: Path | None) -> np.ndarray:
@@ -78,15 +78,9 @@ def main() -> int:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--num-seeds", type=at_least(int, 1), default=None,
                         help="seed points (default: the model's)")
-    parser.add_argument("--malloc-defaults", action="store_true",
-                        help="keep glibc's malloc defaults (the CLIs retain freed memory)")
-    parser.add_argument("--blas-defaults", action="store_true",
-                        help="keep numpy's BLAS pool at one thread a core (the CLIs set it to one)")
+    add_default_flags(parser)
     args = parser.parse_args()
-    if not args.malloc_defaults:
-        retain_freed_memory()
-    if not args.blas_defaults:
-        single_threaded_numpy_blas()
+    configure_process(malloc=not args.malloc_defaults, blas=not args.blas_defaults)
     torch.set_num_threads(args.threads)
     detector = (GraspDetector.from_checkpoint(args.checkpoint) if args.checkpoint
                 else GraspDetector(GraspNetwork(model_config(args.config))))

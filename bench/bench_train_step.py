@@ -30,7 +30,7 @@ from torch.utils.data import DataLoader, Subset
 
 from graspd.models.config import model_config
 from graspd.models.network import GraspNetwork
-from graspd.models.process_settings import retain_freed_memory, single_threaded_numpy_blas
+from graspd.models.process_settings import add_default_flags, configure_process
 from graspd.training.datagen_cli import main as datagen_main
 from graspd.training.datasets import SampleConfig, SceneDataset, collate
 from graspd.training.loop import LEARNING_RATE
@@ -55,13 +55,9 @@ def main() -> None:
     parser.add_argument("--batch-size", type=int, default=4)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--loader-workers", type=int, default=0)
-    parser.add_argument("--malloc-defaults", action="store_true", help="keep glibc's malloc defaults")
-    parser.add_argument("--blas-defaults", action="store_true", help="keep numpy's BLAS threads")
+    add_default_flags(parser)
     args = parser.parse_args()
-    if not args.malloc_defaults:
-        retain_freed_memory()
-    if not args.blas_defaults:
-        single_threaded_numpy_blas()
+    configure_process(malloc=not args.malloc_defaults, blas=not args.blas_defaults)
     torch.set_num_threads(args.threads)
     with tempfile.TemporaryDirectory() as tmp:
         data = args.data if args.data is not None else small_dataset(Path(tmp) / "data")

@@ -24,6 +24,7 @@ thread is all they need. threadpoolctl is the maintained way to set a loaded BLA
 
 from __future__ import annotations
 
+import argparse
 import ctypes
 import ctypes.util
 import logging
@@ -60,9 +61,10 @@ def retain_freed_memory(settings: MallocSettings = MallocSettings()) -> bool:
     if not sys.platform.startswith("linux"):
         return False
     name = ctypes.util.find_library("c")
-    mallopt = getattr(ctypes.CDLL(name), "mallopt", None) if name else None
-    gnu = getattr(ctypes.CDLL(name), "gnu_get_libc_version", None) if name else None
-    if mallopt is None or gnu is None:  # not glibc: its mallopt, if any, means something else
+    libc = ctypes.CDLL(name) if name else None
+    mallopt = getattr(libc, "mallopt", None)
+    # Not glibc (no gnu_get_libc_version): its mallopt, if any, means something else.
+    if mallopt is None or not hasattr(libc, "gnu_get_libc_version"):
         return False
     applied = all(mallopt(param, ctypes.c_int(min(value, 2**31 - 1)))
                   for param, value in ((_M_MMAP_THRESHOLD, settings.mmap_threshold),
@@ -85,7 +87,18 @@ def single_threaded_numpy_blas() -> int:
     return len(others)
 
 
-def configure_process() -> None:
-    """Both settings of the module docstring, for a process that runs torch detections or training."""
-    retain_freed_memory()
-    single_threaded_numpy_blas()
+def configure_process(*, malloc: bool = True, blas: bool = True) -> None:
+    """The settings of the module docstring, for a process that runs torch detections or
+    training; ``malloc`` / ``blas`` False leaves that one at its default (the benches' A/B)."""
+    if malloc:
+        retain_freed_memory()
+    if blas:
+        single_threaded_numpy_blas()
+
+
+def add_default_flags(parser: argparse.ArgumentParser) -> None:
+    """--malloc-defaults and --blas-defaults, which a bench passes on to ``configure_process``."""
+    parser.add_argument("--malloc-defaults", action="store_true",
+                        help="keep glibc's malloc defaults (the CLIs retain freed memory)")
+    parser.add_argument("--blas-defaults", action="store_true",
+                        help="keep numpy's BLAS pool at one thread a core (the CLIs set it to one)")
