@@ -83,22 +83,24 @@ class GraspDetector:
         raises (a cancelled request) stops the detection there. Returns grasps ranked by score."""
         timer = StageTimer(between_stages)
         lap = timer.lap
+        if options.balanced and instance is None:
+            raise ValueError("balanced sampling needs an instance segmentation of the cloud")
         cloud = np.asarray(points, dtype=np.float32)
-        keep = np.ones(len(cloud), dtype=bool)
-        if options.workspace is not None:
+        if instance is not None:
+            instance = np.asarray(instance, dtype=np.int64)
+        if options.workspace is not None:  # no copy of the whole cloud without one
             keep = inside_box(cloud, options.workspace)
-        idx = np.flatnonzero(keep)
-        if not len(idx):
+            cloud = cloud[keep]
+            instance = None if instance is None else instance[keep]
+        if not len(cloud):
             return Detection(GraspSet(), timer.ms)
         rng = np.random.default_rng(options.seed)
         n = self.config.num_points
-        sample = idx[rng.choice(len(idx), n, replace=len(idx) < n)]
+        sample = rng.choice(len(cloud), n, replace=len(cloud) < n)
         xyz = torch.from_numpy(cloud[sample]).to(self.device)[None]
-        if options.balanced and instance is None:
-            raise ValueError("balanced sampling needs an instance segmentation of the cloud")
         inst = None
         if instance is not None:
-            inst = torch.from_numpy(np.asarray(instance, dtype=np.int64)[sample]).to(self.device)[None]
+            inst = torch.from_numpy(instance[sample]).to(self.device)[None]
         lap("preprocess")
         out = self.network(xyz, instance=inst if options.balanced else None, timer=timer,
                            num_seeds=options.num_seeds)
@@ -112,7 +114,7 @@ class GraspDetector:
         grasps = grasps[passing]
         lap("decode")
         if options.collision_check and len(grasps):
-            result = ModelFreeCollisionDetector(cloud[keep], self.collision, self.device).detect(grasps)
+            result = ModelFreeCollisionDetector(cloud, self.collision, self.device).detect(grasps)
             grasps = grasps[~result.collision]
         lap("collision")
         grasps = grasps.nms()
