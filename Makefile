@@ -12,7 +12,7 @@ $(STAMP): pyproject.toml constraints.txt tools/system-deps.sh
 	bash tools/system-deps.sh
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	# constraints.txt pins torch to the CPU wheel (pyproject keeps torch>=2.3 for users).
+	# constraints.txt pins torch to the CPU wheel (pyproject keeps torch>=2.3 for users) and fpsample.
 	$(PY) -m pip install --quiet -c constraints.txt -e '.[dev]'
 	touch $(STAMP)
 

@@ -1,6 +1,7 @@
 """Seed sampling: farthest point sampling, GSNet's graspable mask and the paper's GBS.
 
-All functions are pure torch and run on the device of their inputs. Index tensors are int64.
+Tensors in and out, on the device of the inputs (the FPS loop itself runs in fpsample, on the
+CPU). Index tensors are int64.
 
 Padding convention (shared by every sampler here): when fewer distinct candidates exist than
 seeds requested, the first k outputs are the k candidates in sampling order and the rest
@@ -10,6 +11,8 @@ gathers never read an invalid point.
 
 from __future__ import annotations
 
+import fpsample
+import numpy as np
 import torch
 
 GRASPNESS_THRESHOLD = 0.1  # GSNet: graspable = objectness argmax == 1 and graspness > 0.1
@@ -17,14 +20,15 @@ NUM_SEEDS = 1024  # GSNet's M, BRIEF.md "Network"
 
 
 def farthest_point_sample(xyz: torch.Tensor, m: int, mask: torch.Tensor | None = None) -> torch.Tensor:
-    """Exact greedy farthest point sampling, vectorised over the batch.
+    """Exact greedy farthest point sampling of each batch item.
 
     xyz: (B, N, 3) float; m: seeds per item (>= 1); mask: (B, N) bool of candidate points,
     None = all points. Every item needs at least one candidate.
-    Returns: (B, m) int64 indices into N. The first pick is the first candidate in index
-    order; each next pick maximises the distance to the picked set (ties: lowest index).
-    Items with k < m candidates return their k candidates in FPS order, then repeat that
-    order cyclically (module docstring).
+    Returns: (B, m) int64 indices into N, in pick order (the cylinder grouping keeps the first
+    members in this order, so it is part of the model, as in GSNet). The first pick is the
+    first candidate; each next pick maximises the distance to the picked set (ties: lowest
+    index). Items with k < m candidates return their k candidates in FPS order, then repeat
+    that order cyclically (module docstring).
     """
     if xyz.ndim != 3 or xyz.shape[-1] != 3:
         raise ValueError(f"xyz must be (B, N, 3), got {tuple(xyz.shape)}")
@@ -39,49 +43,11 @@ def farthest_point_sample(xyz: torch.Tensor, m: int, mask: torch.Tensor | None =
     num_valid = mask.sum(dim=1)
     if N == 0 or bool((num_valid == 0).any()):
         raise ValueError(f"every batch item needs a candidate point; counts per item: {num_valid.tolist()}")
-    return _fps(xyz, m, mask, num_valid)
-
-
-def _fps(xyz: torch.Tensor, m: int, mask: torch.Tensor, num_valid: torch.Tensor) -> torch.Tensor:
-    # Compact each item's candidates to the front, in index order, so every step works on the
-    # largest candidate count, not N (typically a third of it); the picks are the same.
-    B = xyz.shape[0]
-    width = int(num_valid.max())
-    rank = torch.cumsum(mask, dim=1) - 1  # slot of each candidate among its item's candidates
-    slots = torch.arange(width, device=xyz.device)
-    source = torch.zeros(B, width, dtype=torch.int64, device=xyz.device)
-    rows, cols = mask.nonzero(as_tuple=True)
-    source[rows, rank[rows, cols]] = cols
-    compact = xyz.gather(1, source[:, :, None].expand(B, width, 3))
-    picks = _fps_compact(compact, m, slots[None, :] < num_valid[:, None], num_valid)
-    return source.gather(1, picks)
-
-
-def _fps_compact(xyz: torch.Tensor, m: int, mask: torch.Tensor, num_valid: torch.Tensor) -> torch.Tensor:
-    B = xyz.shape[0]
-    planes = xyz.permute(2, 0, 1).contiguous()  # (3, B, N): per-axis rows keep each step to a few ops
-    # Non-candidates sit at distance -1 forever, so argmax never picks them.
-    dist = torch.full_like(planes[0], float("inf")).masked_fill_(~mask, -1.0)
-    step, diff = torch.empty_like(dist), torch.empty_like(dist)
-    out = torch.zeros(B, m, dtype=torch.int64, device=xyz.device)
-    current = mask.to(torch.uint8).argmax(dim=1)  # first candidate: argmax returns the first maximum
-    # Past the largest candidate count every pick is a repeat, which the cyclic fill provides.
-    steps = min(m, int(num_valid.max()))
-    for j in range(steps):
-        out[:, j] = current
-        if j + 1 == steps:
-            break
-        picked = planes.gather(2, current.view(1, B, 1).expand(3, B, 1))  # (3, B, 1)
-        torch.sub(planes[0], picked[0], out=diff)
-        torch.mul(diff, diff, out=step)
-        for axis in (1, 2):
-            torch.sub(planes[axis], picked[axis], out=diff)
-            step.addcmul_(diff, diff)
-        torch.minimum(dist, step, out=dist)
-        dist.scatter_(1, current[:, None], -1.0)  # picked: coincident duplicates cannot win again
-        current = dist.argmax(dim=1)
-    cyclic = torch.arange(m, device=xyz.device)[None, :] % num_valid.clamp(max=m)[:, None]
-    return out.gather(1, cyclic)
+    seeds = []
+    for b in range(B):
+        picked = _fps_from(xyz[b], torch.nonzero(mask[b]).squeeze(1), m, None)
+        seeds.append(picked[torch.arange(m, device=xyz.device) % len(picked)])
+    return torch.stack(seeds)
 
 
 def _fps_from(
@@ -90,24 +56,41 @@ def _fps_from(
     """FPS of k points among candidates (c,) int64 indices into xyz (N, 3).
 
     With anchors (a, 3) the sampling continues from them (first pick = the candidate farthest
-    from the anchors), else it starts at candidates[0]. Returns min(k, c) distinct indices into
-    xyz, no padding.
+    from the anchors), else it starts at candidates[0]. Ties go to the candidate listed first;
+    once every candidate lies on a picked point or an anchor, the rest follow in list order.
+    Returns min(k, c) distinct indices into xyz, in pick order, no padding.
     """
     k = min(k, len(candidates))
     if k <= 0:
         return candidates.new_zeros(0)
-    pts = xyz.index_select(0, candidates)
-    if anchors is None or len(anchors) == 0:
-        dist = torch.full_like(pts[:, 0], float("inf"))  # argmax of all-inf = index 0
+    points = xyz.index_select(0, candidates).detach().cpu().to(torch.float32).numpy()
+    rows = _fps_rows(points, k, None if anchors is None else anchors.detach().cpu().to(torch.float32).numpy())
+    return candidates.index_select(0, torch.from_numpy(rows).to(candidates.device))
+
+
+def _fps_rows(points: np.ndarray, k: int, anchors: np.ndarray | None) -> np.ndarray:
+    """``_fps_from`` on numpy: points (n, 3) float32, 1 <= k <= n -> (k,) int64 rows.
+
+    fpsample's C++ loop, 6-40x a torch loop of k steps, which spent ~30 us of per-op overhead
+    on every step (docs/RESULTS.md). It breaks ties towards the last row, so it runs on the
+    rows reversed; once every distance is 0 it re-picks a picked row, so the rest of the picks
+    are the unpicked rows in order, as the distance-with-exclusion rule gives.
+    """
+    n = len(points)
+    cloud = points[::-1]
+    if anchors is not None and len(anchors):
+        cloud, start, extra = np.concatenate([cloud, anchors]), list(range(n, n + len(anchors))), len(anchors)
     else:
-        dist = torch.cdist(pts, anchors).amin(dim=1) ** 2
-    chosen = torch.empty(k, dtype=torch.int64, device=xyz.device)
-    for j in range(k):
-        current = dist.argmax()
-        chosen[j] = current
-        dist = torch.minimum(dist, ((pts - pts[current]) ** 2).sum(-1))
-        dist[current] = -1.0  # never again, even where other points coincide with it
-    return candidates[chosen]
+        start, extra = n - 1, 0
+    order = fpsample.fps_sampling(np.ascontiguousarray(cloud), k + extra, start_idx=start).astype(np.int64)
+    rows = n - 1 - order[order < n]
+    first = np.zeros(len(rows), dtype=bool)
+    first[np.unique(rows, return_index=True)[1]] = True
+    distinct = rows[: len(rows) if first.all() else int(np.argmin(first))]
+    if len(distinct) == k:
+        return distinct
+    rest = np.setdiff1d(np.arange(n), distinct, assume_unique=True)
+    return np.concatenate([distinct, rest[: k - len(distinct)]])
 
 
 def graspable_mask(

@@ -5,6 +5,7 @@ import pytest
 import torch
 
 from graspd.models.sampling import (
+    _fps_from,
     balanced_sample,
     balanced_sample_batch,
     farthest_point_sample,
@@ -36,6 +37,28 @@ def test_fps_matches_naive_reference(B: int, N: int, m: int) -> None:
     unmasked = farthest_point_sample(xyz, m)
     for b in range(B):
         assert unmasked[b].tolist() == naive_fps(xyz[b].numpy(), m, np.ones(N, dtype=bool))
+
+
+@pytest.mark.parametrize(("n", "m"), [(60, 20), (60, 60), (200, 150)])
+def test_fps_ties_and_coincident_points_follow_the_reference(n: int, m: int) -> None:
+    # A 4^3 grid: equal distances everywhere, and past 64 picks only coincident points remain.
+    xyz = torch.randint(0, 4, (1, n, 3), generator=torch.Generator().manual_seed(n + m)).float()
+    assert farthest_point_sample(xyz, m)[0].tolist() == naive_fps(xyz[0].numpy(), m, np.ones(n, dtype=bool))
+
+
+def test_gbs_continuation_from_anchors_follows_the_reference() -> None:
+    g = torch.Generator().manual_seed(3)
+    xyz = torch.randint(0, 5, (80, 3), generator=g).float()
+    anchors, candidates = xyz[:5], torch.arange(5, 80)
+    got = _fps_from(xyz, candidates, 40, anchors).tolist()
+    picked, expected = [int(i) for i in range(5)], []
+    for _ in range(40):  # the rule by hand: farthest from everything picked, ties -> lowest index
+        d = ((xyz[candidates, None] - xyz[picked][None]) ** 2).sum(-1).amin(1)
+        d[torch.isin(candidates, torch.tensor(picked))] = -1
+        best = int(candidates[int(d.argmax())])
+        picked.append(best)
+        expected.append(best)
+    assert got == expected
 
 
 def test_fps_starts_at_first_valid_and_never_picks_masked_points() -> None:
