@@ -182,11 +182,36 @@ def save_collision(path: Path, masks: dict[int, np.ndarray]) -> None:
     tmp.replace(path)
 
 
-def load_collision(path: Path, instance_id: int) -> np.ndarray:
+@dataclass(frozen=True)
+class PackedRows:
+    """A (P, ...) bool mask kept bit-packed per row; indexing unpacks only the rows asked for
+    (a training sample reads a third of an object's label points, docs/RESULTS.md)."""
+
+    bits: np.ndarray  # (P, ceil(row_size / 8)) uint8
+    shape: tuple[int, ...]
+
+    def __getitem__(self, rows: np.ndarray | slice) -> np.ndarray:
+        """rows: label-point indices or a slice -> (len(rows), *shape[1:]) bool."""
+        bits = self.bits[rows]
+        row_size = int(np.prod(self.shape[1:]))
+        return np.unpackbits(bits, axis=1, count=row_size).view(bool).reshape(len(bits), *self.shape[1:])
+
+
+def load_collisions(path: Path) -> dict[int, PackedRows]:
+    """The masks ``save_collision`` wrote, by instance id, still packed."""
+    masks = {}
     with np.load(path, allow_pickle=False) as f:
-        shape = tuple(int(s) for s in f[f"shape_{instance_id}"])
-        bits = np.unpackbits(f[f"inst_{instance_id}"], count=int(np.prod(shape)))
-    return bits.reshape(shape).astype(bool)
+        for name in f.files:
+            if not name.startswith("inst_"):
+                continue
+            inst = int(name.removeprefix("inst_"))
+            shape = tuple(int(s) for s in f[f"shape_{inst}"])
+            flat, row_size = f[name], int(np.prod(shape[1:]))
+            if row_size % 8:  # stored packed as one run of bits: rows do not start on bytes
+                rows = np.unpackbits(flat, count=int(np.prod(shape))).reshape(shape[0], -1)
+                flat = np.packbits(rows, axis=1)
+            masks[inst] = PackedRows(flat.reshape(shape[0], -1), shape)
+    return masks
 
 
 def _write_json(path: Path, data: dict) -> None:

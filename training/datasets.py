@@ -32,9 +32,10 @@ from graspd.training.annotation import WIDTH_CODES, ObjectAnnotation
 from graspd.training.dataset_format import (
     DatasetInfo,
     FrameRecord,
+    PackedRows,
     SceneRecord,
     frame_path,
-    load_collision,
+    load_collisions,
     scene_dir,
 )
 from graspd.training.force_closure import MU_LABEL, quantise_friction
@@ -65,9 +66,16 @@ class FrameObject:
     """The labels of one object in one frame, object-frame bins."""
 
     points: np.ndarray  # (P, 3) object frame
-    mu: np.ndarray  # (P, V, A, D) uint8, 0 where invalid or colliding
+    mu: np.ndarray  # (P, V, A, D) uint8, 0 where invalid or the gripper hits the object itself
     width: np.ndarray  # (P, V, A, D) uint8 codes
     T_cam_obj: np.ndarray
+    # (P, V, A, D) bool, row-indexable: grasps the rest of the scene blocks. Applied per row
+    # read (``free_mu``): a sample reads about a third of the rows.
+    blocked: PackedRows | np.ndarray
+
+    def free_mu(self, rows: np.ndarray | slice = slice(None)) -> np.ndarray:
+        """(len(rows), V, A, D) uint8 mu codes of these label rows, 0 where invalid or colliding."""
+        return np.where(self.blocked[rows], np.uint8(0), self.mu[rows])
 
 
 class _FrameDataset(Dataset):
@@ -131,7 +139,7 @@ class _FrameDataset(Dataset):
             R = M @ obj.T_cam_obj[:3, :3]
             view_index, angle_index = bin_remap(R)
             label_points.append(obj.points[keep] @ R.T + M @ obj.T_cam_obj[:3, 3])
-            label_mu.append(remap_labels(obj.mu[keep], view_index, angle_index))
+            label_mu.append(remap_labels(obj.free_mu(keep), view_index, angle_index))
             label_width.append(remap_labels(obj.width[keep], view_index, angle_index))
         coords = np.floor(points / self.config.voxel_size).astype(np.int64)
         coords -= coords.min(axis=0)
@@ -160,7 +168,8 @@ class _FrameDataset(Dataset):
                 continue
             cam = obj.points @ obj.T_cam_obj[:3, :3].T + obj.T_cam_obj[:3, 3]
             idx = nearest_indices(points[sel], cam)
-            valid = (obj.mu > 0) & (obj.mu <= quantise_friction(np.float32(GRASPNESS_MAX_MU), MU_LABEL))
+            mu = obj.free_mu()
+            valid = (mu > 0) & (mu <= quantise_friction(np.float32(GRASPNESS_MAX_MU), MU_LABEL))
             per_point = valid.reshape(len(valid), -1).mean(axis=1)
             local[sel], value[sel] = idx, per_point[idx]
         on = local >= 0
@@ -183,13 +192,15 @@ class SceneDataset(_FrameDataset):
                              for f in range(self.info.views_per_scene))
         if not self.frames:
             raise ValueError(f"{self.root} holds no complete scene")
-        self._annotation = functools.lru_cache(maxsize=cache_objects)(self._load_annotation)
+        self._labels = functools.lru_cache(maxsize=cache_objects)(self._load_object_labels)
 
     def __len__(self) -> int:
         return len(self.frames)
 
-    def _load_annotation(self, name: str) -> ObjectAnnotation:
-        return ObjectAnnotation.load(self.root / self.info.objects[name].annotation)
+    def _load_object_labels(self, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(points, mu codes with the object's self-collisions zeroed, width codes)."""
+        ann = ObjectAnnotation.load(self.root / self.info.objects[name].annotation)
+        return ann.points, np.where(ann.collision, np.uint8(0), ann.mu_code), ann.width_code
 
     def load_frame(self, index: int):
         scene_index, frame_index = self.frames[index]
@@ -199,14 +210,14 @@ class SceneDataset(_FrameDataset):
         T_cam_world = np.linalg.inv(frame.T_world_cam)
         objects = []
         instance = np.zeros_like(frame.instance, dtype=np.int64)
+        blocked = load_collisions(sdir / "collision.npz") if self.config.grasp_labels else {}
         for row, obj in enumerate(sorted(scene.objects, key=lambda o: o.instance_id)):
             instance[frame.instance == obj.instance_id] = row + 1
             if not self.config.grasp_labels:
                 continue
-            ann = self._annotation(obj.name)
-            collides = ann.collision | load_collision(sdir / "collision.npz", obj.instance_id)
-            objects.append(FrameObject(ann.points, np.where(collides, 0, ann.mu_code).astype(np.uint8),
-                                       ann.width_code, T_cam_world @ obj.T_world_obj))
+            points, mu, width = self._labels(obj.name)
+            objects.append(FrameObject(points, mu, width, T_cam_world @ obj.T_world_obj,
+                                       blocked[obj.instance_id]))
         intrinsics = intrinsics_from_matrix(frame.K, frame.depth.shape)
         return (frame.depth_m, instance, intrinsics, frame.T_world_cam, objects,
                 frame.graspness, frame.label_point)
@@ -242,13 +253,15 @@ class GraspNetDataset(_FrameDataset):
     def _scene(self, scene: int) -> Path:
         return self.root / "scenes" / f"scene_{scene:04d}"
 
-    def _load_object_labels(self, object_id: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def _load_object_labels(self, object_id: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(points, mu codes with the object's self-collisions zeroed, width codes)."""
         with np.load(self.root / "grasp_label" / f"{object_id:03d}_labels.npz") as f:
             points = f["points"].astype(np.float32)
             friction = f["scores"].astype(np.float32)
-            mu = np.where(friction > 0, quantise_friction(friction, MU_LABEL), 0).astype(np.uint8)
+            valid = (friction > 0) & ~f["collision"].astype(bool)
+            mu = np.where(valid, quantise_friction(friction, MU_LABEL), 0).astype(np.uint8)
             width = width_code_from_metres(f["offsets"][..., 2], self.max_width)
-            return points, mu, width, f["collision"].astype(bool)
+            return points, mu, width
 
     def load_frame(self, index: int):
         from PIL import Image
@@ -268,11 +281,11 @@ class GraspNetDataset(_FrameDataset):
         objects, instance = [], np.zeros(label.shape, dtype=np.int64)
         for row, cls in enumerate(cls_indexes):
             object_id = cls - 1  # cls_indexes and label pixels count from 1
-            points, mu, width, self_collision = self._labels(object_id)
-            collides = self_collision | scene_collision[object_ids.index(object_id)].astype(bool)
+            points, mu, width = self._labels(object_id)
             T_cam_obj = np.eye(4)
             T_cam_obj[:3] = poses[:, :, row]
-            objects.append(FrameObject(points, np.where(collides, 0, mu).astype(np.uint8), width, T_cam_obj))
+            blocked = scene_collision[object_ids.index(object_id)].astype(bool)
+            objects.append(FrameObject(points, mu, width, T_cam_obj, blocked))
             instance[label == cls] = row + 1
         camera_poses = np.load(cam_dir / "camera_poses.npy")
         T_table_cam = np.load(cam_dir / "cam0_wrt_table.npy") @ camera_poses[ann]

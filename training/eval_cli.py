@@ -46,7 +46,7 @@ from graspd.training.dataset_format import (
     FrameRecord,
     SceneRecord,
     frame_path,
-    load_collision,
+    load_collisions,
     resolve_mesh_uri,
     scene_dir,
 )
@@ -110,8 +110,8 @@ class SplitReader:
                 objects = [EvalObject(o.instance_id, self._mesh(o.name), T_cam_world @ o.T_world_obj,
                                       self._model_points(o.name)) for o in scene.objects]
                 annotations = {o.instance_id: self._annotation(o.name) for o in scene.objects}
-                collision = {o.instance_id: load_collision(sdir / "collision.npz", o.instance_id)
-                             for o in scene.objects}
+                packed = load_collisions(sdir / "collision.npz")
+                collision = {o.instance_id: packed[o.instance_id][:] for o in scene.objects}
                 yield LabelledFrame(s, f, record, EvalFrame(objects, T_cam_world), annotations, collision)
                 count += 1
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import open3d as o3d
 import pytest
@@ -10,6 +12,7 @@ from graspd.client.camera import REALSENSE_D435
 from graspd.client.discretisation import bin_rotations
 from graspd.client.grasp_set import quaternion_xyzw_to_rotation
 from graspd.training.annotation import AnnotationConfig, annotate_object
+from graspd.training.dataset_format import load_collisions, save_collision
 from graspd.training.datasets import GraspNetDataset, SampleConfig, collate
 from graspd.training.grasp_labels import bin_remap, remap_labels
 from graspd.training.object_mesh import ObjectMesh
@@ -107,3 +110,17 @@ def test_collate_offsets_label_rows(graspnet_root) -> None:
     own = b["label_index"][b["label_index"] >= 0]
     np.testing.assert_array_equal(batch["label_mu"][idx[idx >= 0]], b["label_mu"][own])
     assert (batch["label_batch"][:na] == 0).all() and (batch["label_batch"][na:] == 1).all()
+
+
+@pytest.mark.parametrize("shape", [(5, 300, 12, 4), (4, 3, 5)])  # rows of 14400 bits; of 15 bits
+def test_collision_masks_round_trip_and_unpack_by_row(tmp_path: Path, shape: tuple[int, ...]) -> None:
+    rng = np.random.default_rng(0)
+    masks = {3: rng.random(shape) < 0.3, 7: np.zeros(shape, dtype=bool)}
+    save_collision(tmp_path / "collision.npz", masks)
+    loaded = load_collisions(tmp_path / "collision.npz")
+    assert sorted(loaded) == [3, 7]
+    for inst, mask in masks.items():
+        assert np.array_equal(loaded[inst][:], mask)
+        rows = np.array([2, 0, 2])
+        got = loaded[inst][rows]
+        assert got.dtype == bool and np.array_equal(got, mask[rows])
