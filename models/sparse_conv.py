@@ -23,9 +23,10 @@ Conventions (MinkowskiEngine's, so that MinkUNet-style networks carry over):
   given target sites (MinkowskiEngine's generative=False); equals dense conv_transpose3d with
   padding c, read at the targets.
 
-Kernel maps come from sorted keys and torch.searchsorted, are built once per
-(coordinates, kernel, stride) and kept in the ``MapCache`` that every tensor derived from
-one input shares. Compute per map: one index_select of all input rows, one matmul per
+Kernel maps come from a dense table of the sites' bounding box (or, where that box is
+large, from sorted keys and torch.searchsorted), are built once per (coordinates, kernel,
+stride) and kept in the ``MapCache`` that every tensor derived from one input shares.
+Compute per map: one index_select of all input rows, one matmul per
 offset, one index_add_ (index_select, not fancy indexing: its backward is 5x faster, BRIEF).
 On CPU the result is deterministic; on CUDA index_add_ accumulates with atomics, so float
 sums may differ in the last bits between runs.
@@ -47,6 +48,9 @@ _FIELD_BITS = 16
 _FIELD_OFFSET = 1 << 15  # x + _FIELD_OFFSET is in [2**14, 3 * 2**14) for valid coordinates
 _FIELD_MASK = (1 << _FIELD_BITS) - 1
 _BATCH_SHIFT = 3 * _FIELD_BITS
+# Kernel maps look sites up in a dense table of their bounding box up to this many cells a
+# site (int32: 1 KiB a site), else by binary search in sorted keys.
+DENSE_CELLS_PER_SITE = 256
 
 
 # -- keys ------------------------------------------------------------------------------------
@@ -73,10 +77,10 @@ def kernel_offsets(kernel_size: int, device: torch.device | str | None = None) -
     return torch.stack(torch.meshgrid(r, r, r, indexing="ij"), dim=-1).reshape(-1, 3)
 
 
-def _offset_keys(kernel_size: int, step: int, device: torch.device) -> Tensor:
-    """(K**3,) int64: key(c + d_k * step) - key(c), valid while no field over- or underflows."""
-    d = kernel_offsets(kernel_size, device) * step
-    return (d[:, 0] << (2 * _FIELD_BITS)) + (d[:, 1] << _FIELD_BITS) + d[:, 2]
+def _offset_keys(offsets: Tensor) -> Tensor:
+    """offsets (K, 3) int64 -> (K,) int64 key(c + d) - key(c), valid while no field over- or
+    underflows."""
+    return (offsets[:, 0] << (2 * _FIELD_BITS)) + (offsets[:, 1] << _FIELD_BITS) + offsets[:, 2]
 
 
 def _check_coords(coords: Tensor, tensor_stride: int, name: str = "coords") -> None:
@@ -183,15 +187,14 @@ class MapCache:
     # -- maps -------------------------------------------------------------------------------
     def submanifold_map(self, coords: Tensor, kernel_size: int, tensor_stride: int) -> KernelMap:
         def build() -> KernelMap:
-            sk = self.sorted_keys(coords)
             num_offsets = kernel_size**3
             center = num_offsets // 2
             if center == 0:  # kernel 1: the identity only
                 empty = coords.new_empty(0)
                 return KernelMap(empty, empty, (), (), num_out=len(coords), identity=0)
             # Offset -d pairs are offset d pairs swapped, and index K^3-1-k holds -d: query half.
-            half = _offset_keys(kernel_size, tensor_stride, coords.device)[:center]
-            rows, other, counts = _match(sk.keys, half, sk)
+            half = kernel_offsets(kernel_size, coords.device)[:center] * tensor_stride
+            rows, other, counts = self._match(coords, half, coords, tensor_stride)
             keep = [k for k in range(center) if counts[k]]
             return KernelMap(
                 in_idx=torch.cat([other, rows]), out_idx=torch.cat([rows, other]),
@@ -203,8 +206,8 @@ class MapCache:
     def downsample_map(self, coords: Tensor, kernel_size: int, tensor_stride: int) -> KernelMap:
         def build() -> KernelMap:
             coarse = self.coarse_coords(coords, tensor_stride)
-            offsets = _offset_keys(kernel_size, tensor_stride, coords.device)
-            rows, other, counts = _match(self.sorted_keys(coarse).keys, offsets, self.sorted_keys(coords))
+            offsets = kernel_offsets(kernel_size, coords.device) * tensor_stride
+            rows, other, counts = self._match(coarse, offsets, coords, tensor_stride)
             return _grouped(in_idx=other, out_idx=rows, counts=counts, num_out=len(coarse))
 
         return self.get("down", (coords,), (kernel_size, tensor_stride), build)
@@ -213,28 +216,58 @@ class MapCache:
         """Transposed conv from ``coords`` at tensor_stride onto ``target`` at tensor_stride / 2."""
 
         def build() -> KernelMap:
-            offsets = _offset_keys(kernel_size, tensor_stride // 2, coords.device)
-            rows, other, counts = _match(self.sorted_keys(coords).keys, offsets, self.sorted_keys(target))
+            offsets = kernel_offsets(kernel_size, coords.device) * (tensor_stride // 2)
+            rows, other, counts = self._match(coords, offsets, target, tensor_stride // 2)
             return _grouped(in_idx=rows, out_idx=other, counts=counts, num_out=len(target))
 
         return self.get("up", (coords, target), (kernel_size, tensor_stride), build)
 
+    def _match(self, base: Tensor, offsets: Tensor, sites: Tensor,
+               step: int) -> tuple[Tensor, Tensor, list[int]]:
+        """Find every site at base + offset.
 
-def _match(base_keys: Tensor, offset_keys: Tensor, sites: _SortedKeys) -> tuple[Tensor, Tensor, list[int]]:
-    """Find every site at base + offset.
+        base: (M, 4) coords; offsets: (K, 3) int64 in base voxels; sites: (N, 4) coords, all
+        multiples of step, as base is. Returns rows (P,) int64 into base, other (P,) int64 into
+        the sites, both grouped by offset (row-ascending inside a group), and counts: K ints,
+        the pairs per offset. A dense table of the sites' box when it is small (most layers):
+        one lookup per query instead of a binary search; same pairs either way.
+        """
+        found = _dense_lookup(base, offsets, sites, step)
+        if found is None:
+            sorted_sites = self.sorted_keys(sites)
+            query = _offset_keys(offsets)[:, None] + pack_keys(base)[None, :]  # (K, M)
+            pos = torch.searchsorted(sorted_sites.sorted_keys, query)
+            pos.clamp_(max=len(sites) - 1)
+            hit = sorted_sites.sorted_keys[pos] == query
+            if sorted_sites.order is not None:
+                pos = sorted_sites.order[pos]
+            found = torch.where(hit, pos, -1)
+        # (K, M) offset-major: one flat nonzero lists the pairs grouped by offset, 2x faster
+        # than a 2-D nonzero on the transpose.
+        hit = found >= 0
+        flat = hit.view(-1).nonzero().squeeze(1)
+        other = found.view(-1).index_select(0, flat).to(torch.int64)
+        return flat % len(base), other, hit.sum(1).tolist()
 
-    base_keys: (M,) int64; offset_keys: (K,) int64; sites: the N sites searched.
-    Returns rows (P,) int64 into base, other (P,) int64 into the sites, both grouped by
-    offset (row-ascending inside a group), and counts: K ints, the pairs per offset.
-    """
-    query = base_keys[:, None] + offset_keys[None, :]  # (M, K)
-    pos = torch.searchsorted(sites.sorted_keys, query).clamp_(max=len(sites.sorted_keys) - 1)
-    found = sites.sorted_keys[pos] == query
-    k_idx, rows = found.t().nonzero(as_tuple=True)
-    other = pos[rows, k_idx]
-    if sites.order is not None:
-        other = sites.order.index_select(0, other)
-    return rows, other, found.sum(0).tolist()
+
+def _dense_lookup(base: Tensor, offsets: Tensor, sites: Tensor, step: int) -> Tensor | None:
+    """(K, M) site index at base + offset, -1 where none; None when the table of the box
+    around sites and queries would exceed DENSE_CELLS_PER_SITE cells a site."""
+    lo = torch.minimum(sites[:, 1:].amin(0), base[:, 1:].amin(0) + offsets.amin(0))
+    hi = torch.maximum(sites[:, 1:].amax(0), base[:, 1:].amax(0) + offsets.amax(0))
+    extent = (hi - lo) // step + 1
+    num_batches = int(sites[:, 0].max()) + 1
+    cells = num_batches * int(extent.prod())
+    if cells > DENSE_CELLS_PER_SITE * len(sites):
+        return None
+    strides = torch.stack([extent[1] * extent[2], extent[2], torch.ones_like(extent[2])])
+
+    def cell(c: Tensor) -> Tensor:
+        return c[:, 0] * int(extent.prod()) + ((c[:, 1:] - lo) // step * strides).sum(1)
+
+    table = torch.full((cells,), -1, dtype=torch.int32, device=sites.device)
+    table[cell(sites)] = torch.arange(len(sites), dtype=torch.int32, device=sites.device)
+    return table[(offsets // step * strides).sum(1)[:, None] + cell(base)[None, :]]
 
 
 def _grouped(in_idx: Tensor, out_idx: Tensor, counts: list[int], num_out: int) -> KernelMap:

@@ -11,6 +11,7 @@ import pytest
 import torch
 from torch.nn import functional
 
+from graspd.models import sparse_conv
 from graspd.models.sparse_conv import (
     COORD_LIMIT,
     MapCache,
@@ -109,10 +110,19 @@ def assert_same(out, ref, g_feats, g_feats_ref, g_w, g_w_ref) -> None:
 SIZES = [(8, 60, 3, 4), (12, 400, 5, 6), (4, 64, 2, 3)]
 
 
+@pytest.fixture(params=["dense-table", "sorted-search"])
+def lookup(request, monkeypatch) -> str:
+    """Both ways of finding kernel-map pairs: the dense table these small grids get, and the
+    binary search that large boxes fall back to."""
+    if request.param == "sorted-search":
+        monkeypatch.setattr(sparse_conv, "DENSE_CELLS_PER_SITE", 0)
+    return request.param
+
+
 @pytest.mark.parametrize("size,per_batch,cin,cout", SIZES)
 @pytest.mark.parametrize("kernel", [1, 3, 5])
 @pytest.mark.parametrize("stride", [1, 4])
-def test_submanifold_matches_dense(size, per_batch, cin, cout, kernel, stride) -> None:
+def test_submanifold_matches_dense(size, per_batch, cin, cout, kernel, stride, lookup) -> None:
     gen = torch.Generator().manual_seed(size * kernel + stride)
     coords = random_coords(gen, size, per_batch, stride)
     x = SparseTensor(coords, torch.randn(len(coords), cin, generator=gen, dtype=torch.float64), stride)
@@ -126,7 +136,7 @@ def test_submanifold_matches_dense(size, per_batch, cin, cout, kernel, stride) -
 @pytest.mark.parametrize("size,per_batch,cin,cout", SIZES)
 @pytest.mark.parametrize("kernel", [2, 3])
 @pytest.mark.parametrize("stride", [1, 2])
-def test_downsample_matches_dense(size, per_batch, cin, cout, kernel, stride) -> None:
+def test_downsample_matches_dense(size, per_batch, cin, cout, kernel, stride, lookup) -> None:
     gen = torch.Generator().manual_seed(size * kernel + stride)
     coords = random_coords(gen, size, per_batch, stride)
     x = SparseTensor(coords, torch.randn(len(coords), cin, generator=gen, dtype=torch.float64), stride)
@@ -143,7 +153,7 @@ def test_downsample_matches_dense(size, per_batch, cin, cout, kernel, stride) ->
 @pytest.mark.parametrize("size,per_batch,cin,cout", SIZES)
 @pytest.mark.parametrize("kernel", [2, 3])
 @pytest.mark.parametrize("fine_stride", [1, 4])
-def test_transposed_matches_dense(size, per_batch, cin, cout, kernel, fine_stride) -> None:
+def test_transposed_matches_dense(size, per_batch, cin, cout, kernel, fine_stride, lookup) -> None:
     """Upsampling from the downsampled sites of ``target`` back onto ``target`` (a UNet decoder)."""
     gen = torch.Generator().manual_seed(size * kernel + fine_stride)
     target = random_coords(gen, 2 * size, per_batch, fine_stride)
