@@ -2,12 +2,16 @@
 and throughput with 1, 2 and 4 concurrent clients.
 
     python bench/bench_grpc.py [--checkpoint PT] [--segmentation PT|plane-dbscan] [--data DIR]
-                               [--runs 20] [--threads 2] [--balanced]
+                               [--runs 20] [--threads 2] [--balanced] [--block 5]
 
 The input is frame 0 of scene 0 of a graspd dataset (default data/seen) as a depth image,
 or a rendered sim_client scene when no dataset is there. The in-process path is the
 server's own engine (request decoding + detection) in this process with the same torch
-threads; both paths run the same request, alternating, so load drifts hit both alike.
+threads; both paths run the same request, in alternating blocks of ``--block`` runs, so
+load drifts hit both alike. The first run of each block is not counted: it starts while
+the other process's OpenMP threads still spin-wait after its last detection, on the same
+two cores (with strict alternation the ratio moved 1.06-1.29 between runs). A robot's
+controller calls the server back to back, with no torch of its own running.
 Prints medians and the ratio.
 """
 
@@ -57,6 +61,8 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=20)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--balanced", action="store_true", help="GBS over the segmenter")
+    parser.add_argument("--block", type=int, default=5,
+                        help="runs per path before switching to the other (module docstring)")
     args = parser.parse_args()
 
     depth, intrinsics = load_frame(args.data)
@@ -90,11 +96,12 @@ def main() -> None:
 
             through_grpc()  # connect
             local, remote = [], []
-            for _ in range(args.runs):
-                local.append(in_process())
-                remote.append(through_grpc())
+            for _ in range(max(1, args.runs // args.block)):
+                for path, times in ((in_process, local), (through_grpc, remote)):
+                    block = [path() for _ in range(args.block + 1)]
+                    times.extend(block[1:])  # the first pays for the other process's last run
             lo, rpc = statistics.median(local), statistics.median(remote)
-            print(f"latency, median of {args.runs}: in process {1e3 * lo:.1f} ms, "
+            print(f"latency, median of {len(local)} (blocks of {args.block}): in process {1e3 * lo:.1f} ms, "
                   f"through gRPC {1e3 * rpc:.1f} ms, ratio {rpc / lo:.3f} (+{100 * (rpc / lo - 1):.1f} %)")
 
             for clients in (1, 2, 4):

@@ -9,7 +9,9 @@ graspd dataset; without ``--data`` a small one is generated first with grasp-dat
 scene x 4 views of 8 training objects at 200 label points, a few minutes), so the bench
 runs anywhere. A step is what training/train_loop.py runs: the network with view sampling,
 GSNet's losses, backward, Adam. Prints the median of each part over the steps after the
-first (the first builds caches), and the process's peak resident memory. With
+first (the first builds caches), and the process's peak resident memory. The dataset's object
+label cache is filled before the clock starts (one untimed pass over the frames the steps
+read), as it is after grasp-train's first epoch: "data" is the steady-state cost. With
 ``--loader-workers W`` the batches come from a torch DataLoader with W worker processes, as
 ``grasp-train --loader-workers W`` loads them, and "data" is the wait for the next batch.
 The process settings are grasp-train's (models/process_settings.py) unless
@@ -69,6 +71,8 @@ def main() -> None:
         generator = torch.Generator().manual_seed(0)
         times: dict[str, list[float]] = {p: [] for p in PARTS}
         picks = [i % len(dataset) for i in range((args.steps + 1) * args.batch_size)]
+        for index in sorted(set(picks)):  # samples are deterministic: this only fills the caches
+            dataset[index]
         batches = iter(DataLoader(Subset(dataset, picks), batch_size=args.batch_size, collate_fn=collate,
                                   num_workers=args.loader_workers))
         for step in range(args.steps + 1):

@@ -4,6 +4,13 @@
 ``max_concurrency`` detections at once, lets ``max_queue`` more wait, and turns away the
 rest (``OverloadedError`` -> RESOURCE_EXHAUSTED): a CPU server that queued without bound would
 answer every request late instead of some requests now.
+
+The models load and every detection runs on the engine's own ``max_concurrency`` threads,
+never on the thread that built the engine or received the request: torch's OpenMP keeps a
+pool of worker threads per calling thread, and once a process holds more OpenMP threads
+than it has cores, libgomp's workers stop spin-waiting and sleep between parallel regions
+(~1,200-1,650 context switches per detection, the backbone ~25 % slower; docs/RESULTS.md).
+With one detection slot the process has one pool, the size of torch's thread count.
 """
 
 from __future__ import annotations
@@ -11,11 +18,11 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from graspd.client.grasp_set import GraspSet
 from graspd.models.checkpoint_io import file_version
@@ -60,20 +67,29 @@ class EngineResult:
 
 class DetectionEngine:
     def __init__(self, detector: GraspDetector, segmenter: Segmenter, models: tuple[ModelDescription, ...],
-                 max_concurrency: int = 1, max_queue: int = 8) -> None:
+                 max_concurrency: int = 1, max_queue: int = 8,
+                 workers: ThreadPoolExecutor | None = None) -> None:
+        """workers: the detection threads (``load`` passes the ones that loaded the models);
+        None = new ones, max_concurrency of them."""
         self.detector = detector
         self.segmenter = segmenter
         self.models = models
         self._slots = threading.Semaphore(max_concurrency)
         self._admitted = threading.BoundedSemaphore(max_concurrency + max_queue)
+        self._workers = workers or _detection_threads(max_concurrency)
 
     @classmethod
     def load(cls, checkpoint: Path, segmentation: Path | None, device: str = "cpu",
              max_concurrency: int = 1, max_queue: int = 8,
              collision: CollisionConfig | None = None) -> DetectionEngine:
         """Raises FileNotFoundError / CheckpointError (one line each) for a bad checkpoint."""
-        detector = GraspDetector.from_checkpoint(checkpoint, device=device, collision=collision)
-        segmenter = load_segmenter(segmentation, device=device)
+        workers = _detection_threads(max_concurrency)
+        try:
+            detector, segmenter = workers.submit(_load_models, checkpoint, segmentation, device,
+                                                 collision).result()
+        except BaseException:
+            workers.shutdown()
+            raise
         grasp = ModelDescription("grasp", detector.config.name, file_version(checkpoint),
                                  detector.config.to_dict())
         if isinstance(segmenter, PointSegmenter):
@@ -82,7 +98,7 @@ class DetectionEngine:
         else:
             assert isinstance(segmenter, PlaneDBSCANSegmenter)
             seg = ModelDescription("segmentation", PLANE_DBSCAN, "builtin", asdict(segmenter.config))
-        return cls(detector, segmenter, (grasp, seg), max_concurrency, max_queue)
+        return cls(detector, segmenter, (grasp, seg), max_concurrency, max_queue, workers)
 
     def detect(self, request: DetectInput, time_remaining: Callable[[], float | None],
                is_active: Callable[[], bool]) -> EngineResult:
@@ -96,8 +112,8 @@ class DetectionEngine:
             if not self._slots.acquire(timeout=None if remaining is None else max(remaining, 0.0)):
                 raise CancelledError("the deadline passed while the request was queued", deadline=True)
             try:
-                return self._run(request, time_remaining, is_active,
-                                 queued_ms=1e3 * (time.perf_counter() - start))
+                return self._workers.submit(self._run, request, time_remaining, is_active,
+                                            queued_ms=1e3 * (time.perf_counter() - start)).result()
             finally:
                 self._slots.release()
         finally:
@@ -143,5 +159,18 @@ class DetectionEngine:
         request = DetectInput(points=points, instance=None, max_grasps=10, min_score=0.0, max_width=None,
                               collision_check=True, balanced=True, keep_ids=(), camera_to_world=None,
                               request_id="warm-up", input_points=len(points))
-        with torch.no_grad():
-            self._run(request, lambda: None, lambda: True, queued_ms=0.0)
+        self._workers.submit(self._run, request, lambda: None, lambda: True, queued_ms=0.0).result()
+
+    def close(self) -> None:
+        """Stop the detection threads once the running detections end."""
+        self._workers.shutdown(wait=True)
+
+
+def _detection_threads(count: int) -> ThreadPoolExecutor:
+    return ThreadPoolExecutor(count, thread_name_prefix="graspd-detect")
+
+
+def _load_models(checkpoint: Path, segmentation: Path | None, device: str,
+                 collision: CollisionConfig | None) -> tuple[GraspDetector, Segmenter]:
+    detector = GraspDetector.from_checkpoint(checkpoint, device=device, collision=collision)
+    return detector, load_segmenter(segmentation, device=device)

@@ -105,6 +105,7 @@ class GraspServer:
         LOG.info("draining: in-flight requests get %.1f s", self.config.grace_seconds)
         self.health.enter_graceful_shutdown()
         self.server.stop(self.config.grace_seconds).wait()
+        self.engine.close()
         LOG.info("stopped")
 
     def _set_health(self, status: int) -> None:
