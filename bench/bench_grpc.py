@@ -1,18 +1,17 @@
-"""What gRPC costs: DetectGrasps through a local grasp-server vs the same detection in process,
-and throughput with 1, 2 and 4 concurrent clients.
+"""What gRPC costs: DetectGrasps through a grasp server on a loopback socket vs the same
+detection called directly on that server's engine, and throughput with 1, 2 and 4 clients.
 
     python bench/bench_grpc.py [--checkpoint PT] [--segmentation PT|plane-dbscan] [--data DIR]
-                               [--runs 20] [--threads 2] [--balanced] [--block 5]
+                               [--runs 20] [--threads 2] [--balanced]
 
 The input is frame 0 of scene 0 of a graspd dataset (default data/seen) as a depth image,
-or a rendered sim_client scene when no dataset is there. The in-process path is the
-server's own engine (request decoding + detection) in this process with the same torch
-threads; both paths run the same request, in alternating blocks of ``--block`` runs, so
-load drifts hit both alike. The first run of each block is not counted: it starts while
-the other process's OpenMP threads still spin-wait after its last detection, on the same
-two cores (with strict alternation the ratio moved 1.06-1.29 between runs). A robot's
-controller calls the server back to back, with no torch of its own running.
-Prints medians and the ratio.
+or a rendered sim_client scene when no dataset is there. The server is grasp-server's own
+``GraspServer`` (health, reflection, metrics, the servicer, the engine's detection thread),
+started in this process so that both paths run on the same engine in the same process and
+alternate request by request: the difference is what the RPC adds (serialisation, loopback
+HTTP/2, the servicer). Two processes each holding the model differ by 10-30 % in backbone
+time from one start to the next, whichever process serves (docs/RESULTS.md), which would
+drown the RPC's few milliseconds. Prints medians and the ratio.
 """
 
 from __future__ import annotations
@@ -24,18 +23,16 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from graspd.client import wire
 from graspd.client.camera import CameraIntrinsics
-from graspd.client.local_server import LocalServer
+from graspd.client.local_server import free_port
 from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
 from graspd.client.sdk import GraspClient
 from graspd.models.process_settings import configure_process
-from graspd.models.segmentation import PLANE_DBSCAN
 from graspd.models.shipped import SHIPPED_GRASP_CHECKPOINT, SHIPPED_SEGMENTATION_CHECKPOINT
-from graspd.server.config import SERVER_LIMITS
-from graspd.server.engine import DetectionEngine
+from graspd.server.config import SERVER_LIMITS, parse_config
+from graspd.server.main import GraspServer
 from graspd.server.requests import decode_request
 
 
@@ -61,8 +58,6 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=20)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--balanced", action="store_true", help="GBS over the segmenter")
-    parser.add_argument("--block", type=int, default=5,
-                        help="runs per path before switching to the other (module docstring)")
     args = parser.parse_args()
 
     depth, intrinsics = load_frame(args.data)
@@ -72,23 +67,21 @@ def main() -> None:
     print(f"input: {intrinsics.width} x {intrinsics.height} depth image, {valid} valid pixels; "
           f"{args.threads} torch threads, balanced={args.balanced}")
 
-    configure_process()  # what grasp-server does at start, so both paths run alike
-    torch.set_num_threads(args.threads)
-    segmentation = None if args.segmentation == PLANE_DBSCAN else Path(args.segmentation)
-    engine = DetectionEngine.load(args.checkpoint, segmentation)
-    engine.warm_up()
-    gripper = engine.detector.collision.gripper
+    configure_process()  # what grasp-server's main does first
+    flags = ["--checkpoint", str(args.checkpoint), "--segmentation", args.segmentation, "--host", "127.0.0.1",
+             "--port", str(free_port()), "--metrics-port", "0", "--torch-threads", str(args.threads),
+             "--max-concurrency", "1", "--max-queue", "16"]
+    server = GraspServer(parse_config(flags))
+    server.start()
+    engine, gripper = server.engine, server.engine.detector.collision.gripper
 
     def in_process() -> float:
         start = time.perf_counter()
         engine.detect(decode_request(request, SERVER_LIMITS, gripper), lambda: None, lambda: True)
         return time.perf_counter() - start
 
-    flags = ["--checkpoint", str(args.checkpoint), "--segmentation", args.segmentation,
-             "--torch-threads", str(args.threads), "--max-concurrency", "1", "--max-queue", "16"]
-    with LocalServer(flags) as server:
-        server.wait_serving()
-        with GraspClient(server.target, timeout=120.0) as client:
+    try:
+        with GraspClient(f"127.0.0.1:{server.port}", timeout=120.0) as client:
             def through_grpc() -> float:
                 start = time.perf_counter()
                 client.detect(request)
@@ -96,12 +89,11 @@ def main() -> None:
 
             through_grpc()  # connect
             local, remote = [], []
-            for _ in range(max(1, args.runs // args.block)):
-                for path, times in ((in_process, local), (through_grpc, remote)):
-                    block = [path() for _ in range(args.block + 1)]
-                    times.extend(block[1:])  # the first pays for the other process's last run
+            for _ in range(args.runs):
+                local.append(in_process())
+                remote.append(through_grpc())
             lo, rpc = statistics.median(local), statistics.median(remote)
-            print(f"latency, median of {len(local)} (blocks of {args.block}): in process {1e3 * lo:.1f} ms, "
+            print(f"latency, median of {args.runs}: in process {1e3 * lo:.1f} ms, "
                   f"through gRPC {1e3 * rpc:.1f} ms, ratio {rpc / lo:.3f} (+{100 * (rpc / lo - 1):.1f} %)")
 
             for clients in (1, 2, 4):
@@ -113,6 +105,8 @@ def main() -> None:
                 print(f"{clients} concurrent client(s): {per_client * clients / wall:.2f} requests/s, "
                       f"median latency {1e3 * statistics.median(latencies):.0f} ms "
                       f"(server: 1 detection at a time)")
+    finally:
+        server.stop()
 
 
 if __name__ == "__main__":
