@@ -69,7 +69,11 @@ class ObjectModel:
         return urdf_visual(self.urdf)[2].copy()
 
 
-def object_set(split: str, *, cache_dir: Path, ycb_dir: Path | None = None, num_primitives: int = 40,
+DEFAULT_PRIMITIVES = 40  # generated primitives in the train / seen pool
+
+
+def object_set(split: str, *, cache_dir: Path, ycb_dir: Path | None = None,
+               num_primitives: int = DEFAULT_PRIMITIVES,
                seed: int = 0, limit: int | None = None) -> list[ObjectModel]:
     """The objects of one split, in a fixed order; ``limit`` keeps the first ``limit``.
 

@@ -264,8 +264,7 @@ def build_scene(models: list[ObjectModel], config: SceneConfig | None = None, se
     if not models:
         raise ValueError("build_scene needs at least one object model")
     rng = np.random.default_rng(seed)
-    n = int(rng.integers(config.min_objects, config.max_objects + 1))
-    chosen = rng.choice(len(models), size=n, replace=n > len(models))
+    chosen = _draw_objects(rng, len(models), config)
     scene = Scene(config.mode, seed, gui)
     try:
         settle = {"max_steps": config.settle_max_steps, "linear_velocity": config.settle_linear_velocity,
@@ -284,6 +283,17 @@ def build_scene(models: list[ObjectModel], config: SceneConfig | None = None, se
         scene.close()
         raise
     return scene
+
+
+def scene_object_indices(num_models: int, config: SceneConfig | None = None, seed: int = 0) -> np.ndarray:
+    """Indices into the models of the objects ``build_scene`` drops for this seed (before any
+    fall off): what a dataset must annotate for the scene, known without simulating it."""
+    return _draw_objects(np.random.default_rng(seed), num_models, SceneConfig() if config is None else config)
+
+
+def _draw_objects(rng: np.random.Generator, num_models: int, config: SceneConfig) -> np.ndarray:
+    n = int(rng.integers(config.min_objects, config.max_objects + 1))
+    return rng.choice(num_models, size=n, replace=n > num_models)
 
 
 def _drop(scene: Scene, model: ObjectModel, config: SceneConfig, rng: np.random.Generator) -> None:

@@ -31,6 +31,7 @@ import numpy as np
 from graspd.client.discretisation import DEPTHS, NUM_ANGLES, NUM_VIEWS, bin_rotations
 from graspd.client.grasp_set import GraspSet
 from graspd.client.gripper import GRASPNET_GRIPPER, GripperSpec
+from graspd.training.dataset_format import save_npz
 from graspd.training.force_closure import MU_LABEL, close_fingers, min_friction, quantise_friction
 from graspd.training.object_mesh import ObjectMesh
 from graspd.training.swept_collision import SweptVolumeMaps
@@ -117,17 +118,14 @@ class ObjectAnnotation:
             heights=self.gripper.height)
 
     def save(self, path: str | Path) -> None:
-        """Write one compressed .npz atomically (a crash never leaves a half file)."""
-        path = Path(path)
-        tmp = path.with_name(path.name + ".partial.npz")
-        np.savez_compressed(
-            tmp, format_version=np.int32(ANNOTATION_FORMAT_VERSION), points=self.points,
+        """Write one compressed .npz, atomically and reproducibly (``save_npz``)."""
+        save_npz(
+            Path(path), format_version=np.int32(ANNOTATION_FORMAT_VERSION), points=self.points,
             mu=self.mu_code, width=self.width_code, collision=self.collision,
             mu_levels=np.asarray(self.mu_levels, dtype=np.float32),
             width_quantum=np.float32(self.width_quantum), depths=np.asarray(DEPTHS, np.float32),
             gripper=np.str_(json.dumps(self.gripper.to_dict())), mesh_sha256=np.str_(self.mesh_sha256),
             config=np.str_(self.config_json))
-        tmp.replace(path)
 
     @classmethod
     def load(cls, path: str | Path) -> ObjectAnnotation:

@@ -18,8 +18,11 @@ table top at z = 0.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
+import shutil
+import zipfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -150,11 +153,8 @@ class FrameRecord:
         return self.depth.astype(np.float32) / np.float32(self.DEPTH_SCALE)
 
     def save(self, path: Path) -> None:
-        tmp = path.with_name(path.name + ".partial.npz")
-        np.savez_compressed(tmp, depth=self.depth, rgb=self.rgb, instance=self.instance,
-                            T_world_cam=self.T_world_cam, K=self.K, graspness=self.graspness,
-                            label_point=self.label_point)
-        tmp.replace(path)
+        save_npz(path, depth=self.depth, rgb=self.rgb, instance=self.instance, T_world_cam=self.T_world_cam,
+                 K=self.K, graspness=self.graspness, label_point=self.label_point)
 
     @classmethod
     def load(cls, path: Path) -> FrameRecord:
@@ -177,9 +177,7 @@ def save_collision(path: Path, masks: dict[int, np.ndarray]) -> None:
     for inst, mask in masks.items():
         arrays[f"inst_{inst}"] = np.packbits(mask, axis=None)
         arrays[f"shape_{inst}"] = np.asarray(mask.shape, dtype=np.int64)
-    tmp = path.with_name(path.name + ".partial.npz")
-    np.savez_compressed(tmp, **arrays)
-    tmp.replace(path)
+    save_npz(path, **arrays)
 
 
 @dataclass(frozen=True)
@@ -212,6 +210,95 @@ def load_collisions(path: Path) -> dict[int, PackedRows]:
                 flat = np.packbits(rows, axis=1)
             masks[inst] = PackedRows(flat.reshape(shape[0], -1), shape)
     return masks
+
+
+# -- sharded generation ------------------------------------------------------------------
+def dataset_problems(root: Path) -> list[str]:
+    """What keeps ``root`` from being a whole dataset: scenes without COMPLETE, frames or
+    object labels missing. Empty when complete."""
+    info = DatasetInfo.load(root)
+    problems = []
+    missing = [i for i in range(info.num_scenes) if not (scene_dir(root, i) / "COMPLETE").is_file()]
+    if missing:
+        shown = ", ".join(str(i) for i in missing[:10]) + (", ..." if len(missing) > 10 else "")
+        problems.append(f"{len(missing)} of {info.num_scenes} scenes are not complete: {shown}")
+    for i in sorted(set(range(info.num_scenes)) - set(missing)):
+        frames = [f for f in range(info.views_per_scene) if not frame_path(root, i, f).is_file()]
+        if frames:
+            problems.append(f"scene {i}: frames {frames} missing")
+        for obj in SceneRecord.load(scene_dir(root, i)).objects:
+            entry = info.objects.get(obj.name)
+            if entry is None:
+                problems.append(f"scene {i}: object {obj.name} is not in dataset.json")
+            elif not (root / entry.annotation).is_file():
+                problems.append(f"scene {i}: labels of {obj.name} missing ({entry.annotation})")
+    return problems
+
+
+def merge_shards(shards: list[Path], out: Path) -> DatasetInfo:
+    """Join the folders of one ``grasp-datagen --shard`` generation into ``out``: the shards'
+    settings must agree, every file two shards both hold must be the same, and the result
+    must be complete (``dataset_problems``). Returns the merged DatasetInfo."""
+    infos = [DatasetInfo.load(shard) for shard in shards]
+    settings = {k: v for k, v in asdict(infos[0]).items() if k != "objects"}
+    objects: dict[str, ObjectEntry] = {}
+    for shard, info in zip(shards, infos, strict=True):
+        other = {k: v for k, v in asdict(info).items() if k != "objects"}
+        if other != settings:
+            field = next(k for k in settings if settings[k] != other[k])
+            raise ValueError(f"{shard}: {field} {other[field]!r} differs from {shards[0]}'s "
+                             f"{settings[field]!r}")
+        for name, entry in info.objects.items():
+            if objects.setdefault(name, entry) != entry:
+                raise ValueError(f"{shard}: object {name} differs from another shard's")
+    out.mkdir(parents=True, exist_ok=True)
+    for shard in shards:
+        _copy_tree(shard / "objects", out / "objects")
+        for i in range(infos[0].num_scenes):
+            source = scene_dir(shard, i)
+            if (source / "COMPLETE").is_file() and not (scene_dir(out, i) / "COMPLETE").is_file():
+                _copy_tree(source, scene_dir(out, i), last="COMPLETE")
+    merged = dataclasses.replace(infos[0], objects=objects)
+    merged.save(out)
+    problems = dataset_problems(out)
+    if problems:
+        raise ValueError("; ".join(problems))
+    return merged
+
+
+def _copy_tree(source: Path, target: Path, last: str | None = None) -> None:
+    """Copy the finished files under source (not .partial ones); a file already in target
+    must hold the same bytes. ``last`` is copied after all others (a completion marker)."""
+    if not source.is_dir():
+        return
+    files = sorted(p for p in source.rglob("*") if p.is_file() and ".partial" not in p.name)
+    files.sort(key=lambda p: p.name == last)
+    for path in files:
+        dest = target / path.relative_to(source)
+        if dest.is_file():
+            if dest.read_bytes() != path.read_bytes():
+                raise ValueError(f"{path} differs from {dest}, which another shard wrote")
+            continue
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(path, dest)
+
+
+# Every zip member gets this time stamp: the same arrays make the same bytes, so a sharded
+# generation can be checked against an unsharded one file by file.
+_ZIP_TIME = (1980, 1, 1, 0, 0, 0)
+
+
+def save_npz(path: Path, **arrays: np.ndarray) -> None:
+    """``np.savez_compressed``'s format, written atomically (a crash never leaves a half file)
+    and reproducibly (numpy stamps each member with the current time)."""
+    tmp = path.with_name(path.name + ".partial.npz")
+    with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as archive:
+        for name, value in arrays.items():
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=_ZIP_TIME)
+            info.compress_type = zipfile.ZIP_DEFLATED
+            with archive.open(info, "w", force_zip64=True) as member:
+                np.lib.format.write_array(member, np.asanyarray(value), allow_pickle=False)
+    tmp.replace(path)
 
 
 def _write_json(path: Path, data: dict) -> None:

@@ -443,3 +443,51 @@ def test_env_vars_in_deploy_files_are_documented():
     named = {v for path in files for v in re.findall(r"\bGRASPD_[A-Z0-9_]+", path.read_text())}
     assert named, "no GRASPD_* variable found: the regex or the files changed"
     assert named <= set(deploy_table()), f"not in docs/DEPLOY.md: {sorted(named - set(deploy_table()))}"
+
+
+# --- the data-generation jobs
+
+
+def job_pod(name: str) -> dict:
+    return load_yaml(K8S / "datagen" / name)["spec"]["template"]["spec"]
+
+
+def test_training_image_target_runs_grasp_datagen():
+    instructions = dockerfile("Dockerfile.cpu")
+    start = instructions.index(("FROM", "runtime AS training"))
+    end = min(i for i, (keyword, _) in enumerate(instructions) if keyword == "FROM" and i > start)
+    stage = dict(instructions[start:end])
+    assert json.loads(stage["ENTRYPOINT"]) == ["grasp-datagen"] and stage["USER"].isdigit()
+    assert pyproject()["project"]["scripts"]["grasp-datagen"].startswith("graspd.training.")
+    assert any(".[training]" in args for args in pip_installs("Dockerfile.cpu"))
+
+
+def test_datagen_job_runs_one_shard_per_completion_index():
+    from graspd.training.datagen_cli import parse_args
+
+    job = load_yaml(K8S / "datagen" / "job.yaml")
+    assert job["kind"] == "Job" and job["spec"]["completionMode"] == "Indexed"
+    completions = job["spec"]["completions"]
+    (c,) = job_pod("job.yaml")["containers"]
+    assert c["image"] == "graspd:training"
+    (index_env,) = [e for e in c["env"] if e["name"] == "JOB_COMPLETION_INDEX"]
+    assert index_env["valueFrom"]["fieldRef"]["fieldPath"] == \
+        "metadata.annotations['batch.kubernetes.io/job-completion-index']"
+    for index in (0, completions - 1):  # the args as the kubelet expands them, read by grasp-datagen
+        args = parse_args([a.replace("$(JOB_COMPLETION_INDEX)", str(index)) for a in c["args"]])
+        assert args.shard == (index, completions) and str(args.out) == f"/data/shards/{index}"
+    merge = job_pod("merge-job.yaml")["containers"][0]["args"]
+    assert merge[:3] == ["merge", "--out", "/data/train"]
+    assert merge[3:] == [f"/data/shards/{i}" for i in range(completions)]
+
+
+def test_datagen_jobs_share_one_read_write_many_volume():
+    claim = load_yaml(K8S / "datagen" / "pvc.yaml")
+    assert claim["kind"] == "PersistentVolumeClaim" and claim["spec"]["accessModes"] == ["ReadWriteMany"]
+    for name in ("job.yaml", "merge-job.yaml"):
+        pod = job_pod(name)
+        (volume,) = pod["volumes"]
+        assert volume["persistentVolumeClaim"]["claimName"] == claim["metadata"]["name"], name
+        (c,) = pod["containers"]
+        assert [m["mountPath"] for m in c["volumeMounts"] if m["name"] == volume["name"]] == ["/data"], name
+        assert pod["securityContext"]["runAsNonRoot"] is True, name

@@ -93,3 +93,42 @@ def test_grasp_eval_runs_a_checkpoint_with_and_without_gbs(tiny_dataset, tmp_pat
         with pytest.raises(SystemExit) as exit_:
             eval_main(["--data", str(tiny_dataset), "--out", str(out), *bad])
         assert exit_.value.code == 2
+
+
+def test_two_shards_merged_are_the_unsharded_dataset_byte_for_byte(tmp_path, capsys) -> None:
+    from graspd.training.datagen_cli import main as datagen_main
+
+    common = ["--split", "train", "--scenes", "3", "--views", "1", "--objects", "3", "--points", "30",
+              "--seed", "0"]
+    assert datagen_main(["--out", str(tmp_path / "whole"), *common]) == 0
+    for index in (0, 1):
+        assert datagen_main(["--out", str(tmp_path / f"shard{index}"), *common, "--shard", f"{index}/2"]) == 0
+    assert not (scene_dir(tmp_path / "shard0", 1)).exists()  # scene 1 is shard 1's
+    assert datagen_main(["check", str(tmp_path / "shard0")]) == 1
+    assert "1 of 3 scenes are not complete: 1" in capsys.readouterr().err
+    assert datagen_main(["merge", "--out", str(tmp_path / "merged"), str(tmp_path / "shard0"),
+                         str(tmp_path / "shard1")]) == 0
+    assert datagen_main(["check", str(tmp_path / "merged")]) == 0
+
+    def files(root):
+        return {p.relative_to(root): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+    whole, merged = files(tmp_path / "whole"), files(tmp_path / "merged")
+    assert sorted(whole) == sorted(merged)
+    assert [str(p) for p in whole if whole[p] != merged[p]] == []
+    # Only the objects the scenes draw are labelled.
+    info = DatasetInfo.load(tmp_path / "whole")
+    drawn = {o.name for i in range(3) for o in SceneRecord.load(scene_dir(tmp_path / "whole", i)).objects}
+    assert drawn <= set(info.objects) and all((tmp_path / "whole" / e.annotation).is_file()
+                                              for e in info.objects.values())
+
+
+def test_merge_refuses_shards_of_different_generations(tmp_path, capsys) -> None:
+    from graspd.training.datagen_cli import main as datagen_main
+
+    common = ["--split", "train", "--scenes", "2", "--views", "1", "--objects", "2", "--points", "30"]
+    assert datagen_main(["--out", str(tmp_path / "a"), *common, "--seed", "0", "--shard", "0/2"]) == 0
+    assert datagen_main(["--out", str(tmp_path / "b"), *common, "--seed", "1", "--shard", "1/2"]) == 0
+    shards = [str(tmp_path / "a"), str(tmp_path / "b")]
+    assert datagen_main(["merge", "--out", str(tmp_path / "m"), *shards]) == 1
+    assert "seed 1 differs" in capsys.readouterr().err

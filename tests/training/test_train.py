@@ -1,5 +1,5 @@
 """Training: a tiny network overfits one frame; grasp-train resumes, bitwise like an uninterrupted run;
-torchrun with 2 processes."""
+torchrun across two nodes (two agents at one c10d rendezvous)."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ import sys
 import pytest
 import torch
 
+from graspd.client.local_server import free_port
 from graspd.models.checkpoint_io import file_version, load_checkpoint
 from graspd.models.config import ModelConfig
 from graspd.models.network import GraspNetwork
@@ -106,14 +107,21 @@ def test_grasp_train_init_starts_a_run_from_given_weights(tiny_dataset, tmp_path
     assert "holds config" in capsys.readouterr().err
 
 
-def test_torchrun_two_processes_on_gloo(tiny_dataset, tmp_path) -> None:
+def test_torchrun_two_nodes_by_c10d_rendezvous_on_gloo(tiny_dataset, tmp_path) -> None:
+    """Two torchrun agents, one process each, meeting at a c10d rendezvous: what two machines
+    of a cluster run (docs/DEPLOY.md), here on one host."""
     out = tmp_path / "ddp"
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-port", "29577",
+    rendezvous = ["--rdzv-backend", "c10d", "--rdzv-endpoint", f"127.0.0.1:{free_port()}",
+                  "--rdzv-id", "test"]
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nnodes", "2", "--nproc-per-node", "1",
+           *rendezvous,
            "-m", "graspd.training.train_cli", "--data", str(tiny_dataset),
            "--config", tiny_config_file(tmp_path), "--out", str(out), "--batch-size", "1", "--max-steps", "1"]
-    done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
-    assert done.returncode == 0, done.stderr[-2000:]
+    nodes = [subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+             for _ in range(2)]
+    outputs = [node.communicate(timeout=600)[0] for node in nodes]
+    assert [node.returncode for node in nodes] == [0, 0], "\n".join(o[-2000:] for o in outputs)
     weights = load_checkpoint(out / "tiny.pt", kind="grasp")
     assert weights["metadata"]["world_size"] == 2 and weights["metadata"]["steps"] == 1
 
