@@ -11,6 +11,11 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+# Focal lengths a real camera has, in pixels: below 1 px a pixel spans more than 45 degrees;
+# 1e6 px is a 0.06 degree field over 1000 pixels. Outside, back-projection overflows or
+# collapses every point onto the axis.
+MIN_FOCAL_PX, MAX_FOCAL_PX = 1.0, 1e6
+
 
 @dataclass(frozen=True)
 class CameraIntrinsics:
@@ -30,8 +35,10 @@ class CameraIntrinsics:
                 raise ValueError(f"CameraIntrinsics.{name} must be a positive integer, got {value!r}")
         for name in ("fx", "fy"):
             value = getattr(self, name)
-            if not (isinstance(value, (int, float, np.number)) and np.isfinite(value) and value > 0):
-                raise ValueError(f"CameraIntrinsics.{name} must be a positive focal length, got {value!r}")
+            if not (isinstance(value, (int, float, np.number)) and np.isfinite(value)
+                    and MIN_FOCAL_PX <= value <= MAX_FOCAL_PX):
+                raise ValueError(f"CameraIntrinsics.{name} must be a focal length in [{MIN_FOCAL_PX:g}, "
+                                 f"{MAX_FOCAL_PX:g}] pixels, got {value!r}")
         for name, size in (("cx", self.width), ("cy", self.height)):
             value = getattr(self, name)
             if not (isinstance(value, (int, float, np.number)) and 0 <= value < size):

@@ -185,7 +185,12 @@ class GraspClient:
 
     def detect(self, request: pb.DetectGraspsRequest, *, timeout: float | None = None) -> Detection:
         """Send a prepared request as is, without local validation."""
-        return Detection.from_proto(self._call(self._stub.DetectGrasps, request, timeout))
+        response = self._call(self._stub.DetectGrasps, request, timeout)
+        try:
+            return Detection.from_proto(response)
+        except ValueError as err:  # a server that answers what this SDK cannot read
+            raise GraspdError(grpc.StatusCode.INTERNAL, f"unreadable response from the server: {err}") \
+                from err
 
     def model_info(self, *, timeout: float | None = None) -> pb.ModelInfo:
         """The loaded models, the gripper (metres) and the input limits."""

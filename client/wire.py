@@ -26,6 +26,9 @@ _XYZ = np.dtype("<f4")
 _F32 = np.dtype("<f4")
 _U16 = np.dtype("<u2")
 DEFAULT_DEPTH_SCALE = 1000.0  # uint16 depth units per metre: millimetres, as RealSense
+# A camera pose further than this from the world origin is a unit or encoding error (a robot
+# cell spans metres; float32 grasp poses lose millimetres beyond ~10 km).
+MAX_POSE_OFFSET_M = 1e4
 
 __all__ = [
     "DEFAULT_DEPTH_SCALE",
@@ -287,12 +290,16 @@ def pose_from_proto(pose: pb.Pose, field: str = "camera_to_world") -> np.ndarray
     q = np.array([o.x, o.y, o.z, o.w])
     if not np.isfinite(t).all():
         raise ValueError(f"{field}.position: NaN or infinite value")
+    if np.abs(t).max() > MAX_POSE_OFFSET_M:
+        raise ValueError(f"{field}.position: {np.abs(t).max():g} m exceeds the limit of "
+                         f"{MAX_POSE_OFFSET_M:g} m")
     if not np.isfinite(q).all():
         raise ValueError(f"{field}.orientation: NaN or infinite value")
-    norm = np.linalg.norm(q)
-    if norm < 1e-6:
+    scale = np.abs(q).max()  # normalise in two steps: |q| itself overflows for q ~ 1e308
+    if not scale > 0 or np.linalg.norm(q / scale) * scale < 1e-6:
         raise ValueError(f"{field}.orientation: zero quaternion")
-    x, y, z, w = q / norm
+    q = q / scale
+    x, y, z, w = q / np.linalg.norm(q)
     T = np.eye(4)
     T[:3, :3] = [[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
                  [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -54,8 +55,8 @@ def load_checkpoint(path: str | Path, kind: str | None = None,
     try:
         payload = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as err:  # noqa: BLE001 - any failure to read is one clear error
-        raise CheckpointError(f"{path} is not a readable checkpoint: {type(err).__name__}: "
-                              f"{str(err).splitlines()[0][:200]}") from err
+        reason = (str(err).splitlines() or [""])[0][:200]  # an empty file's error has no text
+        raise CheckpointError(f"{path} is not a readable checkpoint: {type(err).__name__}: {reason}") from err
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
         raise CheckpointError(f"{path} is not a graspd checkpoint")
     if payload.get("version") != CHECKPOINT_VERSION:
@@ -67,9 +68,32 @@ def load_checkpoint(path: str | Path, kind: str | None = None,
         config, metadata = json.loads(payload["config"]), json.loads(payload["metadata"])
     except (KeyError, TypeError, json.JSONDecodeError) as err:
         raise CheckpointError(f"{path} has an unreadable config: {err}") from err
-    state = {k: (v.float() if v.is_floating_point() else v) for k, v in payload["state_dict"].items()}
+    weights = payload.get("state_dict")
+    if not isinstance(weights, dict) or not all(isinstance(v, torch.Tensor) for v in weights.values()):
+        raise CheckpointError(f"{path} has no state_dict of tensors")
+    state = {k: (v.float() if v.is_floating_point() else v) for k, v in weights.items()}
+    broken = [k for k, v in state.items() if v.is_floating_point() and not bool(torch.isfinite(v).all())]
+    if broken:  # a damaged file would load, warm up and answer every request with nothing
+        raise CheckpointError(f"{path}: {len(broken)} tensors hold NaN or inf values, first {broken[0]!r}")
+    if not isinstance(config, dict):
+        raise CheckpointError(f"{path} has a config that is not a JSON object")
     return {"kind": payload["kind"], "config": config, "metadata": metadata, "state_dict": state,
             "extra": payload.get("extra", {})}
+
+
+def load_model(path: str | Path, kind: str, build: Callable[[dict[str, Any]], torch.nn.Module],
+               map_location: str | torch.device = "cpu") -> tuple[torch.nn.Module, dict[str, Any]]:
+    """``load_checkpoint``, then ``build(config)`` with the weights loaded -> (model, checkpoint).
+    A config or weights that do not make the model are a CheckpointError as well."""
+    state = load_checkpoint(path, kind=kind, map_location=map_location)
+    try:
+        model = build(state["config"])
+        model.load_state_dict(state["state_dict"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as err:
+        reason = (str(err).splitlines() or [""])[0][:200]
+        raise CheckpointError(f"{path}: its config and weights do not make a {kind} model: "
+                              f"{type(err).__name__}: {reason}") from err
+    return model, state
 
 
 def file_version(path: str | Path) -> str:

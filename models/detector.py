@@ -18,7 +18,7 @@ import torch
 
 from graspd.client.grasp_set import GraspSet
 from graspd.client.workspace import inside_box
-from graspd.models.checkpoint_io import load_checkpoint
+from graspd.models.checkpoint_io import load_model
 from graspd.models.collision_detector import CollisionConfig, ModelFreeCollisionDetector
 from graspd.models.config import ModelConfig
 from graspd.models.decode import decode_grasps
@@ -68,9 +68,8 @@ class GraspDetector:
     @classmethod
     def from_checkpoint(cls, path: str | Path, device: str | torch.device = "cpu",
                         collision: CollisionConfig | None = None) -> GraspDetector:
-        state = load_checkpoint(path, kind="grasp", map_location=device)
-        network = GraspNetwork(ModelConfig.from_dict(state["config"]))
-        network.load_state_dict(state["state_dict"])
+        network, state = load_model(path, "grasp", lambda config: GraspNetwork(ModelConfig.from_dict(config)),
+                                    map_location=device)
         return cls(network, device, collision, metadata=state["metadata"])
 
     @torch.no_grad()

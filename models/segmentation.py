@@ -27,7 +27,7 @@ import torch
 from torch import nn
 
 from graspd.models.backbone import ResUNet, ResUNetConfig
-from graspd.models.checkpoint_io import load_checkpoint, save_checkpoint
+from graspd.models.checkpoint_io import load_model, save_checkpoint
 from graspd.models.sparse_conv import SparseTensor, devoxelize, sparse_quantize
 
 CHECKPOINT_KIND = "segmentation"  # models/checkpoint_io.py
@@ -249,9 +249,10 @@ def load_segmenter(path: str | Path | None, device: str | torch.device = "cpu") 
     or CheckpointError (another kind of checkpoint, an unreadable file)."""
     if path is None or str(path) == PLANE_DBSCAN:
         return PlaneDBSCANSegmenter()
-    state = load_checkpoint(path, kind=CHECKPOINT_KIND, map_location=device)
-    model = PointSegmenter(SegmenterConfig.from_dict(state["config"]))
-    model.load_state_dict(state["state_dict"])
+    def build(config: dict) -> PointSegmenter:
+        return PointSegmenter(SegmenterConfig.from_dict(config))
+
+    model, state = load_model(path, CHECKPOINT_KIND, build, map_location=device)
     model.metadata = state["metadata"]
     return model.to(device).eval()
 

@@ -24,7 +24,10 @@ MAX_MESSAGE_BYTES = 16 * 1024 * 1024 + 64 * 1024  # 1 M xyz + rgb, plus the rest
 DEFAULT_MAX_GRASPS = 50
 MAX_GRASPS = 1000
 MAX_SEEDS = 2048  # 4x the CPU models' 512 seeds; the cost: bench/bench_detector.py --num-seeds
-SERVER_LIMITS = InputLimits(MAX_POINTS, MAX_DEPTH_PIXELS, MAX_GRASPS, DEFAULT_MAX_GRASPS, MAX_SEEDS)
+# The sparse grid holds |coordinate| < COORD_LIMIT voxels of 5 mm: 81.92 m (models/sparse_conv.py).
+MAX_RANGE_M = 80.0
+SERVER_LIMITS = InputLimits(MAX_POINTS, MAX_DEPTH_PIXELS, MAX_GRASPS, DEFAULT_MAX_GRASPS, MAX_SEEDS,
+                            MAX_RANGE_M)
 
 
 @dataclass(frozen=True)

@@ -2,7 +2,7 @@
 
 ``DetectionEngine`` owns the grasp detector and the segmenter, runs at most
 ``max_concurrency`` detections at once, lets ``max_queue`` more wait, and turns away the
-rest (``OverloadedError`` -> RESOURCE_EXHAUSTED): a CPU server that queued without bound would
+rest (``errors.OverloadedError`` -> RESOURCE_EXHAUSTED): a CPU server that queued without bound would
 answer every request late instead of some requests now.
 
 The models load and every detection runs on the engine's own ``max_concurrency`` threads,
@@ -35,19 +35,8 @@ from graspd.models.segmentation import (
     Segmenter,
     load_segmenter,
 )
+from graspd.server.errors import CancelledError, DeadlineExceededError, OverloadedError
 from graspd.server.requests import DetectInput
-
-
-class OverloadedError(Exception):
-    """Every detection slot and queue place is taken."""
-
-
-class CancelledError(Exception):
-    """The client cancelled or its deadline passed; the detection stopped."""
-
-    def __init__(self, message: str, deadline: bool) -> None:
-        super().__init__(message)
-        self.deadline = deadline  # True: the deadline passed; False: the client cancelled
 
 
 @dataclass(frozen=True)
@@ -103,14 +92,15 @@ class DetectionEngine:
     def detect(self, request: DetectInput, time_remaining: Callable[[], float | None],
                is_active: Callable[[], bool]) -> EngineResult:
         """Run one request. ``time_remaining`` (seconds, None = no deadline) bounds the wait
-        for a slot; ``is_active`` is polled between stages. Raises OverloadedError or CancelledError."""
+        for a slot; ``is_active`` is polled between stages. Raises errors.OverloadedError,
+        CancelledError or DeadlineExceededError."""
         start = time.perf_counter()
         if not self._admitted.acquire(blocking=False):
             raise OverloadedError("all detection slots and queue places are busy")
         try:
             remaining = time_remaining()
             if not self._slots.acquire(timeout=None if remaining is None else max(remaining, 0.0)):
-                raise CancelledError("the deadline passed while the request was queued", deadline=True)
+                raise DeadlineExceededError("the deadline passed while the request was queued")
             try:
                 return self._workers.submit(self._run, request, time_remaining, is_active,
                                             queued_ms=1e3 * (time.perf_counter() - start)).result()
@@ -125,8 +115,9 @@ class DetectionEngine:
             if not is_active():
                 remaining = time_remaining()
                 expired = remaining is not None and remaining <= 0
-                raise CancelledError("the deadline passed" if expired else "the client cancelled",
-                                     deadline=expired)
+                if expired:
+                    raise DeadlineExceededError("the deadline passed")
+                raise CancelledError("the client cancelled")
 
         check()
         timings = {"queue": queued_ms}

@@ -21,18 +21,15 @@ import torch
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection
 
-from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
-from graspd.client.proto.graspd.v1 import graspd_pb2_grpc as pb_grpc
 from graspd.models.checkpoint_io import CheckpointError
 from graspd.models.collision_detector import CollisionConfig
 from graspd.models.process_settings import configure_process
 from graspd.server.config import MAX_MESSAGE_BYTES, SERVER_LIMITS, ServerConfig, parse_config
 from graspd.server.engine import DetectionEngine
 from graspd.server.metrics import ServerMetrics
-from graspd.server.servicer import GraspDetectorServicer, TokenAuthInterceptor
+from graspd.server.servicer import SERVICE_NAME, GraspDetectorServicer, TokenAuthInterceptor
 
 LOG = logging.getLogger("graspd.server")
-SERVICE_NAME = pb.DESCRIPTOR.services_by_name["GraspDetector"].full_name
 EXTRA_WORKERS = 4  # threads beyond the detection slots and queue: health, info, refusals
 
 
@@ -65,7 +62,7 @@ class GraspServer:
             options=[("grpc.max_receive_message_length", MAX_MESSAGE_BYTES),
                      ("grpc.max_send_message_length", MAX_MESSAGE_BYTES),
                      ("grpc.so_reuseport", 0)])  # a second server on a taken port must fail, not share it
-        pb_grpc.add_GraspDetectorServicer_to_server(self.servicer, self.server)
+        self.server.add_generic_rpc_handlers((self.servicer.handler(),))
         health_pb2_grpc.add_HealthServicer_to_server(self.health, self.server)
         reflection.enable_server_reflection(
             (SERVICE_NAME, health_pb2.DESCRIPTOR.services_by_name["Health"].full_name,

@@ -1,5 +1,5 @@
-"""A DetectGraspsRequest checked and decoded into numpy: every problem is a ValueError whose
-message starts with the field's path (the servicer turns it into INVALID_ARGUMENT)."""
+"""A DetectGraspsRequest checked and decoded into numpy: every problem is an
+errors.InvalidInputError whose message starts with the field's path (INVALID_ARGUMENT)."""
 
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ from graspd.client.camera import depth_to_points
 from graspd.client.gripper import GripperSpec
 from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
 from graspd.client.workspace import inside_box
+from graspd.server.errors import InvalidInputError
 
 
 @dataclass(frozen=True)
@@ -22,11 +23,12 @@ class InputLimits:
     max_grasps: int
     default_max_grasps: int
     max_seeds: int
+    max_range_m: float  # |x|, |y|, |z| of every point after the workspace crop, camera frame
 
     def to_proto(self) -> pb.InputLimits:
         return pb.InputLimits(max_points=self.max_points, max_depth_pixels=self.max_depth_pixels,
                               max_grasps=self.max_grasps, default_max_grasps=self.default_max_grasps,
-                              max_seeds=self.max_seeds)
+                              max_seeds=self.max_seeds, max_range_m=self.max_range_m)
 
 
 @dataclass(frozen=True)
@@ -51,6 +53,14 @@ class DetectInput:
 
 
 def decode_request(request: pb.DetectGraspsRequest, limits: InputLimits, gripper: GripperSpec) -> DetectInput:
+    """Raises errors.InvalidInputError, its message starting with the field's path."""
+    try:
+        return _decode(request, limits, gripper)
+    except ValueError as err:  # the wire conversions and the checks below name the field
+        raise InvalidInputError(str(err)) from None
+
+
+def _decode(request: pb.DetectGraspsRequest, limits: InputLimits, gripper: GripperSpec) -> DetectInput:
     kind = request.WhichOneof("input")
     if kind is None:
         raise ValueError("input: set point_cloud or depth_image")
@@ -75,6 +85,12 @@ def decode_request(request: pb.DetectGraspsRequest, limits: InputLimits, gripper
             raise ValueError(f"workspace: none of the {len(points)} input points lies inside the box")
         points = points[inside]
         instance = None if instance is None else instance[inside]
+    far = int((np.abs(points) > limits.max_range_m).any(axis=1).sum())
+    if far:
+        field = "point_cloud.points" if kind == "point_cloud" else "depth_image.data"
+        raise ValueError(f"{field}: {far} points lie beyond {limits.max_range_m:g} m of the camera "
+                         f"(the limit on each axis); crop them with a workspace box, or send "
+                         f"no-return pixels as 0")
 
     max_grasps = request.max_grasps or limits.default_max_grasps
     if max_grasps > limits.max_grasps:

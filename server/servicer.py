@@ -1,34 +1,38 @@
-"""graspd.v1.GraspDetector over gRPC: decode, run the engine, encode, and count it all.
+"""graspd.v1.GraspDetector over gRPC: parse, decode, run the engine, encode, and count it all.
 
-Status codes: INVALID_ARGUMENT for malformed input (the message names the field),
-RESOURCE_EXHAUSTED when every slot and queue place is busy, DEADLINE_EXCEEDED / CANCELLED
-when the client gave up (the detection stops at the next stage), UNAVAILABLE while warming
-up, INTERNAL for a bug (logged with its traceback; the server keeps serving).
+Status codes come from one place, ``errors.status_of`` (server/errors.py): INVALID_ARGUMENT
+for a malformed request (bytes that do not parse as the request message, or a field the
+decoder refuses; the message names it), RESOURCE_EXHAUSTED when every slot and queue place
+is busy, DEADLINE_EXCEEDED / CANCELLED when the client gave up (the detection stops at the
+next stage), UNAVAILABLE while warming up, INTERNAL for a bug (the client sees only its
+request id; the log has the traceback; the server keeps serving). Requests are parsed inside
+the handler, not by grpc, so that bad bytes are the client's error and are counted.
 """
 
 from __future__ import annotations
 
 import hmac
 import json
-import logging
 import threading
 import time
+from collections.abc import Callable
 
 import grpc
+from google.protobuf.message import DecodeError, Message
 
 from graspd.client import wire
 from graspd.client.gripper import GripperSpec
 from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
-from graspd.client.proto.graspd.v1 import graspd_pb2_grpc as pb_grpc
-from graspd.server.engine import CancelledError, DetectionEngine, OverloadedError
+from graspd.server.engine import DetectionEngine
+from graspd.server.errors import InvalidInputError, NotReadyError, status_of
 from graspd.server.metrics import ServerMetrics
 from graspd.server.requests import InputLimits, decode_request
 
-LOG = logging.getLogger("graspd.server")
 SERVER_VERSION = "0.1.0"
+SERVICE_NAME = pb.DESCRIPTOR.services_by_name["GraspDetector"].full_name
 
 
-class GraspDetectorServicer(pb_grpc.GraspDetectorServicer):
+class GraspDetectorServicer:
     def __init__(self, engine: DetectionEngine, limits: InputLimits, metrics: ServerMetrics) -> None:
         self.engine = engine
         self.limits = limits
@@ -37,25 +41,23 @@ class GraspDetectorServicer(pb_grpc.GraspDetectorServicer):
         self.ready = threading.Event()  # set after the warm-up
         self._grasp_model = next(m for m in engine.models if m.kind == "grasp")
 
-    def DetectGrasps(self, request: pb.DetectGraspsRequest, context: grpc.ServicerContext):  # noqa: N802
-        with self._observed("DetectGrasps", context), _InFlight(self.metrics):
-            if not self.ready.is_set():
-                context.abort(grpc.StatusCode.UNAVAILABLE, "the models are still warming up")
-            try:
-                detect_input = decode_request(request, self.limits, self.gripper)
-            except ValueError as err:
-                context.abort(grpc.StatusCode.INVALID_ARGUMENT, str(err))
+    def handler(self) -> grpc.GenericRpcHandler:
+        """The service's methods for ``grpc.Server.add_generic_rpc_handlers``."""
+        methods = {"DetectGrasps": (pb.DetectGraspsRequest, pb.DetectGraspsResponse, self.detect_grasps),
+                   "GetModelInfo": (pb.GetModelInfoRequest, pb.ModelInfo, self.get_model_info)}
+        return grpc.method_handlers_generic_handler(SERVICE_NAME, {
+            rpc: grpc.unary_unary_rpc_method_handler(self._observed(rpc, request_type, impl),
+                                                     response_serializer=response_type.SerializeToString)
+            for rpc, (request_type, response_type, impl) in methods.items()})
+
+    def detect_grasps(self, request: pb.DetectGraspsRequest, context: grpc.ServicerContext):
+        if not self.ready.is_set():
+            raise NotReadyError("the models are still warming up")
+        with _InFlight(self.metrics):
+            detect_input = decode_request(request, self.limits, self.gripper)
             self.metrics.input_points.observe(detect_input.input_points)
             start = time.perf_counter()
-            try:
-                result = self.engine.detect(detect_input, context.time_remaining, context.is_active)
-            except OverloadedError as err:
-                context.abort(grpc.StatusCode.RESOURCE_EXHAUSTED, str(err))
-            except CancelledError as err:
-                code = grpc.StatusCode.DEADLINE_EXCEEDED if err.deadline else grpc.StatusCode.CANCELLED
-                context.abort(code, str(err))
-            except ValueError as err:  # options the detector rejects (e.g. GBS with no objects)
-                context.abort(grpc.StatusCode.INVALID_ARGUMENT, str(err))
+            result = self.engine.detect(detect_input, context.time_remaining, context.is_active)
             timings = dict(result.timings_ms)
             timings["total"] = 1e3 * (time.perf_counter() - start)
             for stage, ms in timings.items():
@@ -66,41 +68,45 @@ class GraspDetectorServicer(pb_grpc.GraspDetectorServicer):
                 model_name=self._grasp_model.name, model_version=self._grasp_model.version,
                 timings_ms=timings, request_id=request.request_id)
 
-    def GetModelInfo(self, request: pb.GetModelInfoRequest, context: grpc.ServicerContext):  # noqa: N802
-        with self._observed("GetModelInfo", context):
-            g = self.gripper
-            return pb.ModelInfo(
-                models=[pb.ModelDescription(name=m.name, version=m.version, kind=m.kind,
-                                            config_json=json.dumps(m.config, sort_keys=True))
-                        for m in self.engine.models],
-                gripper=pb.GripperSpec(name=g.name, max_width=g.max_width, height=g.height,
-                                       finger_width=g.finger_width, depth_base=g.depth_base,
-                                       finger_length=g.finger_length, approach_distance=g.approach_distance),
-                limits=self.limits.to_proto(), server_version=SERVER_VERSION)
+    def get_model_info(self, request: pb.GetModelInfoRequest, context: grpc.ServicerContext):
+        g = self.gripper
+        return pb.ModelInfo(
+            models=[pb.ModelDescription(name=m.name, version=m.version, kind=m.kind,
+                                        config_json=json.dumps(m.config, sort_keys=True))
+                    for m in self.engine.models],
+            gripper=pb.GripperSpec(name=g.name, max_width=g.max_width, height=g.height,
+                                   finger_width=g.finger_width, depth_base=g.depth_base,
+                                   finger_length=g.finger_length, approach_distance=g.approach_distance),
+            limits=self.limits.to_proto(), server_version=SERVER_VERSION)
 
-    def _observed(self, rpc: str, context: grpc.ServicerContext) -> _Observed:
-        return _Observed(self.metrics, rpc, context)
+    def _observed(self, rpc: str, request_type: type[Message],
+                  impl: Callable[[Message, grpc.ServicerContext], Message]):
+        """``impl`` as a handler of raw request bytes: parses them, counts the RPC by its final
+        status code, times it, and answers any exception through ``status_of``."""
+        metrics = self.metrics
 
+        def handle(raw: bytes, context: grpc.ServicerContext) -> Message:
+            start, request_id = time.perf_counter(), ""
+            try:
+                try:
+                    request = request_type.FromString(raw)
+                except DecodeError as err:
+                    raise InvalidInputError(f"request: not a valid {request_type.DESCRIPTOR.full_name} "
+                                       f"message ({err})") from None
+                request_id = getattr(request, "request_id", "")
+                response = impl(request, context)
+            except Exception as err:  # noqa: BLE001 - every failure gets a status, bugs INTERNAL
+                code, message = status_of(err, rpc, request_id)
+            else:
+                code, message = grpc.StatusCode.OK, ""
+            finally:
+                metrics.latency.labels(rpc).observe(time.perf_counter() - start)
+            metrics.requests.labels(rpc, code.name).inc()
+            if code is not grpc.StatusCode.OK:
+                context.abort(code, message)
+            return response
 
-class _Observed:
-    """Counts the RPC by its final status code and times it; turns an unexpected exception
-    into INTERNAL (logged) instead of a dropped connection."""
-
-    def __init__(self, metrics: ServerMetrics, rpc: str, context: grpc.ServicerContext) -> None:
-        self.metrics, self.rpc, self.context = metrics, rpc, context
-
-    def __enter__(self) -> _Observed:
-        self.start = time.perf_counter()
-        return self
-
-    def __exit__(self, kind, err, tb) -> None:
-        unexpected = err is not None and self.context.code() is None  # not an abort: a bug
-        code = grpc.StatusCode.INTERNAL if unexpected else (self.context.code() or grpc.StatusCode.OK)
-        self.metrics.requests.labels(self.rpc, code.name).inc()
-        self.metrics.latency.labels(self.rpc).observe(time.perf_counter() - self.start)
-        if unexpected:
-            LOG.error("%s failed", self.rpc, exc_info=(kind, err, tb))
-            self.context.abort(code, f"internal error: {type(err).__name__}: {err}")
+        return handle
 
 
 class _InFlight:

@@ -179,8 +179,9 @@ def _no_intrinsics() -> pb.DepthImage:
     (_bad_depth(depth_scale=0.0), "depth_image.depth_scale: must be a positive"),
     (_bad_depth(width=0), "depth_image.width: must be a positive"),
     (_bad_depth(encoding=7), "depth_image.encoding: unknown value 7"),
-    (_bad_depth(fx=0.0), "depth_image.intrinsics.fx: must be a positive focal length"),
-    (_bad_depth(fy=float("nan")), "depth_image.intrinsics.fy: must be a positive focal length"),
+    (_bad_depth(fx=0.0), r"depth_image.intrinsics.fx: must be a focal length in \[1, 1e\+06\] pixels"),
+    (_bad_depth(fy=float("nan")), "depth_image.intrinsics.fy: must be a focal length in"),
+    (_bad_depth(fx=1e-308), "depth_image.intrinsics.fx: must be a focal length in"),  # an absurd camera
     (_bad_depth(cx=8.0), r"depth_image.intrinsics.cx: must lie inside the image \[0, 8\)"),
     (_bad_depth(cy=-1.0), "depth_image.intrinsics.cy: must lie inside"),
     (_no_intrinsics(), "depth_image.intrinsics: missing"),
@@ -262,3 +263,14 @@ def test_grpc_module_imports_inside_graspd_client():
     assert graspd_pb2_grpc.graspd_dot_v1_dot_graspd__pb2 is pb  # one module, one descriptor pool entry
     assert hasattr(graspd_pb2_grpc, "GraspDetectorStub")
     assert hasattr(graspd_pb2_grpc, "add_GraspDetectorServicer_to_server")
+
+
+def test_pose_limits_and_huge_quaternions() -> None:
+    # Components near the float limit: |q| overflows, so a one-step normalisation gave identity.
+    huge = pb.Pose(orientation=pb.Quaternion(x=1e308, y=1e308, z=0, w=0))
+    plain = pb.Pose(orientation=pb.Quaternion(x=1, y=1, z=0, w=0))
+    np.testing.assert_allclose(pose_from_proto(huge), pose_from_proto(plain), atol=1e-12)
+    assert not np.allclose(pose_from_proto(plain)[:3, :3], np.eye(3))
+    far = pb.Pose(position=pb.Vec3(x=1e308, y=1e308, z=1e308), orientation=pb.Quaternion(w=1))
+    with pytest.raises(ValueError, match=r"^camera_to_world.position: 1e\+308 m exceeds the limit"):
+        pose_from_proto(far)

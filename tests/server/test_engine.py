@@ -7,7 +7,8 @@ import threading
 import numpy as np
 import pytest
 
-from graspd.server.engine import DetectionEngine, OverloadedError
+from graspd.server.engine import DetectionEngine
+from graspd.server.errors import OverloadedError
 from graspd.server.requests import DetectInput
 
 from .conftest import table_scene

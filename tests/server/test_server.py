@@ -150,6 +150,14 @@ def _bad_requests() -> dict[str, tuple[pb.DetectGraspsRequest, str]]:
     bad_fx = pb.DepthImage()
     bad_fx.CopyFrom(good_depth)
     bad_fx.intrinsics.fx = 0.0
+    tiny_fx = pb.DepthImage()
+    tiny_fx.CopyFrom(good_depth)
+    tiny_fx.intrinsics.fx = 1e-308  # once answered "points must be finite"
+    far = table_scene()
+    far[17] = (0.0, 0.0, 82.0)  # beyond the sparse grid; once refused only if sampled
+    far_depth = depth.astype(np.float32) / 1000
+    far_depth[:5] = 100.0  # no-return pixels sent as 100 m
+    huge_pose = pb.Pose(position=pb.Vec3(x=1e308, y=1e308, z=1e308), orientation=pb.Quaternion(w=1))
     return {
         "no input": (pb.DetectGraspsRequest(), "input"),
         "NaN point": (pb.DetectGraspsRequest(point_cloud=inf_cloud), "point_cloud.xyz"),
@@ -178,6 +186,12 @@ def _bad_requests() -> dict[str, tuple[pb.DetectGraspsRequest, str]]:
         "gripper width": (cloud_request(max_gripper_width=0.5), "max_gripper_width"),
         "min score": (cloud_request(min_score=float("nan")), "min_score"),
         "pose": (cloud_request(camera_to_world=pb.Pose()), "camera_to_world.orientation"),
+        "tiny focal length": (pb.DetectGraspsRequest(depth_image=tiny_fx), "depth_image.intrinsics.fx"),
+        "point beyond the grid": (cloud_request(far), "point_cloud.points: 1 points lie beyond 80 m"),
+        "depth beyond the grid": (pb.DetectGraspsRequest(depth_image=wire.depth_to_proto(far_depth,
+                                                                                          INTRINSICS)),
+                                  "depth_image.data: 800 points lie beyond 80 m"),
+        "pose far away": (cloud_request(camera_to_world=huge_pose), "camera_to_world.position"),
     }
 
 
@@ -188,6 +202,22 @@ def test_bad_input_is_invalid_argument_naming_the_field(grasp_server, case) -> N
         stub(grasp_server.target).DetectGrasps(request, timeout=30)
     assert err.value.code() == grpc.StatusCode.INVALID_ARGUMENT
     assert err.value.details().startswith(field), err.value.details()
+
+
+@pytest.mark.parametrize("payload", [b"\xff" * 64, b"\x0a\xff\xff\xff\x7f" + b"\0" * 8,
+                                     cloud_request().SerializeToString()[:-7]],
+                         ids=["random", "bad length", "truncated"])
+def test_malformed_bytes_are_invalid_argument_and_counted(grasp_server, payload) -> None:
+    channel = grpc.insecure_channel(grasp_server.target)
+    raw = channel.unary_unary("/graspd.v1.GraspDetector/DetectGrasps")  # bytes in, bytes out
+    counted = {"rpc": "DetectGrasps", "code": "INVALID_ARGUMENT"}
+    before = metric(scrape(grasp_server), "graspd_requests_total", **counted)
+    with pytest.raises(grpc.RpcError) as err:
+        raw(payload, timeout=30)
+    assert err.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+    assert err.value.details().startswith("request: not a valid graspd.v1.DetectGraspsRequest")
+    assert metric(scrape(grasp_server), "graspd_requests_total", **counted) == before + 1
+    assert stub(grasp_server.target).GetModelInfo(pb.GetModelInfoRequest(), timeout=30).models
 
 
 def test_oversized_message_is_refused_and_the_server_keeps_serving(grasp_server) -> None:
@@ -315,14 +345,33 @@ def test_token_and_tls(start_server, self_signed, tmp_path) -> None:
         stub(server.target).GetModelInfo(pb.GetModelInfoRequest(), metadata=good, timeout=3)
 
 
-@pytest.mark.parametrize("problem", ["missing", "corrupt", "port in use", "negative threshold"])
+BAD_STARTS = {"missing": "nowhere.pt", "corrupt": "not a readable checkpoint",
+              "empty": "not a readable checkpoint", "config {}": "do not make a grasp model",
+              "config []": "a config that is not a JSON object", "NaN weights": "hold NaN or inf values",
+              "port in use": "--port", "negative threshold": "--collision-thresh: must be >= 0"}
+
+
+@pytest.mark.parametrize("problem", sorted(BAD_STARTS))
 def test_bad_start_fails_with_one_line(problem, server_checkpoint, tmp_path) -> None:
+    import torch
+
     checkpoint, port = server_checkpoint, free_port()
     if problem == "missing":
         checkpoint = tmp_path / "nowhere.pt"
-    elif problem == "corrupt":
-        checkpoint = tmp_path / "corrupt.pt"
-        checkpoint.write_bytes(server_checkpoint.read_bytes()[:5000])
+    elif problem in ("corrupt", "empty"):
+        checkpoint = tmp_path / f"{problem}.pt"
+        checkpoint.write_bytes(server_checkpoint.read_bytes()[:5000] if problem == "corrupt" else b"")
+    elif problem.startswith("config"):
+        payload = torch.load(server_checkpoint, weights_only=True)
+        payload["config"] = problem.split()[1]
+        checkpoint = tmp_path / "config.pt"
+        torch.save(payload, checkpoint)
+    elif problem == "NaN weights":  # once: loaded, warmed up, SERVING, 0 grasps for every request
+        payload = torch.load(server_checkpoint, weights_only=True)
+        name = next(k for k, v in payload["state_dict"].items() if v.is_floating_point())
+        payload["state_dict"][name] = torch.full_like(payload["state_dict"][name], float("nan"))
+        checkpoint = tmp_path / "nan.pt"
+        torch.save(payload, checkpoint)
     extra = ("--collision-thresh", "-0.5") if problem == "negative threshold" else ()
     command = server_command("--host", "127.0.0.1", "--port", str(port), "--metrics-port", "0",
                              "--checkpoint", str(checkpoint), "--segmentation", "plane-dbscan", *extra)
@@ -338,9 +387,7 @@ def test_bad_start_fails_with_one_line(problem, server_checkpoint, tmp_path) -> 
     assert result.returncode == 2
     message = result.stderr.strip().splitlines()
     assert len(message) == 1 and message[0].startswith("grasp-server: "), result.stderr
-    expected = {"missing": "nowhere.pt", "corrupt": "not a readable checkpoint",
-                "port in use": "--port", "negative threshold": "--collision-thresh: must be >= 0"}[problem]
-    assert expected in message[0]
+    assert BAD_STARTS[problem] in message[0]
 
 
 def test_collision_threshold_flag_and_variable_reach_the_detector(server_checkpoint) -> None:

@@ -53,16 +53,26 @@ class GraspDetectorServicer:
 
     def DetectGrasps(self, request, context):
         """Runs the detector on one point cloud or depth image.
-        Errors: INVALID_ARGUMENT for malformed input (the message names the field, e.g.
-        "point_cloud.xyz: 1199 bytes is not num_points x 12 = 1200"), RESOURCE_EXHAUSTED when
-        the input exceeds InputLimits.
+        Errors, each with what the client can do:
+        * INVALID_ARGUMENT: the request is malformed: bytes that do not parse as a
+        DetectGraspsRequest, or a field outside InputLimits or otherwise wrong; the message
+        starts with the field's path, e.g. "point_cloud.xyz: 1199 bytes is not num_points x 12
+        = 1200". Fix the request.
+        * RESOURCE_EXHAUSTED: every detection slot and queue place is busy (back off and retry),
+        or the message exceeds the server's 16 MiB limit (grpc's own refusal).
+        * UNAVAILABLE: the models are still warming up, or the server is draining; retry (the SDK
+        does). UNAUTHENTICATED: the server wants a bearer token and got none or a wrong one.
+        * DEADLINE_EXCEEDED / CANCELLED: the deadline passed or the client cancelled; the
+        detection stopped at its next stage.
+        * INTERNAL: a server bug; the message is only "internal error, request_id=ID" (the
+        request's request_id, else a new one) and the server's log has the details under ID.
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
     def GetModelInfo(self, request, context):
-        """Describes the loaded models, the gripper and the input limits.
+        """Describes the loaded models, the gripper and the input limits. Errors as above.
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
