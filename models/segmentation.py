@@ -24,6 +24,9 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 import open3d as o3d
 import torch
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 from torch import nn
 
 from graspd.models.backbone import ResUNet, ResUNetConfig
@@ -331,9 +334,42 @@ def _check_cloud(points: np.ndarray) -> np.ndarray:
 
 
 def _dbscan(points: np.ndarray, eps: float, min_points: int) -> np.ndarray:
-    """open3d DBSCAN: (M, 3) -> (M,) int64 cluster ids, -1 = noise."""
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=np.float64)))
-    return np.asarray(pcd.cluster_dbscan(eps, min_points, print_progress=False), dtype=np.int64)
+    """DBSCAN: (M, 3) -> (M,) int64 cluster ids, -1 = noise; open3d's ``cluster_dbscan``
+    labels exactly (tests/models/test_segmentation.py), from scipy's k-d tree and graph
+    components, which release the GIL where open3d's holds it for the whole clustering (2.8 s
+    on a 155 k-point rough plane, with every gRPC thread of the server waiting).
+
+    A point with at least min_points points (itself included) within eps is a core point;
+    clusters are the connected groups of core points, numbered as a scan in index order finds
+    them (by their lowest core point); a border point joins the first-found cluster among its
+    core neighbours.
+    """
+    n = len(points)
+    labels = np.full(n, -1, dtype=np.int64)
+    if n == 0:
+        return labels
+    pairs = cKDTree(np.asarray(points, dtype=np.float64)).query_pairs(eps, output_type="ndarray")
+    a, b = pairs[:, 0], pairs[:, 1]
+    core = np.bincount(pairs.ravel(), minlength=n) + 1 >= min_points
+    if not core.any():
+        return labels
+    linked = core[a] & core[b]
+    graph = csr_matrix((np.ones(int(linked.sum()), np.int8), (a[linked], b[linked])), shape=(n, n))
+    _, component = connected_components(graph, directed=False)
+    core_index = np.flatnonzero(core)
+    lowest = np.full(component.max() + 1, n, dtype=np.int64)
+    np.minimum.at(lowest, component[core_index], core_index)
+    rank = np.empty(len(lowest), dtype=np.int64)
+    rank[np.argsort(lowest, kind="stable")] = np.arange(len(lowest))
+    labels[core] = rank[component[core]]
+    unset = np.iinfo(np.int64).max
+    border = np.full(n, unset, dtype=np.int64)
+    for u, v in ((a, b), (b, a)):
+        reach = ~core[u] & core[v]
+        np.minimum.at(border, u[reach], labels[v[reach]])
+    joined = border != unset
+    labels[joined] = border[joined]
+    return labels
 
 
 def _relabel_by_size(clusters: np.ndarray, min_size: int) -> np.ndarray:
@@ -353,11 +389,10 @@ def _relabel_by_size(clusters: np.ndarray, min_size: int) -> np.ndarray:
 
 def _propagate(source: np.ndarray, labels: np.ndarray, query: np.ndarray) -> np.ndarray:
     """labels (S,) of source (S, 3) -> (Q,) labels of query (Q, 3) by nearest source point
-    (open3d's batched k-NN: ~15 ms for 20k queries on 15k points, 150x chunked cdist)."""
-    nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(np.ascontiguousarray(source, np.float32)))
-    nns.knn_index()
-    index, _ = nns.knn_search(o3d.core.Tensor(np.ascontiguousarray(query, np.float32)), 1)
-    return labels[index.numpy()[:, 0]]
+    (scipy's k-d tree, on every core and without the GIL: open3d's k-NN held it ~180 ms for
+    a 300 k-point cloud)."""
+    _, index = cKDTree(np.asarray(source, dtype=np.float64)).query(query, k=1, workers=-1)
+    return labels[index]
 
 
 def _voxel_means(points: np.ndarray, voxel_size: float) -> tuple[np.ndarray, np.ndarray]:

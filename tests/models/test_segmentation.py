@@ -18,6 +18,7 @@ from graspd.models.segmentation import (
     PointSegmenter,
     Segmenter,
     SegmenterConfig,
+    _dbscan,
     instance_metrics,
     load_segmenter,
     save_segmenter,
@@ -96,6 +97,21 @@ def test_fallback_edge_cases() -> None:
 
 
 # -- metrics ---------------------------------------------------------------------------------
+@pytest.mark.parametrize("seed", range(6))
+def test_dbscan_labels_are_open3ds(seed: int) -> None:
+    # Blobs of different spreads plus uniform noise: core, border and noise points, clusters
+    # that touch through border points; min_points 1 makes every point a core point.
+    rng = np.random.default_rng(seed)
+    centres = rng.uniform(-0.2, 0.2, (int(rng.integers(1, 6)), 3))
+    points = np.concatenate([c + rng.normal(0, rng.uniform(0.003, 0.02), (int(rng.integers(20, 600)), 3))
+                             for c in centres] + [rng.uniform(-0.3, 0.3, (60, 3))])
+    eps, min_points = float(rng.uniform(0.005, 0.03)), int(rng.choice([1, 2, 5, 10]))
+    reference = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    expected = np.asarray(reference.cluster_dbscan(eps, min_points, print_progress=False))
+    assert _dbscan(points, eps, min_points).tolist() == expected.tolist()
+    assert _dbscan(points[:0], eps, min_points).shape == (0,)
+
+
 def test_instance_metrics_match_a_hand_computation() -> None:
     #        points:  0  1  2  3  4  5  6  7  8  9
     gt = np.array([0, 0, 1, 1, 1, 1, 2, 2, 0, 0])  # A = 2..5, B = 6..7
