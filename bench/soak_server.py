@@ -8,9 +8,9 @@ grasp-server (the shipped model unless told; one detection slot, a queue of 6) t
 on and off, deadlines of 60 s and of 0.4 s. Expected answers: OK; RESOURCE_EXHAUSTED when the
 queue is full (counted; the client then waits 0.5 s); DEADLINE_EXCEEDED only for the short
 deadlines. Anything else is an unexpected error. Every 5 s the server's RSS, open file
-descriptors and threads are sampled. Prints the counts, p50 / p99 latency of the first and the last minute, and the
-growth of RSS, descriptors and threads after the first minute (warm-up); writes the samples
-to OUT/samples.csv and the RSS curve to OUT/rss.svg.
+descriptors and threads are sampled. Prints the counts, p50 / p99 latency of the first and
+the last minute, and the growth of RSS, descriptors and threads after the first minute
+(warm-up); writes the samples to OUT/samples.csv and the RSS curve to OUT/rss.svg.
 """
 
 from __future__ import annotations
