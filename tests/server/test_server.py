@@ -348,7 +348,18 @@ def test_token_and_tls(start_server, self_signed, tmp_path) -> None:
 BAD_STARTS = {"missing": "nowhere.pt", "corrupt": "not a readable checkpoint",
               "empty": "not a readable checkpoint", "config {}": "do not make a grasp model",
               "config []": "a config that is not a JSON object", "NaN weights": "hold NaN or inf values",
-              "port in use": "--port", "negative threshold": "--collision-thresh: must be >= 0"}
+              "port in use": "--port", "negative threshold": "--collision-thresh: must be >= 0",
+              "pickle payload": "not a readable checkpoint: UnpicklingError"}
+
+
+class _Payload:
+    """Unpickling this runs code: it writes the file named in ``marker``."""
+
+    def __init__(self, marker) -> None:
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (open, (self.marker, "w"))
 
 
 @pytest.mark.parametrize("problem", sorted(BAD_STARTS))
@@ -365,6 +376,12 @@ def test_bad_start_fails_with_one_line(problem, server_checkpoint, tmp_path) -> 
         payload = torch.load(server_checkpoint, weights_only=True)
         payload["config"] = problem.split()[1]
         checkpoint = tmp_path / "config.pt"
+        torch.save(payload, checkpoint)
+    elif problem == "pickle payload":  # a checkpoint that would run code if unpickled
+        marker = tmp_path / "code-ran"
+        payload = torch.load(server_checkpoint, weights_only=True)
+        payload["metadata"] = _Payload(marker)
+        checkpoint = tmp_path / "malicious.pt"
         torch.save(payload, checkpoint)
     elif problem == "NaN weights":  # once: loaded, warmed up, SERVING, 0 grasps for every request
         payload = torch.load(server_checkpoint, weights_only=True)
@@ -388,6 +405,10 @@ def test_bad_start_fails_with_one_line(problem, server_checkpoint, tmp_path) -> 
     message = result.stderr.strip().splitlines()
     assert len(message) == 1 and message[0].startswith("grasp-server: "), result.stderr
     assert BAD_STARTS[problem] in message[0]
+    if problem == "pickle payload":
+        assert not (tmp_path / "code-ran").exists()  # refused without running it
+        torch.load(checkpoint, weights_only=False)  # the payload is live: plain unpickling runs it
+        assert (tmp_path / "code-ran").exists()
 
 
 def test_collision_threshold_flag_and_variable_reach_the_detector(server_checkpoint) -> None:
