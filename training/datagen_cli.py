@@ -101,6 +101,20 @@ def mesh_uri(path: Path, root: Path, ycb_dir: Path | None) -> str:
     return str(path.relative_to(root.resolve())) if path.is_relative_to(root.resolve()) else str(path)
 
 
+def labellable(models: list[ObjectModel]) -> tuple[list[ObjectModel], list[tuple[str, str]]]:
+    """The models whose mesh can be labelled, and (name, reason) for the others (pybullet_data's
+    random_urdfs/168 has no triangles). Deterministic, so every shard draws from the same pool."""
+    usable, skipped = [], []
+    for model in models:
+        try:
+            load_object_mesh(model.mesh, scale=model.scale)
+        except ValueError as err:
+            skipped.append((model.name, str(err)))
+        else:
+            usable.append(model)
+    return usable, skipped
+
+
 def generate_scene(config: DatagenConfig, models: list[ObjectModel], index: int) -> SceneTiming:
     """Build, label and render scene ``index``; writes COMPLETE last."""
     sdir = scene_dir(config.root, index)
@@ -192,6 +206,12 @@ def main(argv: list[str] | None = None) -> int:
                             num_primitives=args.primitives, seed=OBJECT_SET_SEED, limit=args.objects)
     except (ValueError, FileNotFoundError) as err:
         print(f"grasp-datagen: {err}", file=sys.stderr)
+        return 2
+    models, skipped = labellable(models)
+    for name, reason in skipped:
+        print(f"grasp-datagen: leaving {name} out of the pool: {reason}", file=sys.stderr)
+    if not models:
+        print("grasp-datagen: no object of the pool has a usable mesh", file=sys.stderr)
         return 2
     noise = DepthNoise(enabled=not args.no_noise)
     config = DatagenConfig(root, args.split, args.scenes, args.views, args.seed, noise=noise)

@@ -132,3 +132,13 @@ def test_merge_refuses_shards_of_different_generations(tmp_path, capsys) -> None
     shards = [str(tmp_path / "a"), str(tmp_path / "b")]
     assert datagen_main(["merge", "--out", str(tmp_path / "m"), *shards]) == 1
     assert "seed 1 differs" in capsys.readouterr().err
+
+
+def test_objects_without_a_usable_mesh_leave_the_pool() -> None:
+    from graspd.sim_client.objects import random_urdf_model
+    from graspd.training.datagen_cli import labellable
+
+    good, broken = random_urdf_model(0), random_urdf_model(168)  # pybullet_data's 168.obj has no triangles
+    usable, skipped = labellable([good, broken])
+    assert usable == [good]
+    assert [name for name, _ in skipped] == ["random_urdf_168"] and "no triangles" in skipped[0][1]
