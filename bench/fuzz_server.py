@@ -31,6 +31,7 @@ from pathlib import Path
 
 import grpc
 import numpy as np
+from soak_server import process_stats  # bench/, beside this script
 
 from graspd.client import wire
 from graspd.client.camera import CameraIntrinsics
@@ -45,6 +46,7 @@ ALLOWED = {"OK", "INVALID_ARGUMENT", "RESOURCE_EXHAUSTED"}
 FIELD_PATH = re.compile(r"^[a-z_]+(\.[a-z_]+)*: ")  # "depth_image.intrinsics.fx: ..."
 HOSTILE_FLOATS = (float("nan"), float("inf"), -float("inf"), 1e308, -1e308, 1e-308, -1.0, 0.0, 3.4e38)
 CALL_TIMEOUT_S = 60.0
+WARM_CALLS = 200  # RSS after this many calls is the baseline of the growth check
 
 
 def table_cloud(rng: np.random.Generator, n: int = 3000) -> np.ndarray:
@@ -160,13 +162,6 @@ def not_grpc(port: int, rng: np.random.Generator) -> None:
             s.recv(1024)
 
 
-def rss_mb(pid: int) -> float:
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) / 1024
-    raise RuntimeError("no VmRSS")
-
-
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--requests", type=int, default=10_000)
@@ -219,9 +214,9 @@ def main() -> int:
                 if server.process.poll() is not None:
                     failures.append(f"after call {i}: the server exited with {server.process.returncode}")
                     break
-            if i == 199:
-                warm_rss = rss_mb(server.process.pid)
-        end_rss = rss_mb(server.process.pid)
+            if i == min(WARM_CALLS, args.requests) - 1:
+                warm_rss = process_stats(server.process.pid)[0]
+        end_rss = process_stats(server.process.pid)[0]
         health.close()
     wall = time.perf_counter() - start
     by_code = collections.Counter()
@@ -233,7 +228,8 @@ def main() -> int:
         row = {code: n for (k, code), n in counts.items() if k == kind}
         print(f"  {kind:<18} " + ", ".join(f"{code} {n}" for code, n in sorted(row.items())))
     growth = 100 * (end_rss / warm_rss - 1) if warm_rss else float("nan")
-    print(f"server RSS: {warm_rss:.0f} MB after 200 calls, {end_rss:.0f} MB at the end ({growth:+.1f} %)")
+    print(f"server RSS: {warm_rss:.0f} MB after {min(WARM_CALLS, args.requests)} calls, {end_rss:.0f} MB "
+          f"at the end ({growth:+.1f} %)")
     if warm_rss and growth > 5:
         failures.append(f"RSS grew {growth:.1f} % (limit 5 %)")
     print(f"failures: {len(failures)}")

@@ -296,10 +296,11 @@ def pose_from_proto(pose: pb.Pose, field: str = "camera_to_world") -> np.ndarray
     if not np.isfinite(q).all():
         raise ValueError(f"{field}.orientation: NaN or infinite value")
     scale = np.abs(q).max()  # normalise in two steps: |q| itself overflows for q ~ 1e308
-    if not scale > 0 or np.linalg.norm(q / scale) * scale < 1e-6:
+    q = q / scale if scale > 0 else q
+    norm = np.linalg.norm(q)
+    if not scale > 0 or norm * scale < 1e-6:
         raise ValueError(f"{field}.orientation: zero quaternion")
-    q = q / scale
-    x, y, z, w = q / np.linalg.norm(q)
+    x, y, z, w = q / norm
     T = np.eye(4)
     T[:3, :3] = [[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
                  [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],

@@ -55,8 +55,7 @@ def load_checkpoint(path: str | Path, kind: str | None = None,
     try:
         payload = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as err:  # noqa: BLE001 - any failure to read is one clear error
-        reason = (str(err).splitlines() or [""])[0][:200]  # an empty file's error has no text
-        raise CheckpointError(f"{path} is not a readable checkpoint: {type(err).__name__}: {reason}") from err
+        raise CheckpointError(f"{path} is not a readable checkpoint: {_first_line(err)}") from err
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
         raise CheckpointError(f"{path} is not a graspd checkpoint")
     if payload.get("version") != CHECKPOINT_VERSION:
@@ -90,10 +89,14 @@ def load_model(path: str | Path, kind: str, build: Callable[[dict[str, Any]], to
         model = build(state["config"])
         model.load_state_dict(state["state_dict"])
     except (KeyError, TypeError, ValueError, RuntimeError) as err:
-        reason = (str(err).splitlines() or [""])[0][:200]
         raise CheckpointError(f"{path}: its config and weights do not make a {kind} model: "
-                              f"{type(err).__name__}: {reason}") from err
+                              f"{_first_line(err)}") from err
     return model, state
+
+
+def _first_line(err: BaseException) -> str:
+    """"Type: first line of the message" for a one-line error (an empty file's has no text)."""
+    return f"{type(err).__name__}: {(str(err).splitlines() or [''])[0][:200]}"
 
 
 def file_version(path: str | Path) -> str:

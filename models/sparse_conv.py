@@ -256,14 +256,14 @@ def _dense_lookup(base: Tensor, offsets: Tensor, sites: Tensor, step: int) -> Te
     lo = torch.minimum(sites[:, 1:].amin(0), base[:, 1:].amin(0) + offsets.amin(0))
     hi = torch.maximum(sites[:, 1:].amax(0), base[:, 1:].amax(0) + offsets.amax(0))
     extent = (hi - lo) // step + 1
-    num_batches = int(sites[:, 0].max()) + 1
-    cells = num_batches * int(extent.prod())
+    per_batch = int(extent.prod())
+    cells = (int(sites[:, 0].max()) + 1) * per_batch
     if cells > DENSE_CELLS_PER_SITE * len(sites):
         return None
     strides = torch.stack([extent[1] * extent[2], extent[2], torch.ones_like(extent[2])])
 
     def cell(c: Tensor) -> Tensor:
-        return c[:, 0] * int(extent.prod()) + ((c[:, 1:] - lo) // step * strides).sum(1)
+        return c[:, 0] * per_batch + ((c[:, 1:] - lo) // step * strides).sum(1)
 
     table = torch.full((cells,), -1, dtype=torch.int32, device=sites.device)
     table[cell(sites)] = torch.arange(len(sites), dtype=torch.int32, device=sites.device)
