@@ -7,11 +7,18 @@
 #   BUDGET=4160 bash tools/reproduce_results.sh val   # inference settings (collision, seeds) on data/val
 #   BUDGET=4160 bash tools/reproduce_results.sh fit   # erf-cpu, gsnet-cpu and the oracle on 48 training frames
 #   bash tools/reproduce_results.sh tables   # the RESULTS.md tables from reports/
+#   bash tools/reproduce_results.sh data-240       # data/train-240: 240 objects, 5000 frames
+#   bash tools/reproduce_results.sh train-240      # the 4160-step pair continued on it, with snapshots
+#   bash tools/reproduce_results.sh select-240     # each snapshot on data/val; the best -> selected/
+#   BUDGET=t240 bash tools/reproduce_results.sh eval erf-cpu gsnet-cpu gbs   # its reports
 # BUDGET (steps, default 480: the four-network study) picks the runs and reports: 480 uses
 # runs/CONFIG and reports/; another budget uses runs/CONFIG-BUDGET, which starts from the
 # last.pt of the longest shorter run (runs/CONFIG-B, B < BUDGET, else the study's: a longer
 # run continues a shorter one; with none, it starts afresh), and reports/budget-BUDGET/.
 # Stages resume: datagen skips finished scenes, training resumes from last.pt.
+# BUDGET=t240 names the pair continued on data/train-240 (the train-240 stage): runs/CONFIG-t240,
+# scored from the snapshot select-240 chose (runs/CONFIG-t240/selected/CONFIG.pt), reports in
+# reports/train-240/.
 # The study was scored with GSNet's collision threshold, 0.01; other budgets with the detector's
 # default (0, chosen on data/val). COLLISION_THRESH=T overrides it, into $REPORTS/collision-T/;
 # NUM_SEEDS=M scores with M seed points instead of the model's, into $REPORTS/seeds-M/.
@@ -30,10 +37,15 @@ SPLITS=(seen similar novel)
 STUDY_STEPS=480 SHIPPED_STEPS=4160 BATCH=4 EPOCHS=13 SEED=0
 BUDGET=${BUDGET:-$STUDY_STEPS}
 SEG_STEPS=640
+# The 240-object continuation: one epoch of data/train-240 (5000 frames) at the lr where the
+# paper's 13-epoch schedule ends (0.001 x 0.95^12), for both networks alike.
+T240_STEPS=1250 T240_LR=0.0005 T240_SNAPSHOT=250 T240_CONFIGS=(erf-cpu gsnet-cpu)
 COMMITTED=("models/checkpoints/budget-$BUDGET")  # folders of committed weights at this budget
 [[ $BUDGET != "$SHIPPED_STEPS" ]] || COMMITTED=(models/checkpoints "${COMMITTED[@]}")
 if [[ $BUDGET == "$STUDY_STEPS" ]]; then
   RUN_SUFFIX="" REPORTS=reports
+elif [[ $BUDGET == t240 ]]; then
+  RUN_SUFFIX=-t240 REPORTS=reports/train-240
 else
   RUN_SUFFIX=-$BUDGET REPORTS=reports/budget-$BUDGET
 fi
@@ -54,8 +66,9 @@ run_dir() {  # the training folder of config $1 at this budget
 }
 
 checkpoint() {  # the trained weights of config $1 at this budget
-  local path
-  for path in "$(run_dir "$1")/$1.pt" ${COMMITTED[@]+"${COMMITTED[@]/%//$1.pt}"}; do
+  local path run=$(run_dir "$1")/$1.pt
+  [[ $BUDGET != t240 ]] || run=$(run_dir "$1")/selected/$1.pt
+  for path in "$run" ${COMMITTED[@]+"${COMMITTED[@]/%//$1.pt}"}; do
     if [[ -f $path ]]; then echo "$path"; return; fi
   done
   echo "reproduce_results.sh: no weights for $1 at $BUDGET steps (train it first)" >&2
@@ -102,6 +115,50 @@ stage_train() {  # one thread each, all at once: they share the machine alike
     pids+=($!)
   done
   for pid in "${pids[@]}"; do wait "$pid"; done
+}
+
+shipped_4160() {  # the 4160-step weights of config $1 (models/checkpoints/budget-4160 once replaced)
+  local path
+  for path in "models/checkpoints/budget-$SHIPPED_STEPS/$1.pt" "models/checkpoints/$1.pt"; do
+    if [[ -f $path ]]; then echo "$path"; return; fi
+  done
+  return 1
+}
+
+stage_train_240() {  # like stage_train: one thread each, at once; resumes
+  local pids=() config
+  for config in "${T240_CONFIGS[@]}"; do
+    mkdir -p "runs/$config-t240"
+    OMP_NUM_THREADS=1 grasp-train --data data/train-240 --config "$config" --out "runs/$config-t240" \
+      --init "$(shipped_4160 "$config")" --lr $T240_LR --max-steps $T240_STEPS --batch-size $BATCH \
+      --seed $SEED --checkpoint-every 50 --snapshot-every $T240_SNAPSHOT --resume \
+      > "runs/$config-t240.log" 2>&1 &
+    pids+=($!)
+  done
+  for pid in "${pids[@]}"; do wait "$pid"; done
+}
+
+stage_select_240() {  # the starting weights and every snapshot on data/val; the best AP -> selected/
+  local config snapshot step best out=reports/train-240/val
+  mkdir -p "$out"
+  for config in "${T240_CONFIGS[@]}"; do
+    mkdir -p "runs/$config-t240/selected"
+    [[ -f $out/seen_$config-step000000.json ]] || grasp-eval --data data/val --split seen \
+      --checkpoint "$(shipped_4160 "$config")" --out "$out/seen_$config-step000000.json"
+    for snapshot in "runs/$config-t240/snapshots/$config"-step*.pt; do
+      step=${snapshot##*-step} && step=${step%.pt}
+      [[ -f $out/seen_$config-step$step.json ]] || grasp-eval --data data/val --split seen \
+        --checkpoint "$snapshot" --out "$out/seen_$config-step$step.json"
+    done
+    best=$(python tools/results_tables.py "$out" --best "$config")
+    echo "$config: the best AP on data/val is at step $best of the continuation"
+    if ((best == 0)); then
+      cp "$(shipped_4160 "$config")" "runs/$config-t240/selected/$config.pt"
+    else
+      cp "runs/$config-t240/snapshots/$config-step$(printf %06d "$best").pt" \
+        "runs/$config-t240/selected/$config.pt"
+    fi
+  done
 }
 
 stage_train_segmenter() {
@@ -164,10 +221,14 @@ stage_tables() {
   python tools/results_tables.py "$REPORTS"
 }
 
-stage=${1:?usage: reproduce_results.sh data|train|train-segmenter|eval|val|fit|tables [CONFIG...]}
+stage=${1:?usage: reproduce_results.sh data|data-240|train|train-240|select-240|train-segmenter|eval|val|fit|tables [CONFIG...]}
 shift
 case $stage in
   data) stage_data ;;
+  data-240) grasp-datagen --out data/train-240 --split train --scenes 625 --views 8 --objects 240 \
+    --primitives 80 --seed 0 --workers "$WORKERS" ;;
+  train-240) mkdir -p runs && stage_train_240 ;;
+  select-240) stage_select_240 ;;
   train) mkdir -p runs && stage_train "$@" ;;
   train-segmenter) stage_train_segmenter ;;
   eval) stage_eval "$@" ;;

@@ -1,6 +1,7 @@
 """Print docs/RESULTS.md's detector tables from a folder of grasp-eval / grasp-segeval reports.
 
     python tools/results_tables.py reports [--against reports/collision-0.01]
+    python tools/results_tables.py reports/train-240/val --best erf-cpu   # the step to keep
 
 Reads SPLIT_METHOD.json (grasp-eval) and segmenter_SPLIT.json / plane-dbscan_SPLIT.json
 (grasp-segeval), as tools/reproduce_results.sh names them, and prints markdown: the AP table
@@ -10,6 +11,8 @@ grasps per width class), paired per-frame differences, the outcomes of the evalu
 SPLIT_CONFIG-stepNNNN.json) and the segmenters' table. Methods, splits and tables without a
 report are left out. --against OTHER adds each method's paired difference to its report of the
 same name in OTHER (the same weights scored another way, e.g. another collision threshold).
+--best CONFIG prints only the step of CONFIG's snapshot reports with the highest AP (the
+earliest of equals): how a run is chosen on a validation split.
 """
 
 from __future__ import annotations
@@ -150,6 +153,15 @@ def steps_table(folder: Path) -> list[str]:
     return lines
 
 
+def best_step(folder: Path, config: str) -> int:
+    """The step of ``config``'s SPLIT_CONFIG-stepNNNN.json report with the highest AP."""
+    scored = sorted((int(p.stem.rsplit("-step", 1)[1]), json.loads(p.read_text())["AP"])
+                    for p in folder.glob(f"*_{config}-step*.json"))
+    if not scored:
+        raise SystemExit(f"results_tables.py: no {config} snapshot reports in {folder}")
+    return max(scored, key=lambda item: (item[1], -item[0]))[0]
+
+
 def segmenter_table(folder: Path) -> list[str]:
     lines = ["| segmenter | split | " + " | ".join(SEGMENT_COLUMNS) + " | s/frame |",
              "|---|---|" + "---|" * (len(SEGMENT_COLUMNS) + 1)]
@@ -166,10 +178,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("folder", type=Path)
     parser.add_argument("--against", type=Path, help="a folder of the same reports scored another way")
+    parser.add_argument("--best", metavar="CONFIG", help="print the step of CONFIG's best snapshot")
     args = parser.parse_args()
     for path in (args.folder, args.against):
         if path is not None and not path.is_dir():
             parser.error(f"{path} is not a folder of reports")
+    if args.best:
+        print(best_step(args.folder, args.best))
+        return
     folder = args.folder
     tables = [("AP", ap_table), ("AP by grasp width", scale_table),
               ("paired per-frame AP differences", paired_table),

@@ -31,19 +31,22 @@ from graspd.training.loop import (
 )
 from graspd.training.losses import LOSS_WEIGHTS, grasp_losses
 
+EPOCHS = 13  # the paper's
+
 
 @dataclass(frozen=True)
 class TrainConfig:
     data: Path
     config_name: str
     out: Path
-    epochs: int = 13  # the paper's
+    epochs: int = EPOCHS
     batch_size: int = BATCH_SIZE
     lr: float = LEARNING_RATE
     seed: int = 0
     loader_workers: int = 0
     max_steps: int | None = None  # stop early (smoke tests, equal-budget runs)
     checkpoint_every: int = 100
+    snapshot_every: int | None = None  # also keep the weights every N steps (out/snapshots/)
     log_every: int = 1
     device: str = "cpu"
     init: Path | None = None  # start from these weights (a fresh run only; optimizer and schedule start anew)

@@ -6,12 +6,15 @@ per-epoch permutation (DistributedDataParallel when the world has several). out/
 holds everything needed to resume (model, optimizer, scheduler, epoch, step, wall time,
 the global RNG and the loss's own generators: a resumed run repeats an uninterrupted one
 bitwise) and is rewritten every ``checkpoint_every`` steps and at each epoch end; out/curves.csv
-gets one row per logged step; the final float16 weights go to ``out/<final_name>``.
+gets one row per logged step; the final float16 weights go to ``out/<final_name>``. With
+``snapshot_every`` the float16 weights of every such step are also kept, as
+out/snapshots/<final stem>-stepNNNNNN.pt, so a run is chosen on a validation split afterwards.
 The model-specific part is ``loss(net, batch) -> {name: scalar tensor, ..., "total"}``.
 """
 
 from __future__ import annotations
 
+import argparse
 import csv
 import os
 import time
@@ -38,6 +41,29 @@ BATCH_SIZE = 4
 LossFn = Callable[[nn.Module, dict[str, torch.Tensor]], dict[str, torch.Tensor]]
 
 
+def add_loop_arguments(parser: argparse.ArgumentParser, epochs: int) -> None:
+    """The flags of the loop's fields, for the training commands (loop_arguments reads them)."""
+    parser.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    parser.add_argument("--epochs", type=int, default=epochs)
+    parser.add_argument("--max-steps", type=int, default=None)
+    parser.add_argument("--batch-size", type=int, default=BATCH_SIZE)
+    parser.add_argument("--lr", type=float, default=LEARNING_RATE)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--loader-workers", type=int, default=0)
+    parser.add_argument("--checkpoint-every", type=int, default=100, help="rewrite OUT/last.pt every N steps")
+    parser.add_argument("--snapshot-every", type=int, default=None,
+                        help="also keep the float16 weights every N steps in OUT/snapshots/ "
+                             "(to choose a step on a validation split)")
+    parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+
+
+def loop_arguments(args: argparse.Namespace) -> dict[str, Any]:
+    """The loop's fields of a training config, from add_loop_arguments' flags."""
+    return {name: getattr(args, name) for name in (
+        "epochs", "batch_size", "lr", "seed", "loader_workers", "max_steps", "checkpoint_every",
+        "snapshot_every", "device")}
+
+
 def validate_loop_config(cfg: Any) -> None:
     """Check the loop's fields of a training config (called from its ``__post_init__``)."""
     for name in ("epochs", "batch_size", "checkpoint_every", "log_every"):
@@ -47,6 +73,8 @@ def validate_loop_config(cfg: Any) -> None:
         raise ValueError(f"lr must be > 0, got {cfg.lr}")
     if cfg.max_steps is not None and cfg.max_steps < 1:
         raise ValueError(f"max_steps must be >= 1 or None, got {cfg.max_steps}")
+    if cfg.snapshot_every is not None and cfg.snapshot_every < 1:
+        raise ValueError(f"snapshot_every must be >= 1 or None, got {cfg.snapshot_every}")
     if cfg.loader_workers < 0:
         raise ValueError(f"loader_workers must be >= 0, got {cfg.loader_workers}")
 
@@ -94,6 +122,11 @@ def _save_resume(path: Path, kind: str, model_config: dict, model: nn.Module, op
              "generator_states": [g.get_state() for g in generators]}
     save_checkpoint(path, kind, model_config, model.state_dict(), {"train_config": jsonable(cfg)},
                     extra=extra)
+
+
+def snapshot_path(out: Path, final_name: str, step: int) -> Path:
+    """Where a run keeps its weights of ``step`` (``snapshot_every``)."""
+    return Path(out) / "snapshots" / f"{Path(final_name).stem}-step{step:06d}.pt"
 
 
 def _drop_rows_after(curves: Path, step: int) -> None:
@@ -164,6 +197,13 @@ def run_training(cfg: Any, *, dataset: Dataset, collate_fn: Callable, model: nn.
         _save_resume(last, kind, model_config, model, optimizer, scheduler, epoch, step, wall, cfg,
                      generators)
 
+    def save_weights(path: Path) -> None:  # the final weights, or a snapshot of them at this step
+        info = {"data": str(cfg.data), "frames": len(dataset), "steps": step, "epochs_completed": epoch,
+                "wall_seconds": round(wall, 1), **(metadata or {}), "train_config": jsonable(cfg),
+                "final_losses": losses}
+        path.parent.mkdir(parents=True, exist_ok=True)
+        save_checkpoint(path, kind, model_config, model.state_dict(), info, half=True)
+
     curves = cfg.out / "curves.csv"
     if rank == 0 and curves.is_file():
         _drop_rows_after(curves, step)  # logged after last.pt by a run that was then stopped
@@ -202,6 +242,8 @@ def run_training(cfg: Any, *, dataset: Dataset, collate_fn: Callable, model: nn.
                     bar.set_postfix(loss=f"{losses['total']:.3f}")
                     if rank == 0 and step % cfg.checkpoint_every == 0:
                         save_resume()
+                    if rank == 0 and cfg.snapshot_every and step % cfg.snapshot_every == 0:
+                        save_weights(snapshot_path(cfg.out, final_name, step))
                     if cfg.max_steps is not None and step >= cfg.max_steps:
                         done = True
                         break
@@ -218,8 +260,5 @@ def run_training(cfg: Any, *, dataset: Dataset, collate_fn: Callable, model: nn.
         if log:
             log.close()
     if rank == 0:
-        final = {"data": str(cfg.data), "frames": len(dataset), "steps": step, "epochs_completed": epoch,
-                 "wall_seconds": round(wall, 1), **(metadata or {}), "train_config": jsonable(cfg),
-                 "final_losses": losses}
-        save_checkpoint(cfg.out / final_name, kind, model_config, model.state_dict(), final, half=True)
+        save_weights(cfg.out / final_name)
     return {"steps": step, "epoch": epoch, "losses": losses, "wall_seconds": wall}

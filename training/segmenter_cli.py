@@ -21,12 +21,10 @@ from graspd.models.segmentation import (
     SegmenterConfig,
     load_segmenter,
 )
-from graspd.training.loop import check_new_or_resumed, describe_run
+from graspd.training.loop import add_loop_arguments, check_new_or_resumed, describe_run, loop_arguments
 from graspd.training.segmenter_training import (
-    BATCH_SIZE,
     EPOCHS,
     FINAL_WEIGHTS,
-    LEARNING_RATE,
     METRIC_KEYS,
     SegTrainConfig,
     evaluate_segmenter,
@@ -39,16 +37,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     add_version_flag(parser)
     parser.add_argument("--data", type=Path, required=True, help="graspd dataset folder")
     parser.add_argument("--out", type=Path, required=True)
-    parser.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
-    parser.add_argument("--epochs", type=int, default=EPOCHS)
-    parser.add_argument("--max-steps", type=int, default=None)
-    parser.add_argument("--batch-size", type=int, default=BATCH_SIZE)
-    parser.add_argument("--lr", type=float, default=LEARNING_RATE)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--loader-workers", type=int, default=0)
-    parser.add_argument("--checkpoint-every", type=int, default=100)
+    add_loop_arguments(parser, epochs=EPOCHS)
     parser.add_argument("--config", type=Path, default=None, help="a SegmenterConfig .json (to_dict)")
-    parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     parser.add_argument("--eval-data", type=Path, default=None,
                         help="after training, score the segmenter on this dataset (OUT/eval.json)")
     parser.add_argument("--eval-frames", type=int, default=None)
@@ -65,10 +55,7 @@ def main(argv: list[str] | None = None) -> int:
         ensure_writable(args.out, "--out", directory=True)
         seg = SegmenterConfig() if args.config is None else \
             SegmenterConfig.from_dict(json.loads(args.config.read_text()))
-        cfg = SegTrainConfig(args.data, args.out, seg, epochs=args.epochs, batch_size=args.batch_size,
-                             lr=args.lr, seed=args.seed, loader_workers=args.loader_workers,
-                             max_steps=args.max_steps, checkpoint_every=args.checkpoint_every,
-                             device=args.device)
+        cfg = SegTrainConfig(args.data, args.out, seg, **loop_arguments(args))
         result = train_segmenter(cfg)
         if args.eval_data is not None:
             report = evaluate_segmenter(result["model"], args.eval_data, args.eval_frames)

@@ -65,6 +65,7 @@ class SegTrainConfig:
     loader_workers: int = 0
     max_steps: int | None = None  # stop early (smoke tests)
     checkpoint_every: int = 100
+    snapshot_every: int | None = None  # also keep the weights every N steps (out/snapshots/)
     log_every: int = 1
     device: str = "cpu"
 

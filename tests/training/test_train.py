@@ -63,7 +63,7 @@ def tiny_config_file(tmp_path) -> str:
 def test_grasp_train_resumes_and_writes_weights(tiny_dataset, tmp_path, capsys) -> None:
     out = tmp_path / "run"
     args = ["--data", str(tiny_dataset), "--config", tiny_config_file(tmp_path), "--out", str(out),
-            "--batch-size", "1"]
+            "--batch-size", "1", "--snapshot-every", "2"]
     assert train_main([*args, "--max-steps", "1"]) == 0
     assert train_main([*args, "--max-steps", "2"]) == 2  # last.pt exists and no --resume
     assert "--resume" in capsys.readouterr().err
@@ -81,6 +81,14 @@ def test_grasp_train_resumes_and_writes_weights(tiny_dataset, tmp_path, capsys) 
     assert all(v.dtype == torch.float16 for v in torch.load(out / "tiny.pt", weights_only=True)
                ["state_dict"].values() if v.is_floating_point())
     GraspNetwork(ModelConfig.from_dict(weights["config"])).load_state_dict(weights["state_dict"])
+    # --snapshot-every 2 kept step 2's weights, beside the final (step 3) ones.
+    assert sorted(p.name for p in (out / "snapshots").iterdir()) == ["tiny-step000002.pt"]
+    snapshot = load_checkpoint(out / "snapshots" / "tiny-step000002.pt", kind="grasp")
+    assert snapshot["metadata"]["steps"] == 2 and snapshot["config"] == weights["config"]
+    state = weights["state_dict"]
+    assert any(not torch.equal(snapshot["state_dict"][k], state[k]) for k in state)
+    assert train_main([*args, "--max-steps", "4", "--resume", "--snapshot-every", "0"]) == 2
+    assert "snapshot_every must be >= 1" in capsys.readouterr().err
 
 
 def test_grasp_train_init_starts_a_run_from_given_weights(tiny_dataset, tmp_path, capsys) -> None:
