@@ -29,7 +29,7 @@ from graspd.client.files import describe_write_error, write_text_atomic
 from graspd.client.formatting import SHOWN_GRASPS, describe_model_info, grasp_table
 from graspd.client.render import render_grasps
 from graspd.client.scene_files import InputError, load_scene, read_text
-from graspd.client.sdk import DEFAULT_TARGET, GraspClient, GraspdError
+from graspd.client.sdk import DEFAULT_TARGET, ConnectionSettingError, GraspClient, GraspdError
 
 PROG = "grasp-client"
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_UNREACHABLE = 0, 1, 2, 3
@@ -184,27 +184,20 @@ def _health(args: argparse.Namespace) -> int:
     return EXIT_OK if status == "SERVING" else EXIT_ERROR
 
 
+CONNECTION_FLAGS = {"tls": "--tls", "client_cert": "--tls-client-cert", "client_key": "--tls-client-key"}
+
+
 def _client(args: argparse.Namespace) -> GraspClient:
     token = None
     if args.token_file is not None:
         token = read_text(args.token_file, "--token-file").strip()
         if not token:
             raise InputError(f"--token-file {args.token_file}: the file is empty")
-    tls = args.tls
-    if tls is not True and tls is not False:
-        tls = Path(tls)
-        if not tls.is_file():
-            raise InputError(f"--tls {tls}: no such file")
-    cert, key = args.tls_client_cert, args.tls_client_key
-    if (cert is None) != (key is None):
-        raise InputError("--tls-client-cert and --tls-client-key: give both or neither")
-    if cert is not None and tls is False:
-        raise InputError("--tls-client-cert: mutual TLS needs --tls")
-    for flag, path in (("--tls-client-cert", cert), ("--tls-client-key", key)):
-        if path is not None and not path.is_file():
-            raise InputError(f"{flag} {path}: no such file")
-    return GraspClient(args.server, timeout=args.timeout, tls=tls, client_cert=cert, client_key=key,
-                       token=token, wait_for_server=args.wait_for_server)
+    try:
+        return GraspClient(args.server, timeout=args.timeout, tls=args.tls, client_cert=args.tls_client_cert,
+                           client_key=args.tls_client_key, token=token, wait_for_server=args.wait_for_server)
+    except ConnectionSettingError as err:  # the SDK checks them; the message names the flag
+        raise InputError(f"{CONNECTION_FLAGS[err.field]}: {err.reason}") from None
 
 
 # -- output ----------------------------------------------------------------------------------

@@ -15,6 +15,7 @@ import numpy as np
 from graspd.client.files import write_bytes_atomic
 from graspd.client.grasp_set import GraspSet
 from graspd.client.gripper import GRASPNET_GRIPPER, GripperSpec
+from graspd.client.plane import fit_plane
 
 # Edges of the unit cube [0,1]^3 as vertex-index pairs, vertices numbered by bits (x, y, z).
 _CUBE_EDGES = [(a, b) for a in range(8) for b in range(8) if a < b and bin(a ^ b).count("1") == 1]
@@ -121,8 +122,7 @@ def support_plane(points: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     if len(points) < 3:
         return None
     for _ in range(PLANE_REFITS):
-        centre = support.mean(axis=0)
-        axes = np.linalg.eigh((support - centre).T @ (support - centre))[1][:, ::-1].T  # largest first
+        centre, axes = fit_plane(support)
         height = (points - centre) @ axes[2]
         if np.mean(height - np.median(height)) < 0:  # the objects add mass on their side of the table
             height, axes[2] = -height, -axes[2]

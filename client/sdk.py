@@ -53,6 +53,24 @@ class GraspdError(RuntimeError):
         return cls(err.code(), err.details() or "")
 
 
+class ConnectionSettingError(ValueError):
+    """A GraspClient argument that cannot make a channel; ``field`` names the argument (the CLI
+    maps it to its flag) and ``reason`` says why."""
+
+    def __init__(self, field: str, reason: str) -> None:
+        self.field, self.reason = field, reason
+        super().__init__(f"{field}: {reason}")
+
+
+def _read_pem(field: str, path: str | Path) -> bytes:
+    try:
+        return Path(path).read_bytes()
+    except FileNotFoundError:
+        raise ConnectionSettingError(field, f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise ConnectionSettingError(field, f"{path}: a folder, not a PEM file") from None
+
+
 @dataclass(frozen=True)
 class Detection:
     """One DetectGrasps response.
@@ -125,10 +143,12 @@ class GraspClient:
                  client_cert: str | Path | None = None, client_key: str | Path | None = None,
                  token: str | None = None, retries: int = MAX_RETRIES, load_balancing: str = "pick_first",
                  wait_for_server: bool = False, max_message_bytes: int = DEFAULT_MAX_MESSAGE_BYTES) -> None:
-        if (client_cert is None) != (client_key is None):
-            raise ValueError("client_cert and client_key: give both or neither")
+        if client_cert is not None and client_key is None:
+            raise ConnectionSettingError("client_cert", "needs the client key too")
+        if client_key is not None and client_cert is None:
+            raise ConnectionSettingError("client_key", "needs the client certificate too")
         if client_cert is not None and tls is False:
-            raise ValueError("client_cert: a client certificate needs tls")
+            raise ConnectionSettingError("client_cert", "a client certificate needs TLS")
         options = [("grpc.service_config", service_config(retries, load_balancing)),
                    ("grpc.enable_retries", 1),
                    ("grpc.max_send_message_length", max_message_bytes),
@@ -136,9 +156,9 @@ class GraspClient:
         if tls is False:
             self._channel = grpc.insecure_channel(target, options=options)
         else:
-            roots = None if tls is True else Path(tls).read_bytes()
+            roots = None if tls is True else _read_pem("tls", tls)
             key, chain = ((None, None) if client_cert is None
-                          else (Path(client_key).read_bytes(), Path(client_cert).read_bytes()))
+                          else (_read_pem("client_key", client_key), _read_pem("client_cert", client_cert)))
             self._channel = grpc.secure_channel(target, grpc.ssl_channel_credentials(roots, key, chain),
                                                 options=options)
         self.target = target

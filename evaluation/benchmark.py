@@ -49,11 +49,6 @@ ORACLE_CANDIDATES = 2000  # label grasps drawn per object before NMS: NMS is O(n
 RANDOM_GRASPS = 1024  # as many as GSNet's seeds
 
 
-SCALES = ("small", "medium", "large")
-ORACLE_CANDIDATES = 2000  # label grasps drawn per object before NMS: NMS is O(n^2)
-RANDOM_GRASPS = 1024  # as many as GSNet's seeds
-
-
 @dataclass(frozen=True)
 class LabelledFrame:
     scene: int

@@ -28,6 +28,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 from torch import nn
 
+from graspd.client.plane import fit_plane
 from graspd.models.backbone import ResUNet, ResUNetConfig
 from graspd.models.checkpoint_io import load_model, save_checkpoint
 from graspd.models.config import VOXEL_SIZE  # the grasp network's voxel: the same geometry
@@ -268,8 +269,8 @@ def _ransac_plane(points: np.ndarray, distance: float, iterations: int,
         return np.array([0.0, 0.0, 1.0]), -float(points[:, 2].mean()), np.arange(len(points))
     best = int(np.argmax(counts))
     inliers = np.flatnonzero(np.abs(points @ normals[best] + offsets[best]) <= distance)
-    centre = points[inliers].mean(axis=0)
-    normal = np.linalg.eigh(np.cov((points[inliers] - centre).T))[1][:, 0]
+    centre, axes = fit_plane(points[inliers])
+    normal = axes[2]
     offset = -float(normal @ centre)
     return normal, offset, np.flatnonzero(np.abs(points @ normal + offset) <= distance)
 

@@ -223,3 +223,21 @@ def test_show_without_a_display_says_so_in_one_line(grasp_server, tmp_path, monk
     code = main(["detect", str(cloud), "--server", grasp_server.target, "--no-collision", "--show"])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 1 and len(err) == 1 and err[0].startswith("grasp-client: --show: no display")
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--tls", "--tls-client-cert", "{d}/c.pem"], "--tls-client-cert: needs the client key too"),
+    (["--tls", "--tls-client-key", "{d}/k.pem"], "--tls-client-key: needs the client certificate too"),
+    (["--tls-client-cert", "{d}/c.pem", "--tls-client-key", "{d}/k.pem"],
+     "--tls-client-cert: a client certificate needs TLS"),
+    (["--tls", "{d}/missing-ca.pem"], "--tls: {d}/missing-ca.pem: no such file"),
+    (["--tls", "--tls-client-cert", "{d}/c.pem", "--tls-client-key", "{d}/none.pem"],
+     "--tls-client-key: {d}/none.pem: no such file"),
+])
+def test_bad_connection_flags_exit_2_naming_the_flag(flags, message, tmp_path, capsys):
+    # The SDK checks the settings (ConnectionSettingError names its argument); the CLI names the flag.
+    (tmp_path / "c.pem").write_text("cert")
+    (tmp_path / "k.pem").write_text("key")
+    flags = [f.format(d=tmp_path) for f in flags]
+    assert main(["info", "--server", f"127.0.0.1:{free_port()}", "--timeout", "2", *flags]) == 2
+    assert capsys.readouterr().err.strip() == f"grasp-client: {message.format(d=tmp_path)}"
