@@ -23,6 +23,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
+from server_args import add_model_arguments, model_flags  # bench/, beside this script
 
 from graspd.client import wire
 from graspd.client.camera import CameraIntrinsics
@@ -30,7 +31,6 @@ from graspd.client.local_server import free_port
 from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
 from graspd.client.sdk import GraspClient
 from graspd.models.process_settings import configure_process
-from graspd.models.shipped import SHIPPED_GRASP_CHECKPOINT, SHIPPED_SEGMENTATION_CHECKPOINT
 from graspd.server.config import SERVER_LIMITS, parse_config
 from graspd.server.main import GraspServer
 from graspd.server.requests import decode_request
@@ -51,8 +51,7 @@ def load_frame(data: Path) -> tuple[np.ndarray, CameraIntrinsics]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--checkpoint", type=Path, default=SHIPPED_GRASP_CHECKPOINT)
-    parser.add_argument("--segmentation", default=str(SHIPPED_SEGMENTATION_CHECKPOINT))
+    add_model_arguments(parser)
     parser.add_argument("--data", type=Path, default=Path("data/seen"))
     parser.add_argument("--runs", type=int, default=20)
     parser.add_argument("--threads", type=int, default=2)
@@ -67,7 +66,7 @@ def main() -> None:
           f"{args.threads} torch threads, balanced={args.balanced}")
 
     configure_process()  # what grasp-server's main does first
-    flags = ["--checkpoint", str(args.checkpoint), "--segmentation", args.segmentation, "--host", "127.0.0.1",
+    flags = [*model_flags(args), "--host", "127.0.0.1",
              "--port", str(free_port()), "--metrics-port", "0", "--torch-threads", str(args.threads),
              "--max-concurrency", "1", "--max-queue", "16", "--shutdown-delay", "0"]
     server = GraspServer(parse_config(flags))

@@ -17,15 +17,14 @@ import argparse
 import statistics
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
+from server_args import add_model_arguments, model_flags  # bench/, beside this script
 
 from graspd.client import wire
 from graspd.client.local_server import LocalServer
 from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
 from graspd.client.sdk import GraspClient
-from graspd.models.shipped import SHIPPED_GRASP_CHECKPOINT, SHIPPED_SEGMENTATION_CHECKPOINT
 
 HEALTH_PERIOD_S = 0.02
 
@@ -55,13 +54,12 @@ def main() -> None:
     parser.add_argument("--points", type=int, default=1_000_000)
     parser.add_argument("--seeds", type=int, default=2048)
     parser.add_argument("--requests", type=int, default=3)
-    parser.add_argument("--checkpoint", type=Path, default=SHIPPED_GRASP_CHECKPOINT)
-    parser.add_argument("--segmentation", default=str(SHIPPED_SEGMENTATION_CHECKPOINT))
+    add_model_arguments(parser)
     args = parser.parse_args()
     cloud = heavy_cloud(args.points, np.random.default_rng(0))
     request = pb.DetectGraspsRequest(point_cloud=wire.points_to_proto(cloud), balanced_sampling=True,
                                      num_seeds=args.seeds)
-    flags = ["--checkpoint", str(args.checkpoint), "--segmentation", args.segmentation]
+    flags = model_flags(args)
     with LocalServer(flags) as server:
         server.wait_serving()
         with GraspClient(server.target, timeout=600.0) as client, \

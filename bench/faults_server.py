@@ -32,13 +32,13 @@ from pathlib import Path
 
 import numpy as np
 from bench_health_under_load import heavy_cloud  # bench/, beside this script
+from server_args import add_model_arguments, model_flags  # bench/, beside this script
 from soak_server import requests
 
 from graspd.client import wire
 from graspd.client.local_server import LocalServer, free_port
 from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
 from graspd.client.sdk import GraspClient, GraspdError
-from graspd.models.shipped import SHIPPED_GRASP_CHECKPOINT, SHIPPED_SEGMENTATION_CHECKPOINT
 
 LOAD_BEFORE_SIGTERM_S = 8.0
 PROBE_PERIOD_S = 0.05
@@ -197,12 +197,11 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--clients", type=int, default=6)
-    parser.add_argument("--checkpoint", type=Path, default=SHIPPED_GRASP_CHECKPOINT)
-    parser.add_argument("--segmentation", default=str(SHIPPED_SEGMENTATION_CHECKPOINT))
+    add_model_arguments(parser)
     parser.add_argument("--out", type=Path, default=Path("runs/faults"))
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
-    flags = ["--checkpoint", str(args.checkpoint), "--segmentation", args.segmentation]
+    flags = model_flags(args)
     pool = requests(np.random.default_rng(0))
     heavy = args.out / "heavy_request.pb"
     heavy.write_bytes(pb.DetectGraspsRequest(

@@ -31,6 +31,7 @@ from pathlib import Path
 
 import grpc
 import numpy as np
+from server_args import add_model_arguments, model_flags  # bench/, beside this script
 from soak_server import process_stats  # bench/, beside this script
 
 from graspd.client import wire
@@ -39,7 +40,6 @@ from graspd.client.local_server import LocalServer
 from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
 from graspd.client.proto.graspd.v1 import graspd_pb2_grpc as pb_grpc
 from graspd.client.sdk import GraspClient, GraspdError
-from graspd.models.shipped import SHIPPED_GRASP_CHECKPOINT, SHIPPED_SEGMENTATION_CHECKPOINT
 
 INTRINSICS = CameraIntrinsics(160, 120, 154.0, 154.0, 80.0, 60.0)
 ALLOWED = {"OK", "INVALID_ARGUMENT", "RESOURCE_EXHAUSTED"}
@@ -166,13 +166,12 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--requests", type=int, default=10_000)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--checkpoint", type=Path, default=SHIPPED_GRASP_CHECKPOINT)
-    parser.add_argument("--segmentation", default=str(SHIPPED_SEGMENTATION_CHECKPOINT))
+    add_model_arguments(parser)
     parser.add_argument("--log", type=Path, default=Path("runs/fuzz-server.log"))
     args = parser.parse_args()
     rng = np.random.default_rng(args.seed)
     args.log.parent.mkdir(parents=True, exist_ok=True)
-    flags = ["--checkpoint", str(args.checkpoint), "--segmentation", args.segmentation, "--max-queue", "32"]
+    flags = [*model_flags(args), "--max-queue", "32"]
     counts: collections.Counter[tuple[str, str]] = collections.Counter()
     failures: list[str] = []
     start = time.perf_counter()

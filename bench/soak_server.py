@@ -25,13 +25,13 @@ from pathlib import Path
 
 import grpc
 import numpy as np
+from server_args import add_model_arguments, model_flags  # bench/, beside this script
 
 from graspd.client import wire
 from graspd.client.camera import REALSENSE_D435
 from graspd.client.local_server import LocalServer
 from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
 from graspd.client.proto.graspd.v1 import graspd_pb2_grpc as pb_grpc
-from graspd.models.shipped import SHIPPED_GRASP_CHECKPOINT, SHIPPED_SEGMENTATION_CHECKPOINT
 
 SHORT_DEADLINE_S, LONG_DEADLINE_S = 0.4, 60.0
 SAMPLE_PERIOD_S = 5.0
@@ -108,14 +108,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--minutes", type=float, default=10.0)
     parser.add_argument("--clients", type=int, default=8)
-    parser.add_argument("--checkpoint", type=Path, default=SHIPPED_GRASP_CHECKPOINT)
-    parser.add_argument("--segmentation", default=str(SHIPPED_SEGMENTATION_CHECKPOINT))
+    add_model_arguments(parser)
     parser.add_argument("--out", type=Path, default=Path("runs/soak"))
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     pool = requests(np.random.default_rng(0))
-    flags = ["--checkpoint", str(args.checkpoint), "--segmentation", args.segmentation,
-             "--max-concurrency", "1", "--max-queue", "6"]
+    flags = [*model_flags(args), "--max-concurrency", "1", "--max-queue", "6"]
     results: list[tuple[float, float, str, bool]] = []
     samples: list[tuple[float, float, int, int]] = []
     with LocalServer(flags, log=args.out / "server.log") as server:
