@@ -33,11 +33,6 @@ OBJECT_SET_SEED = 0  # generated primitives: fixed, so every split and seed sees
 DATAGEN_LABEL_POINTS = 500  # label points per object: labels cost ~linear in points
 
 
-PACKED_FRACTION = 0.3  # share of "packed" (placed upright) scenes; the rest are piles
-OBJECT_SET_SEED = 0  # generated primitives: fixed, so every split and seed sees the same "seen" objects
-DATAGEN_LABEL_POINTS = 500  # label points per object: labels cost ~linear in points
-
-
 @dataclass(frozen=True)
 class DatagenConfig:
     root: Path

@@ -39,7 +39,7 @@ BUDGET=${BUDGET:-$STUDY_STEPS}
 SEG_STEPS=640
 # The 240-object continuation: one epoch of data/train-240 (5000 frames) at the lr where the
 # paper's 13-epoch schedule ends (0.001 x 0.95^12), for both networks alike.
-T240_STEPS=1250 T240_LR=0.0005 T240_SNAPSHOT=250 T240_CONFIGS=(erf-cpu gsnet-cpu)
+T240_STEPS=${T240_STEPS:-1250} T240_LR=0.0005 T240_SNAPSHOT=250 T240_CONFIGS=(erf-cpu gsnet-cpu)
 COMMITTED=("models/checkpoints/budget-$BUDGET")  # folders of committed weights at this budget
 [[ $BUDGET != "$SHIPPED_STEPS" ]] || COMMITTED=(models/checkpoints "${COMMITTED[@]}")
 if [[ $BUDGET == "$STUDY_STEPS" ]]; then

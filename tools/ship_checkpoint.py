@@ -65,6 +65,9 @@ def model_card(name: str, state: dict, path: Path, reports: dict[str, dict], com
         f"{meta['steps'] * train.get('batch_size', 0) / meta['frames']:.2f} passes over the "
         f"{meta['frames']} frames, {meta['wall_seconds'] / 3600:.2f} h of compute on a 2-core CPU "
         "(one thread, sharing the cores with the other trainings)",
+        *([f"- started from `{meta['init']['path']}` (version `{meta['init']['version']}`, "
+           f"{meta['init']['steps']} steps of its own), with a fresh optimizer and schedule"]
+          if meta.get("init") else []),
         f"- Adam, lr {train.get('lr', '?')} x 0.95 per epoch, "
         f"seed {train.get('seed', '?')}",
         f"- final losses: {losses}",
