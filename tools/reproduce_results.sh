@@ -146,6 +146,7 @@ stage_select_240() {  # the starting weights and every snapshot on data/val; the
     [[ -f $out/seen_$config-step000000.json ]] || grasp-eval --data data/val --split seen \
       --checkpoint "$(shipped_4160 "$config")" --out "$out/seen_$config-step000000.json"
     for snapshot in "runs/$config-t240/snapshots/$config"-step*.pt; do
+      [[ -f $snapshot ]] || continue  # none yet: the glob stays unexpanded
       step=${snapshot##*-step} && step=${step%.pt}
       [[ -f $out/seen_$config-step$step.json ]] || grasp-eval --data data/val --split seen \
         --checkpoint "$snapshot" --out "$out/seen_$config-step$step.json"
