@@ -1,9 +1,12 @@
 """Training-loss curves of grasp-train runs as one SVG: a panel per loss term, a line per run.
 
     python tools/plot_curves.py runs/erf-cpu runs/gsnet-cpu ... --out docs/results/loss_curves.svg
+        [--val reports/train-240/val]
 
 Reads each run's curves.csv (a resumed run repeats the steps it redid: the last row of a
-step wins), smooths with a centred moving average, and draws log-scale axes. Written as
+step wins), smooths with a centred moving average, and draws log-scale axes. --val adds a
+panel of validation AP (linear axis) from grasp-eval reports SPLIT_CONFIG-stepNNNNNN.json,
+CONFIG being the longest config name that starts the run's folder name. Written as
 plain SVG because no plotting library is among graspd's dependencies.
 """
 
@@ -11,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import math
 from pathlib import Path
 
@@ -38,26 +42,41 @@ def smooth(values: np.ndarray, window: int) -> np.ndarray:
     return np.convolve(padded, kernel, mode="valid")
 
 
-def panel(x0: float, y0: float, title: str, series: list[tuple[str, np.ndarray, np.ndarray]]) -> list[str]:
-    max_step = max(s.max() for _, s, _ in series)
-    positive = np.concatenate([v[v > 0] for _, _, v in series])
-    lo, hi = math.log10(positive.min()), math.log10(positive.max())
+def read_val_ap(folder: Path, run: str) -> tuple[np.ndarray, np.ndarray]:
+    """(steps, AP) of the run's snapshot reports in folder (empty when it has none)."""
+    reports = {p: p.stem.split("_", 1)[1].rsplit("-step", 1) for p in folder.glob("*_*-step*.json")}
+    configs = [c for c, _ in reports.values() if run.startswith(c)]
+    if not configs:
+        return np.zeros(0), np.zeros(0)
+    config = max(configs, key=len)
+    scored = sorted((int(step), json.loads(p.read_text())["AP"]) for p, (c, step) in reports.items()
+                    if c == config)
+    return np.array([s for s, _ in scored], dtype=float), np.array([ap for _, ap in scored])
+
+
+def panel(x0: float, y0: float, title: str, series: list[tuple[str, np.ndarray, np.ndarray]],
+          log: bool = True) -> list[str]:
+    series = [item for item in series if len(item[1])]
+    max_step = max(s.max() for _, s, _ in series) or 1.0
+    scale = np.log10 if log else (lambda v: v)
+    values = np.concatenate([v[v > 0] if log else v for _, _, v in series])
+    lo, hi = float(scale(values.min())), float(scale(values.max()))
     hi = hi if hi > lo else lo + 1
     w, h = PANEL_W - MARGIN - 8, PANEL_H - MARGIN
     out = [f'<g transform="translate({x0},{y0})">',
            f'<text x="{MARGIN + w / 2}" y="12" text-anchor="middle" font-size="12">{title}</text>',
            f'<rect x="{MARGIN}" y="18" width="{w}" height="{h - 18}" fill="none" stroke="#999"/>']
     for frac in (0.0, 0.5, 1.0):
-        value = 10 ** (lo + frac * (hi - lo))
+        value = 10 ** (lo + frac * (hi - lo)) if log else lo + frac * (hi - lo)
         y = 18 + (1 - frac) * (h - 18)
         out.append(f'<text x="{MARGIN - 3}" y="{y + 4:.1f}" text-anchor="end" font-size="9">'
                    f'{value:.3g}</text>')
     out.append(f'<text x="{MARGIN + w}" y="{h + 12}" text-anchor="end" font-size="9">'
                f'step {int(max_step)}</text>')
     for colour, (_, steps, values) in zip(COLOURS, series, strict=False):
-        keep = values > 0
+        keep = values > 0 if log else np.ones(len(values), dtype=bool)
         xs = MARGIN + steps[keep] / max_step * w
-        ys = 18 + (1 - (np.log10(values[keep]) - lo) / (hi - lo)) * (h - 18)
+        ys = 18 + (1 - (scale(values[keep]) - lo) / (hi - lo)) * (h - 18)
         points = " ".join(f"{x:.1f},{y:.1f}" for x, y in zip(xs, ys, strict=True))
         out.append(f'<polyline points="{points}" fill="none" stroke="{colour}" stroke-width="1.2"/>')
     out.append("</g>")
@@ -69,11 +88,13 @@ def main() -> None:
     parser.add_argument("runs", type=Path, nargs="+")
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--window", type=int, default=25, help="moving-average steps")
+    parser.add_argument("--val", type=Path, help="folder of the runs' snapshot reports on a validation split")
     args = parser.parse_args()
     curves = {run.name: read_curves(run) for run in args.runs}
     terms = [k for k in next(iter(curves.values())) if k not in NON_LOSS]
+    val = {name: read_val_ap(args.val, name) for name in curves} if args.val else {}
     cols = 3
-    rows = math.ceil(len(terms) / cols)
+    rows = math.ceil((len(terms) + bool(val)) / cols)
     width, height = cols * PANEL_W, rows * PANEL_H + 30
     svg = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" '
            'font-family="sans-serif">',
@@ -81,6 +102,10 @@ def main() -> None:
     for i, term in enumerate(terms):
         series = [(name, c["step"], smooth(c[term], args.window)) for name, c in curves.items()]
         svg += panel((i % cols) * PANEL_W, (i // cols) * PANEL_H, f"{term} loss", series)
+    if val:
+        i = len(terms)
+        svg += panel((i % cols) * PANEL_W, (i // cols) * PANEL_H, f"AP on {args.val}",
+                     [(name, *val[name]) for name in curves], log=False)
     for i, name in enumerate(curves):
         x = 10 + i * (width - 20) / len(curves)
         colour = COLOURS[i % len(COLOURS)]
@@ -93,6 +118,9 @@ def main() -> None:
         first, last = c["total"][:25].mean(), c["total"][-25:].mean()
         print(f"{name}: {int(c['step'][-1])} steps, total loss {first:.3f} (first 25) -> "
               f"{last:.3f} (last 25)")
+    for name, (steps, ap) in val.items():
+        points = ", ".join(f"{a:.2f} (step {int(s)})" for s, a in zip(steps, ap, strict=True))
+        print(f"{name}: validation AP {points}")
     print(f"wrote {args.out}")
 
 
