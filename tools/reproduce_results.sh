@@ -2,7 +2,7 @@
 # Regenerate what docs/RESULTS.md reports, stage by stage, with the commands of the repo's .venv:
 #   bash tools/reproduce_results.sh data     # the dataset splits, test and val (deterministic)
 #   bash tools/reproduce_results.sh train    # the grasp networks at the study budget, and the segmenter
-#   BUDGET=4160 bash tools/reproduce_results.sh train erf-cpu gsnet-cpu   # the shipped runs (13 epochs)
+#   BUDGET=4160 bash tools/reproduce_results.sh train erf-cpu gsnet-cpu   # the paper's 13 epochs (train-240 continues them)
 #   bash tools/reproduce_results.sh eval [anchors|gbs|segmenters|CONFIG ...]  # the reports -> reports/
 #   BUDGET=4160 bash tools/reproduce_results.sh val   # inference settings (collision, seeds) on data/val
 #   BUDGET=4160 bash tools/reproduce_results.sh fit   # erf-cpu, gsnet-cpu and the oracle on 48 training frames
@@ -23,7 +23,7 @@
 # default (0, chosen on data/val). COLLISION_THRESH=T overrides it, into $REPORTS/collision-T/;
 # NUM_SEEDS=M scores with M seed points instead of the model's, into $REPORTS/seeds-M/.
 # A grasp config without trained weights in runs/ is scored from its committed ones
-# (models/checkpoints/budget-480/NAME.pt for the study; at the shipped budget
+# (models/checkpoints/budget-480/NAME.pt for the study; at the shipped budget, t240,
 # models/checkpoints/NAME.pt, else models/checkpoints/budget-BUDGET/NAME.pt).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -34,14 +34,15 @@ WORKERS=${WORKERS:-2}
 GRASP_CONFIGS=(erf-cpu gsnet-cpu erf-no-pa-cpu erf-no-mrcg-cpu)
 SPLITS=(seen similar novel)
 # One budget for every network of a comparison (paper ablations compare at equal training).
-STUDY_STEPS=480 SHIPPED_STEPS=4160 BATCH=4 EPOCHS=13 SEED=0
+STUDY_STEPS=480 PAPER_STEPS=4160 BATCH=4 EPOCHS=13 SEED=0
+SHIPPED=t240  # the budget whose weights models/checkpoints/ holds (the server's); each other one's are in budget-B/
 BUDGET=${BUDGET:-$STUDY_STEPS}
 SEG_STEPS=640
 # The 240-object continuation: one epoch of data/train-240 (5000 frames) at the lr where the
 # paper's 13-epoch schedule ends (0.001 x 0.95^12), for both networks alike.
 T240_STEPS=${T240_STEPS:-1250} T240_LR=0.0005 T240_SNAPSHOT=250 T240_CONFIGS=(erf-cpu gsnet-cpu)
 COMMITTED=("models/checkpoints/budget-$BUDGET")  # folders of committed weights at this budget
-[[ $BUDGET != "$SHIPPED_STEPS" ]] || COMMITTED=(models/checkpoints "${COMMITTED[@]}")
+[[ $BUDGET != "$SHIPPED" ]] || COMMITTED=(models/checkpoints)
 if [[ $BUDGET == "$STUDY_STEPS" ]]; then
   RUN_SUFFIX="" REPORTS=reports
 elif [[ $BUDGET == t240 ]]; then
@@ -117,12 +118,10 @@ stage_train() {  # one thread each, all at once: they share the machine alike
   for pid in "${pids[@]}"; do wait "$pid"; done
 }
 
-shipped_4160() {  # the 4160-step weights of config $1 (models/checkpoints/budget-4160 once replaced)
-  local path
-  for path in "models/checkpoints/budget-$SHIPPED_STEPS/$1.pt" "models/checkpoints/$1.pt"; do
-    if [[ -f $path ]]; then echo "$path"; return; fi
-  done
-  return 1
+paper_schedule_weights() {  # config $1 after the paper's 13 epochs (4160 steps): the start of train-240
+  local path=runs/$1-$PAPER_STEPS/$1.pt
+  [[ -f $path ]] || path=models/checkpoints/budget-$PAPER_STEPS/$1.pt
+  echo "$path"
 }
 
 stage_train_240() {  # like stage_train: one thread each, at once; resumes
@@ -130,7 +129,7 @@ stage_train_240() {  # like stage_train: one thread each, at once; resumes
   for config in "${T240_CONFIGS[@]}"; do
     mkdir -p "runs/$config-t240"
     OMP_NUM_THREADS=1 grasp-train --data data/train-240 --config "$config" --out "runs/$config-t240" \
-      --init "$(shipped_4160 "$config")" --lr $T240_LR --max-steps $T240_STEPS --batch-size $BATCH \
+      --init "$(paper_schedule_weights "$config")" --lr $T240_LR --max-steps $T240_STEPS --batch-size $BATCH \
       --seed $SEED --checkpoint-every 50 --snapshot-every $T240_SNAPSHOT --resume \
       > "runs/$config-t240.log" 2>&1 &
     pids+=($!)
@@ -144,7 +143,7 @@ stage_select_240() {  # the starting weights and every snapshot on data/val; the
   for config in "${T240_CONFIGS[@]}"; do
     mkdir -p "runs/$config-t240/selected"
     [[ -f $out/seen_$config-step000000.json ]] || grasp-eval --data data/val --split seen \
-      --checkpoint "$(shipped_4160 "$config")" --out "$out/seen_$config-step000000.json"
+      --checkpoint "$(paper_schedule_weights "$config")" --out "$out/seen_$config-step000000.json"
     for snapshot in "runs/$config-t240/snapshots/$config"-step*.pt; do
       [[ -f $snapshot ]] || continue  # none yet: the glob stays unexpanded
       step=${snapshot##*-step} && step=${step%.pt}
@@ -154,7 +153,7 @@ stage_select_240() {  # the starting weights and every snapshot on data/val; the
     best=$(python tools/results_tables.py "$out" --best "$config")
     echo "$config: the best AP on data/val is at step $best of the continuation"
     if ((best == 0)); then
-      cp "$(shipped_4160 "$config")" "runs/$config-t240/selected/$config.pt"
+      cp "$(paper_schedule_weights "$config")" "runs/$config-t240/selected/$config.pt"
     else
       cp "runs/$config-t240/snapshots/$config-step$(printf %06d "$best").pt" \
         "runs/$config-t240/selected/$config.pt"

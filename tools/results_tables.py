@@ -114,15 +114,16 @@ def paired_table(folder: Path) -> list[str]:
 
 
 def against_table(folder: Path, other: Path) -> list[str]:
-    """Each method's report here against its namesake in ``other``: AP, AP_S and paired AP."""
+    """Each method's report here against its namesake in ``other``: AP, AP_S, paired AP and AP_S."""
     lines = ["| method | split | AP | AP there | AP_S | AP_S there | mean AP difference | SE | "
-             "frames better / worse / of |", "|---|---|---|---|---|---|---|---|---|"]
+             "frames better / worse / of | mean AP_S difference | SE | frames better / worse / of |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for key, label, split, r in method_reports(folder):
         there = load(other, f"{split}_{key}")
         if there is not None:
             lines.append(f"| {label} | {split} | {r['AP']:.2f} | {there['AP']:.2f} | "
                          f"{r['scale']['small']['AP']:.2f} | {there['scale']['small']['AP']:.2f} | "
-                         f"{paired_cells(r, there)} |")
+                         f"{paired_cells(r, there)} | {paired_cells(r, there, 'AP_S')} |")
     return lines
 
 
