@@ -8,7 +8,7 @@
 #   BUDGET=4160 bash tools/reproduce_results.sh fit   # erf-cpu, gsnet-cpu and the oracle on 48 training frames
 #   bash tools/reproduce_results.sh tables   # the RESULTS.md tables from reports/
 #   bash tools/reproduce_results.sh data-240       # data/train-240: 240 objects, 5000 frames
-#   bash tools/reproduce_results.sh train-240      # the 4160-step pair continued on it, with snapshots
+#   bash tools/reproduce_results.sh train-240      # the 4160-step pair continued on it (1750 steps), with snapshots
 #   bash tools/reproduce_results.sh select-240     # each snapshot on data/val; the best -> selected/
 #   BUDGET=t240 bash tools/reproduce_results.sh eval erf-cpu gsnet-cpu gbs   # its reports
 # BUDGET (steps, default 480: the four-network study) picks the runs and reports: 480 uses
@@ -38,9 +38,9 @@ STUDY_STEPS=480 PAPER_STEPS=4160 BATCH=4 EPOCHS=13 SEED=0
 SHIPPED=t240  # the budget whose weights models/checkpoints/ holds (the server's); each other one's are in budget-B/
 BUDGET=${BUDGET:-$STUDY_STEPS}
 SEG_STEPS=640
-# The 240-object continuation: one epoch of data/train-240 (5000 frames) at the lr where the
-# paper's 13-epoch schedule ends (0.001 x 0.95^12), for both networks alike.
-T240_STEPS=${T240_STEPS:-1250} T240_LR=0.0005 T240_SNAPSHOT=250 T240_CONFIGS=(erf-cpu gsnet-cpu)
+# The 240-object continuation: 1.4 passes over data/train-240 (5000 frames) from the lr where
+# the paper's 13-epoch schedule ends (0.001 x 0.95^12), for both networks alike.
+T240_STEPS=${T240_STEPS:-1750} T240_LR=0.0005 T240_SNAPSHOT=250 T240_CONFIGS=(erf-cpu gsnet-cpu)
 COMMITTED=("models/checkpoints/budget-$BUDGET")  # folders of committed weights at this budget
 [[ $BUDGET != "$SHIPPED" ]] || COMMITTED=(models/checkpoints)
 if [[ $BUDGET == "$STUDY_STEPS" ]]; then
