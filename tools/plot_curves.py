@@ -14,11 +14,11 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import math
 from pathlib import Path
 
 import numpy as np
+from results_tables import snapshot_aps  # tools/, beside this script
 
 COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b")
 NON_LOSS = ("step", "epoch", "lr", "seconds")
@@ -44,13 +44,11 @@ def smooth(values: np.ndarray, window: int) -> np.ndarray:
 
 def read_val_ap(folder: Path, run: str) -> tuple[np.ndarray, np.ndarray]:
     """(steps, AP) of the run's snapshot reports in folder (empty when it has none)."""
-    reports = {p: p.stem.split("_", 1)[1].rsplit("-step", 1) for p in folder.glob("*_*-step*.json")}
-    configs = [c for c, _ in reports.values() if run.startswith(c)]
-    if not configs:
+    configs = {p.stem.split("_", 1)[1].rsplit("-step", 1)[0] for p in folder.glob("*_*-step*.json")}
+    matching = [c for c in configs if run.startswith(c)]
+    if not matching:
         return np.zeros(0), np.zeros(0)
-    config = max(configs, key=len)
-    scored = sorted((int(step), json.loads(p.read_text())["AP"]) for p, (c, step) in reports.items()
-                    if c == config)
+    scored = snapshot_aps(folder, max(matching, key=len))
     return np.array([s for s, _ in scored], dtype=float), np.array([ap for _, ap in scored])
 
 

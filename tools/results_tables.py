@@ -154,10 +154,15 @@ def steps_table(folder: Path) -> list[str]:
     return lines
 
 
+def snapshot_aps(folder: Path, config: str) -> list[tuple[int, float]]:
+    """(step, AP) of ``config``'s SPLIT_CONFIG-stepNNNN.json reports in folder, by step."""
+    return sorted((int(p.stem.rsplit("-step", 1)[1]), json.loads(p.read_text())["AP"])
+                  for p in folder.glob(f"*_{config}-step*.json"))
+
+
 def best_step(folder: Path, config: str) -> int:
     """The step of ``config``'s SPLIT_CONFIG-stepNNNN.json report with the highest AP."""
-    scored = sorted((int(p.stem.rsplit("-step", 1)[1]), json.loads(p.read_text())["AP"])
-                    for p in folder.glob(f"*_{config}-step*.json"))
+    scored = snapshot_aps(folder, config)
     if not scored:
         raise SystemExit(f"results_tables.py: no {config} snapshot reports in {folder}")
     return max(scored, key=lambda item: (item[1], -item[0]))[0]
