@@ -85,11 +85,15 @@ def depth_to_points(depth_m: np.ndarray, intrinsics: CameraIntrinsics) -> tuple[
     depth = np.asarray(depth_m)
     if depth.shape != intrinsics.shape:
         raise ValueError(f"depth image is {depth.shape}, intrinsics expect {intrinsics.shape}")
-    flat = depth.reshape(-1).astype(np.float64)
+    flat = depth.reshape(-1)
     with np.errstate(invalid="ignore"):
-        index = np.flatnonzero(np.isfinite(flat) & (flat > 0))
-    z = flat[index]
-    v, u = np.divmod(index, intrinsics.width)
-    x = (u - intrinsics.cx) * z / intrinsics.fx
-    y = (v - intrinsics.cy) * z / intrinsics.fy
-    return np.stack([x, y, z], axis=-1).astype(np.float32), index.astype(np.int64)
+        index = np.flatnonzero(np.isfinite(flat) & (flat > 0)).astype(np.int64)
+    z = flat[index].astype(np.float64)  # float64 arithmetic, rounded once to float32 below
+    pixel = index.astype(np.int32)  # numpy divides int32 with SIMD, ~20x faster than int64
+    v = pixel // np.int32(intrinsics.width)
+    u = pixel - v * np.int32(intrinsics.width)
+    points = np.empty((len(z), 3), dtype=np.float32)
+    points[:, 0] = (u - intrinsics.cx) * z / intrinsics.fx
+    points[:, 1] = (v - intrinsics.cy) * z / intrinsics.fy
+    points[:, 2] = z
+    return points, index

@@ -204,11 +204,56 @@ class PackedRows:
     bits: np.ndarray  # (P, ceil(row_size / 8)) uint8
     shape: tuple[int, ...]
 
+    @property
+    def nbytes(self) -> int:
+        return self.bits.nbytes
+
     def __getitem__(self, rows: np.ndarray | slice) -> np.ndarray:
         """rows: label-point indices or a slice -> (len(rows), *shape[1:]) bool."""
         bits = self.bits[rows]
         row_size = int(np.prod(self.shape[1:]))
         return np.unpackbits(bits, axis=1, count=row_size).view(bool).reshape(len(bits), *self.shape[1:])
+
+
+@dataclass(frozen=True)
+class FreeCells:
+    """The False cells of a (P, ...) bool mask that is nearly all True, as a list of flat
+    indices: the rest of a scene blocks ~99.8 % of an object's grasps (docs/RESULTS.md), so the
+    list takes a few percent of the packed mask's bytes and masks a sample's label rows
+    without unpacking them."""
+
+    flat: np.ndarray  # (F,) ascending flat indices into the (P, ...) mask
+    shape: tuple[int, ...]
+
+    @classmethod
+    def from_packed(cls, packed: PackedRows) -> FreeCells:
+        row_size = int(np.prod(packed.shape[1:]))
+        free_bytes = ~packed.bits
+        row, byte = np.nonzero(free_bytes)
+        bits = np.unpackbits(free_bytes[row, byte][:, None], axis=1).view(bool)  # (nz, 8), MSB first
+        hit, bit = np.nonzero(bits)
+        cols = byte[hit] * 8 + bit
+        inside = cols < row_size  # packbits pads the last byte of a row with zeros
+        dtype = np.int32 if packed.shape[0] * row_size < 2**31 else np.int64
+        return cls((row[hit][inside] * row_size + cols[inside]).astype(dtype), packed.shape)
+
+    @property
+    def nbytes(self) -> int:
+        return self.flat.nbytes
+
+    def keep_free(self, values: np.ndarray, rows: np.ndarray | slice = slice(None)) -> np.ndarray:
+        """values: (len(rows), *shape[1:]), the mask's rows ``rows`` of some array -> a copy
+        with 0 in every blocked cell."""
+        picked = np.arange(self.shape[0])[rows]
+        position = np.full(self.shape[0], -1, dtype=np.int64)
+        position[picked] = np.arange(len(picked))
+        row, col = np.divmod(self.flat, int(np.prod(self.shape[1:])))
+        at = position[row]
+        free = at >= 0
+        flat_values = values.reshape(len(picked), -1)
+        out = np.zeros_like(flat_values)
+        out[at[free], col[free]] = flat_values[at[free], col[free]]
+        return out.reshape(values.shape)
 
 
 def load_collisions(path: Path) -> dict[int, PackedRows]:

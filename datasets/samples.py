@@ -13,11 +13,17 @@ A sample is one camera frame, as the network sees it (camera frame, metres):
                                grasp is not force-closure or collides (self or scene);
                                bins are camera-frame views and angles (grasp_labels)
     label_width (L, 300, 12, 4) uint8  width code; metres = code * width_quantum
+    label_good (L, 300) uint8  per label row and view: its grasps with 0 < mu <= VIEW_MAX_MU
+                               (the view target's count, computed here from the few nonzero
+                               codes: 20x cheaper than over the batch's seeds in the loss)
 ``collate`` stacks samples and offsets label_index into the batch's concatenated labels.
 """
 
 from __future__ import annotations
 
+import threading
+from collections import OrderedDict
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -30,6 +36,7 @@ from graspd.client.discretisation import DEPTHS, NUM_ANGLES, NUM_VIEWS
 from graspd.datasets.dataset_format import (
     DatasetInfo,
     FrameRecord,
+    FreeCells,
     PackedRows,
     SceneRecord,
     frame_path,
@@ -44,8 +51,11 @@ from graspd.labels.scene_labels import GRASPNESS_MAX_MU, nearest_indices
 
 NUM_POINTS = 20000  # GSNet samples 15k-20k points
 WORKSPACE_MARGIN = 0.02  # metres around the objects' box kept in the cloud (GSNet's outlier)
+# Collision masks kept in memory: ~0.4 GB for the 625 scenes of data/train-240 (docs/RESULTS.md)
+SCENE_CACHE_BYTES = 1 << 30
 FLIP_PROBABILITY = 0.5  # GSNet: mirror across the camera's YZ plane
 MAX_TILT = np.pi / 6  # GSNet: rotate about the camera x axis by up to 30 degrees
+VIEW_MAX_MU = 0.6  # view graspness counts grasps with 0 < mu <= 0.6, docs/CONVENTIONS.md
 
 
 @dataclass(frozen=True)
@@ -67,22 +77,52 @@ class FrameObject:
     mu: np.ndarray  # (P, V, A, D) uint8, 0 where invalid or the gripper hits the object itself
     width: np.ndarray  # (P, V, A, D) uint8 codes
     T_cam_obj: np.ndarray
-    # (P, V, A, D) bool, row-indexable: grasps the rest of the scene blocks. Applied per row
-    # read (``free_mu``): a sample reads about a third of the rows.
-    blocked: PackedRows | np.ndarray
+    # (P, V, A, D) bool, row-indexable, or its free cells: grasps the rest of the scene
+    # blocks. Applied per row read (``free_mu``): a sample reads about a third of the rows.
+    blocked: FreeCells | PackedRows | np.ndarray
 
     def free_mu(self, rows: np.ndarray | slice = slice(None)) -> np.ndarray:
         """(len(rows), V, A, D) uint8 mu codes of these label rows, 0 where invalid or colliding."""
+        if isinstance(self.blocked, FreeCells):
+            return self.blocked.keep_free(self.mu[rows], rows)
         return np.where(self.blocked[rows], np.uint8(0), self.mu[rows])
 
 
 class _FrameDataset(Dataset):
-    """Shared sampling and labelling; subclasses load frames."""
+    """Shared sampling and labelling; subclasses load frames.
+
+    A DataLoader fetches a batch through ``__getitems__``, which builds its samples on
+    ``load_threads`` threads (None: as many as torch's intra-op threads, so one inside a
+    DataLoader worker). Decompression and numpy release the GIL, and the cores that run the
+    step are idle while the training process loads its next batch. Samples are the same for
+    any thread count: each draws from its own (seed, epoch, index) generator.
+    """
+
+    load_threads: int | None = None
 
     def __init__(self, config: SampleConfig, seed: int) -> None:
         self.config = config
         self.seed = seed
         self.epoch = 0
+        self._pool: tuple[int, ThreadPoolExecutor] | None = None
+        self._pool_lock = threading.Lock()
+
+    def __getstate__(self) -> dict:
+        # DataLoader workers started by spawn get the dataset pickled: no pool, a new lock.
+        return {k: v for k, v in self.__dict__.items() if k not in ("_pool", "_pool_lock")}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state, _pool=None, _pool_lock=threading.Lock())
+
+    def __getitems__(self, indices: list[int]) -> list[dict[str, np.ndarray]]:
+        threads = min(self.load_threads or torch.get_num_threads(), len(indices))
+        if threads <= 1:
+            return [self[i] for i in indices]
+        with self._pool_lock:
+            if self._pool is None or self._pool[0] != threads:
+                self._pool = (threads, ThreadPoolExecutor(threads, thread_name_prefix="graspd-samples"))
+            pool = self._pool[1]
+        return list(pool.map(self.__getitem__, indices))
 
     def set_epoch(self, epoch: int) -> None:
         """Change the random sampling and augmentation (deterministic per epoch and index)."""
@@ -140,6 +180,7 @@ class _FrameDataset(Dataset):
             label_mu.append(remap_labels(obj.free_mu(keep), view_index, angle_index))
             label_width.append(remap_labels(obj.width[keep], view_index, angle_index))
         empty = np.zeros((0, NUM_VIEWS, NUM_ANGLES, len(DEPTHS)), dtype=np.uint8)
+        label_mu = np.concatenate(label_mu) if objects else empty
         return {
             "points": points,
             "objectness": (label_index >= 0).astype(np.int64), "graspness": graspness,
@@ -147,8 +188,9 @@ class _FrameDataset(Dataset):
             "label_index": label_index,
             "label_points": np.concatenate(label_points).astype(np.float32) if objects
             else np.zeros((0, 3), np.float32),
-            "label_mu": np.concatenate(label_mu) if objects else empty,
+            "label_mu": label_mu,
             "label_width": np.concatenate(label_width) if objects else empty,
+            "label_good": good_grasp_counts(label_mu),
         }
 
     @staticmethod
@@ -189,6 +231,7 @@ class SceneDataset(_FrameDataset):
         if not self.frames:
             raise ValueError(f"{self.root} holds no complete scene")
         self._labels = ObjectLabelStore(_decode_annotation, "graspd-annotation", label_cache)
+        self._collisions = SceneCollisions()
 
     def __len__(self) -> int:
         return len(self.frames)
@@ -201,7 +244,7 @@ class SceneDataset(_FrameDataset):
         T_cam_world = np.linalg.inv(frame.T_world_cam)
         objects = []
         instance = np.zeros_like(frame.instance, dtype=np.int64)
-        blocked = load_collisions(sdir / "collision.npz") if self.config.grasp_labels else {}
+        blocked = self._collisions(sdir / "collision.npz") if self.config.grasp_labels else {}
         for row, obj in enumerate(sorted(scene.objects, key=lambda o: o.instance_id)):
             instance[frame.instance == obj.instance_id] = row + 1
             if not self.config.grasp_labels:
@@ -212,6 +255,43 @@ class SceneDataset(_FrameDataset):
         intrinsics = frame.intrinsics
         return (frame.depth_m, instance, intrinsics, frame.T_world_cam, objects,
                 frame.graspness, frame.label_point)
+
+
+class SceneCollisions:
+    """collision.npz path -> {instance id: mask}, decoded once and kept in memory while the
+    masks take at most ``max_bytes`` (least recently used scenes leave first). A mask is kept
+    as its FreeCells where those take fewer bytes than the packed bits (every object of the
+    test and training splits: 0-2.5 % of the cells are free), else packed."""
+
+    def __init__(self, max_bytes: int = SCENE_CACHE_BYTES) -> None:
+        self.max_bytes = max_bytes
+        self._scenes: OrderedDict[Path, tuple[dict[int, FreeCells | PackedRows], int]] = OrderedDict()
+        self._bytes = 0
+        self._lock = threading.Lock()
+
+    def __getstate__(self) -> dict:
+        return {"max_bytes": self.max_bytes}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(state["max_bytes"])
+
+    def __call__(self, path: Path) -> dict[int, FreeCells | PackedRows]:
+        with self._lock:
+            if path in self._scenes:
+                self._scenes.move_to_end(path)
+                return self._scenes[path][0]
+        masks: dict[int, FreeCells | PackedRows] = {}
+        for inst, packed in load_collisions(path).items():
+            free = FreeCells.from_packed(packed)
+            masks[inst] = free if free.nbytes < packed.nbytes else packed
+        size = sum(mask.nbytes for mask in masks.values())
+        with self._lock:
+            if path not in self._scenes:
+                self._scenes[path] = (masks, size)
+                self._bytes += size
+                while self._bytes > self.max_bytes and len(self._scenes) > 1:
+                    self._bytes -= self._scenes.popitem(last=False)[1][1]
+        return masks
 
 
 class GraspNetDataset(_FrameDataset):
@@ -289,6 +369,25 @@ def _decode_annotation(path: Path) -> ObjectLabels:
     return ObjectLabels(ann.points, np.where(ann.collision, np.uint8(0), ann.mu_code), ann.width_code)
 
 
+def good_grasp_counts(codes: np.ndarray) -> np.ndarray:
+    """codes (P, V, A, D) uint8 friction codes -> (P, V) uint8: per row and view, the grasps
+    that close at mu <= VIEW_MAX_MU (codes in 1 .. its code). Reads only the nonzero codes."""
+    code_max = MU_LABEL.index(VIEW_MAX_MU) + 1
+    flat = np.ascontiguousarray(codes).reshape(-1)
+    if flat.size % 8 == 0:  # scan 8-byte words: 4x faster than flatnonzero on bytes at ~1 % nonzero
+        words = np.flatnonzero(flat.view(np.uint64) != 0)
+        nonzero = (words[:, None] * 8 + np.arange(8)).reshape(-1)
+    else:
+        nonzero = np.flatnonzero(flat)
+    values = flat[nonzero]
+    good = nonzero[(values > 0) & (values <= code_max)]
+    if flat.size < 2**31:
+        good = good.astype(np.int32)  # numpy divides int32 with SIMD
+    per_view = int(np.prod(codes.shape[2:]))
+    counts = np.bincount(good // per_view, minlength=codes.shape[0] * codes.shape[1])
+    return counts.reshape(codes.shape[:2]).astype(np.uint8)
+
+
 def crop_to_objects(points: np.ndarray, pixels: np.ndarray, instance: np.ndarray,
                     T_table_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Keep the points inside the objects' box in the table frame, grown by WORKSPACE_MARGIN
@@ -299,7 +398,12 @@ def crop_to_objects(points: np.ndarray, pixels: np.ndarray, instance: np.ndarray
     table = points @ T_table_cam[:3, :3].T + T_table_cam[:3, 3]
     lo = table[on_object].min(axis=0) - WORKSPACE_MARGIN
     hi = table[on_object].max(axis=0) + WORKSPACE_MARGIN
-    keep = ((table > lo) & (table < hi)).all(axis=1)
+    # Column by column: 7x faster than .all(axis=1) over an (N, 3) bool array.
+    keep = np.ones(len(table), dtype=bool)
+    for axis in range(3):
+        column = table[:, axis]
+        keep &= column > lo[axis]
+        keep &= column < hi[axis]
     return points[keep], pixels[keep]
 
 
@@ -316,7 +420,7 @@ def collate(samples: list[dict[str, np.ndarray]]) -> dict[str, torch.Tensor]:
     offsets = np.cumsum([0] + [len(s["label_points"]) for s in samples])
     out["label_index"] = torch.from_numpy(np.stack([
         np.where(s["label_index"] >= 0, s["label_index"] + offsets[b], -1) for b, s in enumerate(samples)]))
-    for key in ("label_points", "label_mu", "label_width"):
+    for key in ("label_points", "label_mu", "label_width", "label_good"):
         out[key] = torch.from_numpy(np.concatenate([s[key] for s in samples]))
     out["label_batch"] = torch.from_numpy(np.concatenate(
         [np.full(len(s["label_points"]), b, dtype=np.int64) for b, s in enumerate(samples)]))

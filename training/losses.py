@@ -2,7 +2,8 @@
 
 Seeds take the labels of their point's nearest label point (datasets: label_index):
 - view target: per view, the share of its 12 x 4 grasps force-closure at mu <= 0.6 and
-  collision-free, min-max normalised over the 300 views of the seed;
+  collision-free (the batch's label_good counts, datasets/samples.py), min-max normalised
+  over the 300 views of the seed;
 - at the view ApproachNet chose: score target log(mu_max / mu) / log(mu_max / mu_min) and
   width target (metres, x 10 in the loss) per angle x depth bin.
 Seeds off any object have all-zero targets. Loss = objectness CE x 1 + graspness
@@ -25,7 +26,6 @@ from graspd.models.decode import WIDTH_LABEL_SCALE
 from graspd.models.network import NetworkOutput
 
 LOSS_WEIGHTS = {"objectness": 1.0, "graspness": 10.0, "view": 100.0, "score": 15.0, "width": 10.0}  # GSNet
-VIEW_MAX_MU = 0.6  # view graspness counts grasps with 0 < mu <= 0.6, docs/CONVENTIONS.md
 MU_MAX, MU_MIN = MU_LABEL[-1], MU_LABEL[0]
 WIDTH_QUANTUM = GRASPNET_GRIPPER.max_width / WIDTH_CODES  # metres per width code of the labels
 
@@ -44,17 +44,16 @@ def grasp_targets(out: NetworkOutput, batch: dict[str, torch.Tensor]) -> GraspTa
     rows = torch.gather(batch["label_index"], 1, out.seed_index)  # (B, M)
     has_label = rows >= 0
     flat_rows = rows.clamp(min=0).reshape(-1)
-    codes = batch["label_mu"].index_select(0, flat_rows)  # (B M, V, A, D) uint8
-    view_code_max = MU_LABEL.index(VIEW_MAX_MU) + 1
-    good_bins = ((codes > 0) & (codes <= view_code_max)).sum(dim=(-1, -2), dtype=torch.int16)
-    good = good_bins.float() / (codes.shape[-1] * codes.shape[-2])  # (B M, V)
-    good = good.view(*rows.shape, codes.shape[1]) * has_label[..., None]
+    label_mu = batch["label_mu"]  # (L, V, A, D) uint8
+    good_bins = batch["label_good"].index_select(0, flat_rows)  # (B M, V) uint8
+    good = good_bins.float() / (label_mu.shape[-1] * label_mu.shape[-2])
+    good = good.view(*rows.shape, label_mu.shape[1]) * has_label[..., None]
     lo, hi = good.amin(dim=-1, keepdim=True), good.amax(dim=-1, keepdim=True)
     view = (good - lo) / (hi - lo).clamp(min=1e-8)
-    # score and width only at the chosen view: indexing that one view, not all 300, saves a
-    # gather of the (B M, 300, 12, 4) width table per step
+    # score and width only at the chosen view: indexing that one view, not all 300, saves
+    # gathers of the (B M, 300, 12, 4) tables per step
     chosen_view = out.view_index.reshape(-1)
-    chosen = codes[torch.arange(len(flat_rows), device=codes.device), chosen_view]
+    chosen = label_mu[flat_rows, chosen_view]
     chosen = chosen.view(*rows.shape, *chosen.shape[1:]).long() * has_label[..., None, None]  # (B, M, A, D)
     levels = torch.tensor((0.0, *MU_LABEL), device=chosen.device)
     mu = levels[chosen]

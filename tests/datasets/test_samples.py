@@ -13,9 +13,17 @@ import pytest
 from graspd.client.camera import REALSENSE_D435
 from graspd.client.discretisation import bin_rotations
 from graspd.client.grasp_set import quaternion_xyzw_to_rotation
-from graspd.datasets.dataset_format import load_collisions, save_collision
-from graspd.datasets.samples import GraspNetDataset, SampleConfig, SceneDataset, collate
+from graspd.datasets.dataset_format import FreeCells, load_collisions, save_collision
+from graspd.datasets.samples import (
+    VIEW_MAX_MU,
+    GraspNetDataset,
+    SampleConfig,
+    SceneDataset,
+    collate,
+    good_grasp_counts,
+)
 from graspd.labels.annotation import AnnotationConfig, annotate_object
+from graspd.labels.force_closure import MU_LABEL
 from graspd.labels.grasp_labels import bin_remap, remap_labels
 from graspd.labels.object_mesh import ObjectMesh
 
@@ -90,6 +98,9 @@ def test_graspnet_layout_loader_reads_its_fixture(graspnet_root) -> None:
     first = rows < 25
     assert first.any()
     np.testing.assert_array_equal(s["label_mu"][first], remap_labels(obj_codes, *bin_remap(R))[rows[first]])
+    code_max = MU_LABEL.index(VIEW_MAX_MU) + 1
+    good = ((s["label_mu"] > 0) & (s["label_mu"] <= code_max)).sum(axis=(2, 3))
+    assert good.any() and np.array_equal(s["label_good"], good)
     # Each point's label is on its own object: the nearest label point is close to it.
     on = s["label_index"] >= 0
     gap = np.linalg.norm(s["points"][on] - s["label_points"][s["label_index"][on]], axis=1)
@@ -126,6 +137,40 @@ def test_collision_masks_round_trip_and_unpack_by_row(tmp_path: Path, shape: tup
         rows = np.array([2, 0, 2])
         got = loaded[inst][rows]
         assert got.dtype == bool and np.array_equal(got, mask[rows])
+
+
+@pytest.mark.parametrize("shape", [(6, 300, 12, 4), (5, 3, 5)])  # rows of 14400 bits; of 15 bits
+def test_free_cells_mask_the_rows_they_are_asked_for(tmp_path: Path, shape: tuple[int, ...]) -> None:
+    rng = np.random.default_rng(1)
+    mask = rng.random(shape) < 0.98  # mostly blocked, as scene collisions are
+    save_collision(tmp_path / "collision.npz", {1: mask})
+    free = FreeCells.from_packed(load_collisions(tmp_path / "collision.npz")[1])
+    assert len(free.flat) == (~mask).sum()
+    values = rng.integers(1, 255, size=shape, dtype=np.uint8)
+    for rows in (np.array([0, 3, 4]), np.array([2]), np.arange(shape[0]), slice(None)):
+        expected = np.where(mask[rows], 0, values[rows])
+        np.testing.assert_array_equal(free.keep_free(values[rows], rows), expected)
+
+
+def test_good_grasp_counts_count_codes_up_to_the_view_limit() -> None:
+    rng = np.random.default_rng(2)
+    codes = (rng.random((7, 300, 12, 4)) < 0.05) * rng.integers(1, len(MU_LABEL) + 1, size=(7, 300, 12, 4))
+    codes = codes.astype(np.uint8)
+    code_max = MU_LABEL.index(VIEW_MAX_MU) + 1
+    expected = ((codes > 0) & (codes <= code_max)).sum(axis=(2, 3))
+    got = good_grasp_counts(codes)
+    assert got.dtype == np.uint8 and expected.any() and np.array_equal(got, expected)
+
+
+def test_batches_built_on_threads_equal_one_by_one(tiny_dataset) -> None:
+    dataset = SceneDataset(tiny_dataset, SampleConfig(num_points=2048, augment=True), seed=5)
+    dataset.set_epoch(1)
+    serial = [dataset[i] for i in range(len(dataset))]
+    dataset.load_threads = 2
+    for _ in range(2):  # the second pass reads the cached scene collisions
+        threaded = dataset.__getitems__(list(range(len(dataset))))
+        for a, b in zip(serial, threaded, strict=True):
+            assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
 
 
 def test_samples_without_grasp_labels_are_the_same_draws(tiny_dataset) -> None:

@@ -4,6 +4,7 @@ import math
 
 import torch
 
+from graspd.datasets.samples import good_grasp_counts
 from graspd.labels.force_closure import MU_LABEL
 from graspd.models.network import NetworkOutput
 from graspd.training.losses import MU_MAX, MU_MIN, WIDTH_QUANTUM, grasp_targets
@@ -28,6 +29,10 @@ def _output(seed_index: list[list[int]], view_index: list[list[int]]) -> Network
                          score=zeros, width=zeros)
 
 
+def _good(mu: torch.Tensor) -> torch.Tensor:
+    return torch.from_numpy(good_grasp_counts(mu.numpy()))
+
+
 def _labels() -> tuple[torch.Tensor, torch.Tensor]:
     mu = torch.zeros(3, V, A, D, dtype=torch.uint8)
     width = torch.zeros(3, V, A, D, dtype=torch.uint8)
@@ -46,7 +51,7 @@ def test_targets_follow_the_label_row_of_each_seed_point():
     mu, width = _labels()
     # two clouds; their points map to label rows 1 / 0 / none / none and 0 / none / 1 / none
     batch = {"label_index": torch.tensor([[1, 0, -1, -1], [0, -1, 1, -1]]),
-             "label_mu": mu, "label_width": width}
+             "label_mu": mu, "label_width": width, "label_good": _good(mu)}
     out = _output(seed_index=[[1, 2, 0], [2, 0, 1]], view_index=[[7, 7, 3], [3, 9, 0]])
 
     targets = grasp_targets(out, batch)
@@ -70,7 +75,7 @@ def test_targets_follow_the_label_row_of_each_seed_point():
 def test_score_target_is_taken_at_the_view_the_network_chose():
     mu = torch.zeros(1, V, A, D, dtype=torch.uint8)
     mu[0, 11, 3, 2] = _code(0.8)
-    batch = {"label_index": torch.tensor([[0]]), "label_mu": mu,
+    batch = {"label_index": torch.tensor([[0]]), "label_mu": mu, "label_good": _good(mu),
              "label_width": torch.zeros(1, V, A, D, dtype=torch.uint8)}
     at_11 = grasp_targets(_output([[0]], [[11]]), batch).score[0, 0]
     at_7 = grasp_targets(_output([[0]], [[7]]), batch).score[0, 0]
