@@ -16,9 +16,9 @@ from torch import nn
 from graspd.models.backbone import ResUNet
 from graspd.models.config import ModelConfig
 from graspd.models.grasp_heads import ApproachNet, SWADNet
-from graspd.models.grouping import GraspGrouping, gather_rows
+from graspd.models.grouping import GraspGrouping
 from graspd.models.sampling import balanced_sample_batch, farthest_point_sample, graspable_mask
-from graspd.models.sparse_conv import SparseTensor, devoxelize, sparse_quantize
+from graspd.models.sparse_conv import SparseTensor, sparse_quantize
 from graspd.models.timing import StageTimer
 
 
@@ -48,14 +48,14 @@ class GraspNetwork(nn.Module):
         self.grouping = GraspGrouping(config.grouping)
         self.swad = SWADNet(config.grouping.out_dim)
 
-    def point_features(self, points: torch.Tensor) -> torch.Tensor:
-        """points (B, N, 3) metres -> (B, N, C) backbone features, point-major (features of
-        ones: the geometry enters through the voxel coordinates, GSNet)."""
+    def voxel_features(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """points (B, N, 3) metres -> backbone features (V, C) of the occupied voxels and the
+        voxel of each point, (B, N) int64 (features of ones: the geometry enters through the
+        voxel coordinates, GSNet). A point's feature is its voxel's (devoxelisation)."""
         B, N, _ = points.shape
         coords, inverse = sparse_quantize(points, self.config.voxel_size)
         ones = points.new_ones((len(coords), self.config.backbone.in_channels))
-        voxel_features = self.backbone(SparseTensor(coords, ones))
-        return devoxelize(voxel_features, inverse).view(B, N, -1)
+        return self.backbone(SparseTensor(coords, ones)).feats, inverse.view(B, N)
 
     def forward(self, points: torch.Tensor, instance: torch.Tensor | None = None,
                 generator: torch.Generator | None = None, timer: StageTimer | None = None,
@@ -65,11 +65,14 @@ class GraspNetwork(nn.Module):
         records backbone / seeding / approach / grouping / swadnet. ``num_seeds`` overrides the
         config's at inference (the heads are per seed, so any count runs the same weights)."""
         lap = timer.lap if timer is not None else (lambda name: None)
-        features = self.point_features(points)
+        features, voxel = self.voxel_features(points)
         lap("backbone")
-        # GSNet's 1x1 conv as one matmul on the point-major features: no (B, C, N) copy of
-        # every point's features, only of the seeds' below (docs/RESULTS.md).
+        # GSNet's per-point 1x1 conv, run once per voxel (the points of a voxel share its
+        # features) as one matmul, then read at the points; seeds read their voxels' features
+        # below. No (B, N, C) point features: in training their copy, its gradient and the
+        # head's backward took ~10 % of a step (docs/RESULTS.md).
         head = nn.functional.linear(features, self.graspable.weight[:, :, 0], self.graspable.bias)
+        head = head.index_select(0, voxel.reshape(-1)).view(*voxel.shape, -1)
         objectness_logits, graspness = head[..., :2].transpose(1, 2), head[..., 2]
         mask = graspable_mask(objectness_logits, graspness, self.config.graspness_threshold)
         mask = _with_fallback(mask, objectness_logits)
@@ -80,7 +83,9 @@ class GraspNetwork(nn.Module):
             else:
                 seed_index = balanced_sample_batch(points, mask, instance, m)
         seed_xyz = torch.gather(points, 1, seed_index[..., None].expand(-1, -1, 3))
-        seed_features = gather_rows(features, seed_index[..., None])[:, :, 0].transpose(1, 2).contiguous()
+        seed_voxel = torch.gather(voxel, 1, seed_index)
+        seed_features = features.index_select(0, seed_voxel.reshape(-1)).view(*seed_voxel.shape, -1)
+        seed_features = seed_features.transpose(1, 2).contiguous()
         lap("seeding")
         approach = self.approach(seed_features, generator=generator)
         lap("approach")
