@@ -4,19 +4,19 @@
                                      [--threads 2] [--loader-workers W] [--malloc-defaults]
                                      [--blas-defaults]
 
-The batches are GSNet's training samples (datasets/samples.py, augmentation on) from a
-graspd dataset; without ``--data`` a small one is generated first with grasp-datagen (1
-scene x 4 views of 8 training objects at 200 label points, a few minutes), so the bench
-runs anywhere. A step is what training/grasp_training.py runs: the network with view sampling,
-GSNet's losses, backward, Adam. Prints the median of each part over the steps after the
-first (the first builds caches), and the process's peak resident memory. The decoded object
-labels (datasets/label_store.py) are stored and paged in before the clock starts (one untimed
-pass over the frames the steps read), as after grasp-train's first epoch: "data" is the
-steady-state cost. With
-``--loader-workers W`` the batches come from a torch DataLoader with W worker processes, as
-``grasp-train --loader-workers W`` loads them, and "data" is the wait for the next batch.
-The process settings are grasp-train's (models/process_settings.py) unless
-``--malloc-defaults`` / ``--blas-defaults``.
+The batches are GSNet's training samples (datasets/samples.py, augmentation on) from a graspd
+dataset; without ``--data`` a small one is generated first with grasp-datagen (1 scene x 4
+views of 8 training objects at 200 label points, a few minutes), so the bench runs anywhere.
+Batches are built as grasp-train builds them (the dataset's ``__getitems__``, on as many
+threads as torch's pool). A step is what training/grasp_training.py runs: the network with
+view sampling, GSNet's losses, backward, Adam. Prints the median of each part over the steps
+after the first (the first builds caches), and the process's peak resident memory. The decoded
+object labels (datasets/label_store.py) are stored and paged in before the clock starts (one
+untimed pass over the frames the steps read), as after grasp-train's first epoch: "data" is
+the steady-state cost. With ``--loader-workers W`` the batches come from a torch DataLoader
+with W worker processes, as ``grasp-train --loader-workers W`` loads them, and "data" is the
+wait for the next batch. The process settings are grasp-train's (models/process_settings.py)
+unless ``--malloc-defaults`` / ``--blas-defaults``.
 """
 
 from __future__ import annotations

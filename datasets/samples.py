@@ -51,7 +51,7 @@ from graspd.labels.scene_labels import GRASPNESS_MAX_MU, nearest_indices
 
 NUM_POINTS = 20000  # GSNet samples 15k-20k points
 WORKSPACE_MARGIN = 0.02  # metres around the objects' box kept in the cloud (GSNet's outlier)
-# Collision masks kept in memory: ~0.4 GB for the 625 scenes of data/train-240 (docs/RESULTS.md)
+# Collision masks kept in memory: ~0.46 GB for the 625 scenes of data/train-240 (docs/RESULTS.md)
 SCENE_CACHE_BYTES = 1 << 30
 FLIP_PROBABILITY = 0.5  # GSNet: mirror across the camera's YZ plane
 MAX_TILT = np.pi / 6  # GSNet: rotate about the camera x axis by up to 30 degrees
