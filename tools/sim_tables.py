@@ -2,10 +2,12 @@
 
     python tools/sim_tables.py reports/sim         # REPORTS/PLANNER-SCENES/report.json, as run
     python tools/sim_tables.py docs/results/sim    # PLANNER-SCENES.json, the committed copies
+    python tools/sim_tables.py reports/sim --against docs/results/sim/budget-4160   # other weights
 
 Prints, per scene kind: the planners' SR / completion / outcomes table, paired differences
 by scene (erf-cpu - gsnet-cpu, erf-cpu+GBS - erf-cpu), the objects left on the table, and the
-seconds per attempt by stage with each run's wall time.
+seconds per attempt by stage with each run's wall time. ``--against OLD`` adds, per run that
+both folders hold, the paired differences this run - OLD's (other weights, the same scenes).
 """
 
 from __future__ import annotations
@@ -43,8 +45,11 @@ def _fmt(stat: dict) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("reports", type=Path)
+    parser.add_argument("--against", type=Path, default=None,
+                        help="reports of the same runs with other weights: paired differences")
     args = parser.parse_args(argv)
     reports = load(args.reports)
+    old = load(args.against) if args.against is not None else {}
     if not reports:
         print(f"no */report.json under {args.reports}", file=sys.stderr)
         return 2
@@ -57,11 +62,13 @@ def main(argv: list[str] | None = None) -> int:
         print(markdown_table([(p, r["summary"]) for p, r in runs.items()]))
         print("| paired by scene | scenes | completion a - b | SR a - b | scenes a better / tie / worse |")
         print("|---|---|---|---|---|")
-        for a, b in PAIRS:
-            if a in runs and b in runs:
-                d = paired_by_scene(runs[a]["rounds"], runs[b]["rounds"])
-                record = " / ".join(str(n) for n in d["wins_ties_losses"])
-                print(f"| {a} - {b} | {d['scenes']} | {_fmt(d['completion'])} | {_fmt(d['sr'])} | {record} |")
+        pairs = [(f"{a} - {b}", runs[a], runs[b]) for a, b in PAIRS if a in runs and b in runs]
+        pairs += [(f"{p} - {p} ({args.against})", r, old[(p, kind)])
+                  for p, r in runs.items() if (p, kind) in old]
+        for name, a, b in pairs:
+            d = paired_by_scene(a["rounds"], b["rounds"])
+            record = " / ".join(str(n) for n in d["wins_ties_losses"])
+            print(f"| {name} | {d['scenes']} | {_fmt(d['completion'])} | {_fmt(d['sr'])} | {record} |")
         print("\n| planner | objects left on the table (rounds) | collisions: what the hand hit |")
         print("|---|---|---|")
         for planner, r in runs.items():
