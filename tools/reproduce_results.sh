@@ -96,6 +96,18 @@ shorter_run() {  # the run of config $1 a longer budget continues: runs/CONFIG-B
   echo "$best"
 }
 
+one_thread_in_background() {  # $1 = log, then a command: started on one torch thread; its pid
+  local log=$1  # joins the caller's pids array (bash's dynamic scope), for wait_for_pids
+  shift
+  OMP_NUM_THREADS=1 "$@" > "$log" 2>&1 &
+  pids+=($!)
+}
+
+wait_for_pids() {
+  local pid
+  for pid in "${pids[@]}"; do wait "$pid"; done
+}
+
 stage_train() {  # one thread each, all at once: they share the machine alike
   local pids=() configs=("$@") out from
   [[ ${#configs[@]} -gt 0 ]] || configs=("${GRASP_CONFIGS[@]}")
@@ -110,12 +122,10 @@ stage_train() {  # one thread each, all at once: they share the machine alike
           "(the committed weights continued the shorter runs)" >&2
       fi
     fi
-    OMP_NUM_THREADS=1 grasp-train --data data/train --config "$config" --out "$out" --epochs $EPOCHS \
-      --batch-size $BATCH --seed $SEED --checkpoint-every 20 --max-steps "$BUDGET" --resume \
-      > "$out.log" 2>&1 &
-    pids+=($!)
+    one_thread_in_background "$out.log" grasp-train --data data/train --config "$config" --out "$out" \
+      --epochs $EPOCHS --batch-size $BATCH --seed $SEED --checkpoint-every 20 --max-steps "$BUDGET" --resume
   done
-  for pid in "${pids[@]}"; do wait "$pid"; done
+  wait_for_pids
 }
 
 paper_schedule_weights() {  # config $1 after the paper's 13 epochs (4160 steps): the start of train-240
@@ -128,13 +138,12 @@ stage_train_240() {  # like stage_train: one thread each, at once; resumes
   local pids=() config
   for config in "${T240_CONFIGS[@]}"; do
     mkdir -p "runs/$config-t240"
-    OMP_NUM_THREADS=1 grasp-train --data data/train-240 --config "$config" --out "runs/$config-t240" \
-      --init "$(paper_schedule_weights "$config")" --lr $T240_LR --max-steps $T240_STEPS --batch-size $BATCH \
-      --seed $SEED --checkpoint-every 50 --snapshot-every $T240_SNAPSHOT --resume \
-      > "runs/$config-t240.log" 2>&1 &
-    pids+=($!)
+    one_thread_in_background "runs/$config-t240.log" grasp-train --data data/train-240 --config "$config" \
+      --out "runs/$config-t240" --init "$(paper_schedule_weights "$config")" --lr $T240_LR \
+      --max-steps $T240_STEPS --batch-size $BATCH --seed $SEED --checkpoint-every 50 \
+      --snapshot-every $T240_SNAPSHOT --resume
   done
-  for pid in "${pids[@]}"; do wait "$pid"; done
+  wait_for_pids
 }
 
 stage_select_240() {  # the starting weights and every snapshot on data/val; the best AP -> selected/
