@@ -198,7 +198,10 @@ def run_training(cfg: Any, *, dataset: Dataset, collate_fn: Callable, model: nn.
                      generators)
 
     def save_weights(path: Path) -> None:  # the final weights, or a snapshot of them at this step
-        info = {"data": str(cfg.data), "frames": len(dataset), "steps": step, "epochs_completed": epoch,
+        # from the steps: a run that --max-steps stops at an epoch's last step has not
+        # advanced ``epoch`` yet
+        info = {"data": str(cfg.data), "frames": len(dataset), "steps": step,
+                "epochs_completed": step // steps_per_epoch,
                 "wall_seconds": round(wall, 1), **(metadata or {}), "train_config": jsonable(cfg),
                 "final_losses": losses}
         path.parent.mkdir(parents=True, exist_ok=True)

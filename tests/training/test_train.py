@@ -85,6 +85,8 @@ def test_grasp_train_resumes_and_writes_weights(tiny_dataset, tmp_path, capsys) 
     assert sorted(p.name for p in (out / "snapshots").iterdir()) == ["tiny-step000002.pt"]
     snapshot = load_checkpoint(out / "snapshots" / "tiny-step000002.pt", kind="grasp")
     assert snapshot["metadata"]["steps"] == 2 and snapshot["config"] == weights["config"]
+    # 2 frames at batch 1: step 2 ends the first epoch (--max-steps stopped a run right there)
+    assert snapshot["metadata"]["epochs_completed"] == weights["metadata"]["epochs_completed"] == 1
     state = weights["state_dict"]
     assert any(not torch.equal(snapshot["state_dict"][k], state[k]) for k in state)
     assert train_main([*args, "--max-steps", "4", "--resume", "--snapshot-every", "0"]) == 2
