@@ -11,9 +11,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from torch import nn
+from torch import Tensor, nn
 
-from graspd.models.sparse_conv import SparseBatchNorm, SparseConv3d, SparseReLU, SparseTensor, sparse_cat
+from graspd.models.sparse_conv import (
+    SparseBatchNorm,
+    SparseConv3d,
+    SparseReLU,
+    SparseTensor,
+    ones_input_conv,
+    sparse_cat,
+)
 
 NUM_STAGES = 8  # 4 encoder + 4 decoder stages (MinkUNet)
 
@@ -119,7 +126,17 @@ class ResUNet(nn.Module):
         if x.tensor_stride != 1 or x.num_channels != self.config.in_channels:
             raise ValueError(f"expected tensor_stride 1 and {self.config.in_channels} channels, got "
                              f"tensor_stride {x.tensor_stride} and {x.num_channels} channels")
-        out = self.stem(x)
+        return self._unet(self.stem(x))
+
+    def forward_ones(self, coords: Tensor) -> SparseTensor:
+        """``forward`` of features of ones on these (N, 4) sites (the networks' input: the
+        geometry is in the coordinates), with the stem conv as one occupancy matmul."""
+        conv, bn, relu = self.stem
+        x = SparseTensor(coords, coords.new_ones((len(coords), 1), dtype=conv.weight.dtype))
+        return self._unet(relu(bn(x.with_feats(ones_input_conv(x, conv)))))
+
+    def _unet(self, out: SparseTensor) -> SparseTensor:
+        """The encoder and decoder after the stem."""
         skips = [out]
         for down, blocks in zip(self.down, self.encoder, strict=True):
             out = blocks(down(out))

@@ -18,7 +18,7 @@ from graspd.models.config import ModelConfig
 from graspd.models.grasp_heads import ApproachNet, SWADNet
 from graspd.models.grouping import GraspGrouping
 from graspd.models.sampling import balanced_sample_batch, farthest_point_sample, graspable_mask
-from graspd.models.sparse_conv import SparseTensor, sparse_quantize
+from graspd.models.sparse_conv import sparse_quantize
 from graspd.models.timing import StageTimer
 
 
@@ -54,8 +54,7 @@ class GraspNetwork(nn.Module):
         voxel coordinates, GSNet). A point's feature is its voxel's (devoxelisation)."""
         B, N, _ = points.shape
         coords, inverse = sparse_quantize(points, self.config.voxel_size)
-        ones = points.new_ones((len(coords), self.config.backbone.in_channels))
-        return self.backbone(SparseTensor(coords, ones)).feats, inverse.view(B, N)
+        return self.backbone.forward_ones(coords).feats, inverse.view(B, N)
 
     def forward(self, points: torch.Tensor, instance: torch.Tensor | None = None,
                 generator: torch.Generator | None = None, timer: StageTimer | None = None,

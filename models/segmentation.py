@@ -32,7 +32,7 @@ from graspd.client.plane import fit_plane
 from graspd.models.backbone import ResUNet, ResUNetConfig
 from graspd.models.checkpoint_io import load_model, save_checkpoint
 from graspd.models.config import VOXEL_SIZE  # the grasp network's voxel: the same geometry
-from graspd.models.sparse_conv import SparseTensor, devoxelize, sparse_quantize
+from graspd.models.sparse_conv import devoxelize, sparse_quantize
 
 CHECKPOINT_KIND = "segmentation"  # models/checkpoint_io.py
 NUM_POINTS = 15000  # docs/CONVENTIONS.md "Network": 15,000-20,000 points; the CPU grasp configs sample 15,000
@@ -139,8 +139,7 @@ class PointSegmenter(nn.Module):
             raise ValueError(f"points must be (B, N, 3), got {tuple(points.shape)}")
         B, N, _ = points.shape
         coords, inverse = sparse_quantize(points, self.config.voxel_size)
-        ones = points.new_ones((len(coords), self.config.backbone.in_channels))
-        voxel_features = self.backbone(SparseTensor(coords, ones))
+        voxel_features = self.backbone.forward_ones(coords)
         features = devoxelize(voxel_features, inverse).view(B, N, -1).transpose(1, 2)
         return SegmenterOutput(self.foreground(features), self.offset(features) * OFFSET_UNIT)
 

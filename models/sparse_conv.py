@@ -222,6 +222,28 @@ class MapCache:
 
         return self.get("up", (coords, target), (kernel_size, tensor_stride), build)
 
+    def occupancy(self, coords: Tensor, kernel_size: int, tensor_stride: int) -> Tensor:
+        """(N, K**3) bool: which of each site's submanifold kernel offsets hold a site."""
+        def build() -> Tensor:
+            offsets = kernel_offsets(kernel_size, coords.device) * tensor_stride
+            return (self._find(coords, offsets, coords, tensor_stride) >= 0).t()
+
+        return self.get("occupancy", (coords,), (kernel_size, tensor_stride), build)
+
+    def _find(self, base: Tensor, offsets: Tensor, sites: Tensor, step: int) -> Tensor:
+        """(K, M) index of the site at base + offset, -1 where none (see ``_match``)."""
+        found = _dense_lookup(base, offsets, sites, step)
+        if found is not None:
+            return found
+        sorted_sites = self.sorted_keys(sites)
+        query = _offset_keys(offsets)[:, None] + pack_keys(base)[None, :]  # (K, M)
+        pos = torch.searchsorted(sorted_sites.sorted_keys, query)
+        pos.clamp_(max=len(sites) - 1)
+        hit = sorted_sites.sorted_keys[pos] == query
+        if sorted_sites.order is not None:
+            pos = sorted_sites.order[pos]
+        return torch.where(hit, pos, -1)
+
     def _match(self, base: Tensor, offsets: Tensor, sites: Tensor,
                step: int) -> tuple[Tensor, Tensor, list[int]]:
         """Find every site at base + offset.
@@ -232,16 +254,7 @@ class MapCache:
         the pairs per offset. A dense table of the sites' box when it is small (most layers):
         one lookup per query instead of a binary search; same pairs either way.
         """
-        found = _dense_lookup(base, offsets, sites, step)
-        if found is None:
-            sorted_sites = self.sorted_keys(sites)
-            query = _offset_keys(offsets)[:, None] + pack_keys(base)[None, :]  # (K, M)
-            pos = torch.searchsorted(sorted_sites.sorted_keys, query)
-            pos.clamp_(max=len(sites) - 1)
-            hit = sorted_sites.sorted_keys[pos] == query
-            if sorted_sites.order is not None:
-                pos = sorted_sites.order[pos]
-            found = torch.where(hit, pos, -1)
+        found = self._find(base, offsets, sites, step)
         # (K, M) offset-major: one flat nonzero lists the pairs grouped by offset, 2x faster
         # than a 2-D nonzero on the transpose.
         hit = found >= 0
@@ -268,6 +281,19 @@ def _dense_lookup(base: Tensor, offsets: Tensor, sites: Tensor, step: int) -> Te
     table = torch.full((cells,), -1, dtype=torch.int32, device=sites.device)
     table[cell(sites)] = torch.arange(len(sites), dtype=torch.int32, device=sites.device)
     return table[(offsets // step * strides).sum(1)[:, None] + cell(base)[None, :]]
+
+
+def ones_input_conv(x: SparseTensor, conv: SparseConv3d) -> Tensor:
+    """``conv(x).feats`` for a submanifold conv when every feature of x is 1.0 (a network's
+    input of ones): each output sums W[k] over its occupied offsets k, i.e. the sites'
+    occupancy (N, K**3) times the weight summed over its input channels. One matmul instead
+    of K**3 - 1 per-offset products and a scatter of every pair (the 5**3 stem: 16 % of a
+    detection's backbone). Equal to conv(x) up to float summation order."""
+    if conv.stride != 1:
+        raise ValueError(f"ones_input_conv needs a submanifold conv (stride 1), got stride {conv.stride}")
+    occupied = x.maps.occupancy(x.coords, conv.kernel_size, x.tensor_stride).to(conv.weight.dtype)
+    out = occupied.mm(conv.weight.sum(1))
+    return out + conv.bias if conv.bias is not None else out
 
 
 def _grouped(in_idx: Tensor, out_idx: Tensor, counts: list[int], num_out: int) -> KernelMap:

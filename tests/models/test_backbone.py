@@ -3,6 +3,7 @@ from __future__ import annotations
 import pytest
 import torch
 
+from graspd.models import sparse_conv
 from graspd.models.backbone import RESUNET_CPU, RESUNET_PAPER, ResUNet, ResUNetConfig
 from graspd.models.sparse_conv import SparseTensor, sparse_quantize
 
@@ -44,6 +45,25 @@ def test_gradient_reaches_every_parameter() -> None:
     model(x).feats.square().mean().backward()
     for name, p in model.named_parameters():
         assert p.grad is not None and bool(p.grad.abs().sum() > 0), name
+
+
+@pytest.mark.parametrize("dense_table", [True, False])
+def test_forward_ones_equals_forward_of_ones(dense_table, monkeypatch) -> None:
+    """The stem as an occupancy matmul: the same features and gradients as the per-offset
+    conv on features of ones (float64, so only summation order could differ)."""
+    if not dense_table:
+        monkeypatch.setattr(sparse_conv, "DENSE_CELLS_PER_SITE", 0)
+    x, _ = scene_batch((900, 500), seed=4, dtype=torch.float64)
+    model = ResUNet(TINY).double().train()
+    reference = model(x).feats
+    reference.square().mean().backward()
+    grads = {name: p.grad.clone() for name, p in model.named_parameters()}
+    model.zero_grad()
+    got = model.forward_ones(x.coords.clone()).feats
+    got.square().mean().backward()
+    torch.testing.assert_close(got, reference, rtol=1e-10, atol=1e-10)
+    for name, p in model.named_parameters():
+        torch.testing.assert_close(p.grad, grads[name], rtol=1e-9, atol=1e-10, msg=name)
 
 
 def test_batch_items_do_not_interact() -> None:
