@@ -217,10 +217,10 @@ class PackedRows:
 
 @dataclass(frozen=True)
 class FreeCells:
-    """The False cells of a (P, ...) bool mask that is nearly all True, as a list of flat
-    indices: the rest of a scene blocks ~99.8 % of an object's grasps (docs/RESULTS.md), so the
-    list takes a few percent of the packed mask's bytes and masks a sample's label rows
-    without unpacking them."""
+    """The False cells of a (P, ...) bool mask that is mostly True, as a list of flat indices:
+    the rest of a scene blocks 97.5-100 % of an object's grasps (docs/RESULTS.md), so the list
+    is smaller than the packed mask (7-52 % of it on data/seen) and masks a sample's label
+    rows without unpacking them."""
 
     flat: np.ndarray  # (F,) ascending flat indices into the (P, ...) mask
     shape: tuple[int, ...]
@@ -242,15 +242,18 @@ class FreeCells:
         return self.flat.nbytes
 
     def keep_free(self, values: np.ndarray, rows: np.ndarray | slice = slice(None)) -> np.ndarray:
-        """values: (len(rows), *shape[1:]), the mask's rows ``rows`` of some array -> a copy
-        with 0 in every blocked cell."""
+        """values: (len(rows), *shape[1:]), the mask's rows ``rows`` (unique indices or a
+        slice; possibly none) of some array -> a copy with 0 in every blocked cell."""
         picked = np.arange(self.shape[0])[rows]
+        if len(np.unique(picked)) != len(picked):
+            raise ValueError("keep_free needs unique rows")
         position = np.full(self.shape[0], -1, dtype=np.int64)
         position[picked] = np.arange(len(picked))
-        row, col = np.divmod(self.flat, int(np.prod(self.shape[1:])))
+        row_size = int(np.prod(self.shape[1:]))
+        row, col = np.divmod(self.flat, row_size)
         at = position[row]
         free = at >= 0
-        flat_values = values.reshape(len(picked), -1)
+        flat_values = values.reshape(len(picked), row_size)
         out = np.zeros_like(flat_values)
         out[at[free], col[free]] = flat_values[at[free], col[free]]
         return out.reshape(values.shape)

@@ -21,6 +21,7 @@ A sample is one camera frame, as the network sees it (camera frame, metres):
 
 from __future__ import annotations
 
+import os
 import threading
 from collections import OrderedDict
 from concurrent.futures import ThreadPoolExecutor
@@ -104,7 +105,7 @@ class _FrameDataset(Dataset):
         self.config = config
         self.seed = seed
         self.epoch = 0
-        self._pool: tuple[int, ThreadPoolExecutor] | None = None
+        self._pool: tuple[int, int, ThreadPoolExecutor] | None = None  # (pid, threads, pool)
         self._pool_lock = threading.Lock()
 
     def __getstate__(self) -> dict:
@@ -115,13 +116,17 @@ class _FrameDataset(Dataset):
         self.__dict__.update(state, _pool=None, _pool_lock=threading.Lock())
 
     def __getitems__(self, indices: list[int]) -> list[dict[str, np.ndarray]]:
-        threads = min(self.load_threads or torch.get_num_threads(), len(indices))
-        if threads <= 1:
+        threads = torch.get_num_threads() if self.load_threads is None else self.load_threads
+        if threads <= 1 or len(indices) <= 1:
             return [self[i] for i in indices]
         with self._pool_lock:
-            if self._pool is None or self._pool[0] != threads:
-                self._pool = (threads, ThreadPoolExecutor(threads, thread_name_prefix="graspd-samples"))
-            pool = self._pool[1]
+            # A forked DataLoader worker inherits the pool object but not its threads.
+            if self._pool is None or self._pool[:2] != (os.getpid(), threads):
+                if self._pool is not None and self._pool[0] == os.getpid():
+                    self._pool[2].shutdown(wait=False)
+                pool = ThreadPoolExecutor(threads, thread_name_prefix="graspd-samples")
+                self._pool = (os.getpid(), threads, pool)
+            pool = self._pool[2]
         return list(pool.map(self.__getitem__, indices))
 
     def set_epoch(self, epoch: int) -> None:
@@ -259,13 +264,16 @@ class SceneDataset(_FrameDataset):
 
 class SceneCollisions:
     """collision.npz path -> {instance id: mask}, decoded once and kept in memory while the
-    masks take at most ``max_bytes`` (least recently used scenes leave first). A mask is kept
-    as its FreeCells where those take fewer bytes than the packed bits (every object of the
-    test and training splits: 0-2.5 % of the cells are free), else packed."""
+    masks take at most ``max_bytes`` in this process (each DataLoader worker keeps its own;
+    least recently used scenes leave first). Entries are keyed by the file's path, size and
+    modification time, so a regenerated file is read afresh. A mask is kept as its FreeCells
+    where those take fewer bytes than the packed bits (every object of the test splits: 0-2.5 %
+    of the cells are free), else packed. Two threads missing the same scene both decode it;
+    one copy is kept."""
 
     def __init__(self, max_bytes: int = SCENE_CACHE_BYTES) -> None:
         self.max_bytes = max_bytes
-        self._scenes: OrderedDict[Path, tuple[dict[int, FreeCells | PackedRows], int]] = OrderedDict()
+        self._scenes: OrderedDict[tuple, tuple[dict[int, FreeCells | PackedRows], int]] = OrderedDict()
         self._bytes = 0
         self._lock = threading.Lock()
 
@@ -276,18 +284,20 @@ class SceneCollisions:
         self.__init__(state["max_bytes"])
 
     def __call__(self, path: Path) -> dict[int, FreeCells | PackedRows]:
+        stat = path.stat()
+        key = (path, stat.st_size, stat.st_mtime_ns)
         with self._lock:
-            if path in self._scenes:
-                self._scenes.move_to_end(path)
-                return self._scenes[path][0]
+            if key in self._scenes:
+                self._scenes.move_to_end(key)
+                return self._scenes[key][0]
         masks: dict[int, FreeCells | PackedRows] = {}
         for inst, packed in load_collisions(path).items():
             free = FreeCells.from_packed(packed)
             masks[inst] = free if free.nbytes < packed.nbytes else packed
         size = sum(mask.nbytes for mask in masks.values())
         with self._lock:
-            if path not in self._scenes:
-                self._scenes[path] = (masks, size)
+            if key not in self._scenes:
+                self._scenes[key] = (masks, size)
                 self._bytes += size
                 while self._bytes > self.max_bytes and len(self._scenes) > 1:
                     self._bytes -= self._scenes.popitem(last=False)[1][1]
@@ -373,6 +383,8 @@ def good_grasp_counts(codes: np.ndarray) -> np.ndarray:
     """codes (P, V, A, D) uint8 friction codes -> (P, V) uint8: per row and view, the grasps
     that close at mu <= VIEW_MAX_MU (codes in 1 .. its code). Reads only the nonzero codes."""
     code_max = MU_LABEL.index(VIEW_MAX_MU) + 1
+    if codes.dtype != np.uint8:
+        raise ValueError(f"codes must be uint8 friction codes, got {codes.dtype}")
     flat = np.ascontiguousarray(codes).reshape(-1)
     if flat.size % 8 == 0:  # scan 8-byte words: 4x faster than flatnonzero on bytes at ~1 % nonzero
         words = np.flatnonzero(flat.view(np.uint64) != 0)

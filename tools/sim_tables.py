@@ -50,6 +50,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     reports = load(args.reports)
     old = load(args.against) if args.against is not None else {}
+    if args.against is not None and not old:
+        print(f"no reports under --against {args.against}", file=sys.stderr)
+        return 2
     if not reports:
         print(f"no */report.json under {args.reports}", file=sys.stderr)
         return 2

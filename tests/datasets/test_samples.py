@@ -147,9 +147,13 @@ def test_free_cells_mask_the_rows_they_are_asked_for(tmp_path: Path, shape: tupl
     free = FreeCells.from_packed(load_collisions(tmp_path / "collision.npz")[1])
     assert len(free.flat) == (~mask).sum()
     values = rng.integers(1, 255, size=shape, dtype=np.uint8)
-    for rows in (np.array([0, 3, 4]), np.array([2]), np.arange(shape[0]), slice(None)):
+    # no rows: an object with no sampled point in the frame (hidden behind others)
+    for rows in (np.array([0, 3, 4]), np.array([2]), np.arange(shape[0]), slice(None),
+                 np.array([], dtype=np.int64)):
         expected = np.where(mask[rows], 0, values[rows])
         np.testing.assert_array_equal(free.keep_free(values[rows], rows), expected)
+    with pytest.raises(ValueError, match="unique rows"):
+        free.keep_free(values[[1, 1]], np.array([1, 1]))
 
 
 def test_good_grasp_counts_count_codes_up_to_the_view_limit() -> None:
@@ -160,6 +164,9 @@ def test_good_grasp_counts_count_codes_up_to_the_view_limit() -> None:
     expected = ((codes > 0) & (codes <= code_max)).sum(axis=(2, 3))
     got = good_grasp_counts(codes)
     assert got.dtype == np.uint8 and expected.any() and np.array_equal(got, expected)
+    assert good_grasp_counts(codes[:0]).shape == (0, 300)
+    with pytest.raises(ValueError, match="uint8"):
+        good_grasp_counts(codes.astype(np.int64))
 
 
 def test_batches_built_on_threads_equal_one_by_one(tiny_dataset) -> None:
