@@ -87,7 +87,7 @@ def depth_to_points(depth_m: np.ndarray, intrinsics: CameraIntrinsics) -> tuple[
         raise ValueError(f"depth image is {depth.shape}, intrinsics expect {intrinsics.shape}")
     flat = depth.reshape(-1)
     with np.errstate(invalid="ignore"):
-        index = np.flatnonzero(np.isfinite(flat) & (flat > 0)).astype(np.int64)
+        index = np.flatnonzero(np.isfinite(flat) & (flat > 0)).astype(np.int64, copy=False)
     z = flat[index].astype(np.float64)  # float64 arithmetic, rounded once to float32 below
     pixel = index.astype(np.int32)  # numpy divides int32 with SIMD, ~20x faster than int64
     v = pixel // np.int32(intrinsics.width)
