@@ -223,16 +223,24 @@ class _FrameDataset(Dataset):
 
 
 class SceneDataset(_FrameDataset):
-    """Frames of a graspd dataset directory (datasets.dataset_format)."""
+    """Frames of a graspd dataset directory (datasets.dataset_format): those of its complete
+    scenes, or with ``scenes`` N of its first N scenes, each of which must be complete (a run
+    then names its data exactly, however far the directory was generated)."""
 
     def __init__(self, root: str | Path, config: SampleConfig = SampleConfig(), seed: int = 0,
-                 label_cache: Path | None = None) -> None:
+                 label_cache: Path | None = None, scenes: int | None = None) -> None:
         super().__init__(config, seed)
         self.root = Path(root)
         self.info = DatasetInfo.load(self.root)
-        self.frames = sorted((s, f) for s in range(self.info.num_scenes)
-                             if (scene_dir(self.root, s) / "COMPLETE").is_file()
-                             for f in range(self.info.views_per_scene))
+        if scenes is not None and not 1 <= scenes <= self.info.num_scenes:
+            raise ValueError(f"scenes must be in [1, {self.info.num_scenes}] for {self.root}, got {scenes}")
+        complete = [s for s in range(self.info.num_scenes if scenes is None else scenes)
+                    if (scene_dir(self.root, s) / "COMPLETE").is_file()]
+        if scenes is not None and len(complete) < scenes:
+            missing = sorted(set(range(scenes)) - set(complete))
+            raise ValueError(f"{self.root}: scene {missing[0]} of the first {scenes} is not complete "
+                             f"({len(missing)} are not; grasp-datagen resumes them)")
+        self.frames = [(s, f) for s in complete for f in range(self.info.views_per_scene)]
         if not self.frames:
             raise ValueError(f"{self.root} holds no complete scene")
         self._labels = ObjectLabelStore(_decode_annotation, "graspd-annotation", label_cache)

@@ -11,6 +11,7 @@
 #   bash tools/reproduce_results.sh train-240      # the 4160-step pair continued on it (1750 steps), with snapshots
 #   bash tools/reproduce_results.sh select-240     # each snapshot on data/val; the best -> selected/
 #   BUDGET=t240 bash tools/reproduce_results.sh eval erf-cpu gsnet-cpu gbs   # its reports
+#   bash tools/reproduce_results.sh balance-240    # erf-cpu from those, plain vs scale-balanced: train, val, test
 # BUDGET (steps, default 480: the four-network study) picks the runs and reports: 480 uses
 # runs/CONFIG and reports/; another budget uses runs/CONFIG-BUDGET, which starts from the
 # last.pt of the longest shorter run (runs/CONFIG-B, B < BUDGET, else the study's: a longer
@@ -41,6 +42,9 @@ SEG_STEPS=640
 # The 240-object continuation: 1.4 passes over data/train-240 (5000 frames) from the lr where
 # the paper's 13-epoch schedule ends (0.001 x 0.95^12), for both networks alike.
 T240_STEPS=${T240_STEPS:-1750} T240_LR=0.0005 T240_SNAPSHOT=250 T240_CONFIGS=(erf-cpu gsnet-cpu)
+# Scale-balanced learning against plain, erf-cpu from its t240 weights on the first 128 scenes of
+# data/train-240 (1024 frames; T240_DATA_SCENES=128 makes only those), at equal budget.
+B240_STEPS=${B240_STEPS:-1500} B240_SNAPSHOT=500 B240_SCENES=128 T240_DATA_SCENES=${T240_DATA_SCENES:-625}
 COMMITTED=("models/checkpoints/budget-$BUDGET")  # folders of committed weights at this budget
 [[ $BUDGET != "$SHIPPED" ]] || COMMITTED=(models/checkpoints)
 if [[ $BUDGET == "$STUDY_STEPS" ]]; then
@@ -134,39 +138,72 @@ paper_schedule_weights() {  # config $1 after the paper's 13 epochs (4160 steps)
   echo "$path"
 }
 
+continue_on_240() {  # config $1 into run $2 from weights $3: $4 steps, snapshots every $5, extra flags; in the background
+  local config=$1 out=$2 init=$3 steps=$4 snapshot_every=$5
+  shift 5
+  mkdir -p "$out"
+  one_thread_in_background "$out.log" grasp-train --data data/train-240 --config "$config" --out "$out" \
+    --init "$init" --lr $T240_LR --max-steps "$steps" --batch-size $BATCH --seed $SEED --checkpoint-every 50 \
+    --snapshot-every "$snapshot_every" --resume "$@"
+}
+
+select_snapshot() {  # config $1's run $2 (from weights $3): each snapshot on data/val as $4/seen_$5-stepN.json;
+  local config=$1 run=$2 init=$3 out=$4 name=$5 snapshot step best  # the best AP -> $2/selected/
+  mkdir -p "$out" "$run/selected"
+  [[ -f $out/seen_$name-step000000.json ]] || grasp-eval --data data/val --split seen \
+    --checkpoint "$init" --out "$out/seen_$name-step000000.json"
+  for snapshot in "$run/snapshots/$config"-step*.pt; do
+    [[ -f $snapshot ]] || continue  # none yet: the glob stays unexpanded
+    step=${snapshot##*-step} && step=${step%.pt}
+    [[ -f $out/seen_$name-step$step.json ]] || grasp-eval --data data/val --split seen \
+      --checkpoint "$snapshot" --out "$out/seen_$name-step$step.json"
+  done
+  best=$(python tools/results_tables.py "$out" --best "$name")
+  echo "$name: the best AP on data/val is at step $best of the continuation"
+  if ((best == 0)); then
+    cp "$init" "$run/selected/$config.pt"
+  else
+    cp "$run/snapshots/$config-step$(printf %06d "$best").pt" "$run/selected/$config.pt"
+  fi
+}
+
 stage_train_240() {  # like stage_train: one thread each, at once; resumes
   local pids=() config
   for config in "${T240_CONFIGS[@]}"; do
-    mkdir -p "runs/$config-t240"
-    one_thread_in_background "runs/$config-t240.log" grasp-train --data data/train-240 --config "$config" \
-      --out "runs/$config-t240" --init "$(paper_schedule_weights "$config")" --lr $T240_LR \
-      --max-steps $T240_STEPS --batch-size $BATCH --seed $SEED --checkpoint-every 50 \
-      --snapshot-every $T240_SNAPSHOT --resume
+    continue_on_240 "$config" "runs/$config-t240" "$(paper_schedule_weights "$config")" "$T240_STEPS" $T240_SNAPSHOT
   done
   wait_for_pids
 }
 
 stage_select_240() {  # the starting weights and every snapshot on data/val; the best AP -> selected/
-  local config snapshot step best out=reports/train-240/val
-  mkdir -p "$out"
+  local config
   for config in "${T240_CONFIGS[@]}"; do
-    mkdir -p "runs/$config-t240/selected"
-    [[ -f $out/seen_$config-step000000.json ]] || grasp-eval --data data/val --split seen \
-      --checkpoint "$(paper_schedule_weights "$config")" --out "$out/seen_$config-step000000.json"
-    for snapshot in "runs/$config-t240/snapshots/$config"-step*.pt; do
-      [[ -f $snapshot ]] || continue  # none yet: the glob stays unexpanded
-      step=${snapshot##*-step} && step=${step%.pt}
-      [[ -f $out/seen_$config-step$step.json ]] || grasp-eval --data data/val --split seen \
-        --checkpoint "$snapshot" --out "$out/seen_$config-step$step.json"
+    select_snapshot "$config" "runs/$config-t240" "$(paper_schedule_weights "$config")" reports/train-240/val \
+      "$config"
+  done
+}
+
+t240_weights() {  # config $1 as the train-240 stage left it: the selected snapshot, else the committed one
+  local path=runs/$1-t240/selected/$1.pt
+  [[ -f $path ]] || path=models/checkpoints/$1.pt
+  echo "$path"
+}
+
+stage_balance_240() {  # erf-cpu continued from its t240 weights, plain and scale-balanced; val; test reports
+  local pids=() variant flags out=reports/balance-240
+  for variant in plain balanced; do
+    flags=(--scenes "$B240_SCENES")
+    [[ $variant == plain ]] || flags+=(--scale-balance)
+    continue_on_240 erf-cpu "runs/erf-cpu-b240-$variant" "$(t240_weights erf-cpu)" "$B240_STEPS" $B240_SNAPSHOT \
+      "${flags[@]}"
+  done
+  wait_for_pids
+  for variant in plain balanced; do
+    select_snapshot erf-cpu "runs/erf-cpu-b240-$variant" "$(t240_weights erf-cpu)" "$out/val" "erf-cpu-$variant"
+    for split in "${SPLITS[@]}"; do
+      grasp-eval --data "data/$split" --split "$split" --ycb "$YCB" \
+        --checkpoint "runs/erf-cpu-b240-$variant/selected/erf-cpu.pt" --out "$out/${split}_erf-cpu-$variant.json"
     done
-    best=$(python tools/results_tables.py "$out" --best "$config")
-    echo "$config: the best AP on data/val is at step $best of the continuation"
-    if ((best == 0)); then
-      cp "$(paper_schedule_weights "$config")" "runs/$config-t240/selected/$config.pt"
-    else
-      cp "runs/$config-t240/snapshots/$config-step$(printf %06d "$best").pt" \
-        "runs/$config-t240/selected/$config.pt"
-    fi
   done
 }
 
@@ -230,14 +267,15 @@ stage_tables() {
   python tools/results_tables.py "$REPORTS"
 }
 
-stage=${1:?usage: reproduce_results.sh data|data-240|train|train-240|select-240|train-segmenter|eval|val|fit|tables [CONFIG...]}
+stage=${1:?usage: reproduce_results.sh data|data-240|train|train-240|select-240|balance-240|train-segmenter|eval|val|fit|tables [CONFIG...]}
 shift
 case $stage in
   data) stage_data ;;
-  data-240) grasp-datagen --out data/train-240 --split train --scenes 625 --views 8 --objects 240 \
+  data-240) grasp-datagen --out data/train-240 --split train --scenes "$T240_DATA_SCENES" --views 8 --objects 240 \
     --primitives 80 --seed 0 --workers "$WORKERS" ;;
   train-240) mkdir -p runs && stage_train_240 ;;
   select-240) stage_select_240 ;;
+  balance-240) mkdir -p runs && stage_balance_240 ;;
   train) mkdir -p runs && stage_train "$@" ;;
   train-segmenter) stage_train_segmenter ;;
   eval) stage_eval "$@" ;;

@@ -6,7 +6,8 @@ The loop is training/loop.py's: out/last.pt holds everything needed to resume (m
 optimizer, epoch, step, RNG) and is rewritten every ``checkpoint_every`` steps and at each
 epoch end; out/curves.csv gets one row per logged step; out/<config>.pt is the final float16
 weights. ``init`` starts a new run from trained weights (e.g. committed ones, when the run's
-last.pt is gone); the final metadata names them.
+last.pt is gone); the final metadata names them. ``scale_balanced`` trains with
+training/losses.py's scale-balanced score and width terms (recorded in train_config).
 """
 
 from __future__ import annotations
@@ -50,6 +51,8 @@ class TrainConfig:
     log_every: int = 1
     device: str = "cpu"
     init: Path | None = None  # start from these weights (a fresh run only; optimizer and schedule start anew)
+    scenes: int | None = None  # train on the data's first N scenes (each complete), else on all complete ones
+    scale_balanced: bool = False  # Ma et al.'s scale-balanced score and width terms (training/losses.py)
 
     def __post_init__(self) -> None:
         validate_loop_config(self)
@@ -61,7 +64,7 @@ def train(cfg: TrainConfig) -> dict:
     torch.manual_seed(cfg.seed + rank)
     model_cfg = model_config(cfg.config_name)
     sample = SampleConfig(num_points=model_cfg.num_points, augment=True)
-    dataset = SceneDataset(cfg.data, sample, seed=cfg.seed)
+    dataset = SceneDataset(cfg.data, sample, seed=cfg.seed, scenes=cfg.scenes)
     model = GraspNetwork(model_cfg).to(torch.device(cfg.device))
     metadata = {"world_size": world}
     if cfg.init is not None:  # named in the metadata of every run that started from it, resumed or not
@@ -75,7 +78,8 @@ def train(cfg: TrainConfig) -> dict:
     generator = torch.Generator(device=cfg.device).manual_seed(cfg.seed * 1000 + rank)
 
     def loss(net, batch):
-        return grasp_losses(net(batch["points"], generator=generator), batch)
+        out = net(batch["points"], generator=generator)
+        return grasp_losses(out, batch, scale_balanced=cfg.scale_balanced)
 
     result = run_training(cfg, dataset=dataset, collate_fn=collate, model=model, loss=loss, kind="grasp",
                           model_config=model_cfg.to_dict(), loss_names=LOSS_WEIGHTS,

@@ -9,6 +9,13 @@ Seeds take the labels of their point's nearest label point (datasets: label_inde
 Seeds off any object have all-zero targets. Loss = objectness CE x 1 + graspness
 SmoothL1 (object points) x 10 + view x 100 + score x 15 + width (where the score target
 is > 0) x 10.
+
+Scale-balanced learning (Ma et al., "Towards Scale Balanced 6-DoF Grasp Detection in
+Cluttered Scenes": the cost-sensitive loss the paper's Sec. IV-B credits for their AP_S),
+optional: the score and width terms weigh each seed by the width class (small < 4 cm <=
+medium < 7 cm <= large) of its best label grasp at the chosen view, class c by
+1 - log(n_c / n_max) over the batch's seeds that have a grasp there, scaled to mean 1 over
+them, so rare narrow grasps count more without changing the terms' overall weight.
 """
 
 from __future__ import annotations
@@ -19,6 +26,7 @@ import numpy as np
 import torch
 from torch.nn import functional as F  # noqa: N812 - the torch convention
 
+from graspd.client.grasp_set import SCALE_LARGE_MIN, SCALE_SMALL_MAX
 from graspd.client.gripper import GRASPNET_GRIPPER
 from graspd.labels.annotation import WIDTH_CODES
 from graspd.labels.force_closure import MU_LABEL
@@ -63,9 +71,35 @@ def grasp_targets(out: NetworkOutput, batch: dict[str, torch.Tensor]) -> GraspTa
     return GraspTargets(view, score, width, has_label)
 
 
-def grasp_losses(out: NetworkOutput, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-    """The weighted terms and their sum under "total"; each term already times its weight."""
+def scale_balance_weights(targets: GraspTargets) -> torch.Tensor:
+    """(B, M) seed weights of scale-balanced learning (module docstring); 1 for seeds without a grasp."""
+    best_score, best = targets.score.flatten(2).max(dim=-1)
+    best_width = torch.gather(targets.width.flatten(2), 2, best[..., None]).squeeze(-1)
+    has_grasp = best_score > 0
+    # float32 bounds as graspd.client.grasp_set.width_class_masks: 0.04 m itself is medium
+    bounds = torch.tensor((SCALE_SMALL_MAX, SCALE_LARGE_MIN), dtype=best_width.dtype)
+    width_class = torch.bucketize(best_width, bounds, right=True)  # 0 small, 1 medium, 2 large
+    counts = torch.bincount(width_class[has_grasp], minlength=len(bounds) + 1).to(best_width.dtype)
+    class_weight = torch.where(counts > 0, 1.0 - torch.log(counts / counts.max().clamp(min=1.0)),
+                               torch.ones_like(counts))  # an empty class's weight is never used
+    weights = torch.where(has_grasp, class_weight[width_class], torch.ones_like(best_width))
+    if bool(has_grasp.any()):
+        weights[has_grasp] /= weights[has_grasp].mean()
+    return weights
+
+
+def _mean(loss: torch.Tensor, weight: torch.Tensor | None) -> torch.Tensor:
+    return loss.mean() if weight is None else (loss * weight).sum() / weight.sum()
+
+
+def grasp_losses(out: NetworkOutput, batch: dict[str, torch.Tensor],
+                 scale_balanced: bool = False) -> dict[str, torch.Tensor]:
+    """The weighted terms and their sum under "total"; each term already times its weight.
+    ``scale_balanced`` weighs the score and width terms' seeds (module docstring)."""
     targets = grasp_targets(out, batch)
+    # (B, M, A, D) weights of the score and width elements, or None for the plain mean
+    weight = (scale_balance_weights(targets)[..., None, None].expand_as(targets.score)
+              if scale_balanced else None)
     objectness = batch["objectness"]
     on_object = objectness == 1
     terms = {
@@ -73,10 +107,11 @@ def grasp_losses(out: NetworkOutput, batch: dict[str, torch.Tensor]) -> dict[str
         "graspness": F.smooth_l1_loss(out.graspness[on_object], batch["graspness"][on_object])
         if bool(on_object.any()) else out.graspness.sum() * 0.0,
         "view": F.smooth_l1_loss(out.view_score, targets.view),
-        "score": F.smooth_l1_loss(out.score, targets.score),
+        "score": _mean(F.smooth_l1_loss(out.score, targets.score, reduction="none"), weight),
     }
     positive = targets.score > 0
-    terms["width"] = (F.smooth_l1_loss(out.width[positive], WIDTH_LABEL_SCALE * targets.width[positive])
+    terms["width"] = (_mean(F.smooth_l1_loss(out.width[positive], WIDTH_LABEL_SCALE * targets.width[positive],
+                                             reduction="none"), None if weight is None else weight[positive])
                       if bool(positive.any()) else out.width.sum() * 0.0)
     weighted = {k: LOSS_WEIGHTS[k] * v for k, v in terms.items()}
     weighted["total"] = sum(weighted.values())

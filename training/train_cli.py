@@ -2,7 +2,7 @@
 
     grasp-train --data DIR --config NAME --out DIR [--resume] [--epochs E] [--max-steps S]
                 [--batch-size B] [--seed S] [--loader-workers W] [--device cpu|cuda] [--init CKPT]
-                [--checkpoint-every N] [--snapshot-every N]
+                [--checkpoint-every N] [--snapshot-every N] [--scenes N] [--scale-balance]
 
 Data-parallel: torchrun --nproc-per-node 2 -m graspd.training.train_cli ... (gloo on CPU).
 Configs: graspd.models.config (gsnet, erf, erf-no-pa, erf-no-mrcg and their -cpu variants).
@@ -32,6 +32,13 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     add_loop_arguments(parser, epochs=EPOCHS)
     parser.add_argument("--init", type=Path, default=None,
                         help="start a new run from these weights (same config); Adam, schedule start anew")
+    parser.add_argument("--scenes", type=int, default=None,
+                        help="train on the data's first N scenes, each of which must be complete "
+                             "(default: every complete scene)")
+    parser.add_argument("--scale-balance", action="store_true",
+                        help="weigh the score and width losses' seeds by the width class of their best "
+                             "label grasp (Ma et al.'s scale-balanced learning: rare narrow grasps "
+                             "count more)")
     return parser.parse_args(argv)
 
 
@@ -43,7 +50,8 @@ def main(argv: list[str] | None = None) -> int:
         check_new_or_resumed(args.out, args.resume)
         ensure_writable(args.out, "--out", directory=True)
         model_config(args.config)  # fail early with the list of names
-        cfg = TrainConfig(args.data, args.config, args.out, init=args.init, **loop_arguments(args))
+        cfg = TrainConfig(args.data, args.config, args.out, init=args.init, scenes=args.scenes,
+                          scale_balanced=args.scale_balance, **loop_arguments(args))
         result = train(cfg)
     except (ValueError, FileNotFoundError) as err:
         print(f"grasp-train: {err}", file=sys.stderr)

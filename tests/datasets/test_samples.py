@@ -4,6 +4,8 @@ samples without grasp labels (the segmenter's) drawing the same points."""
 from __future__ import annotations
 
 import dataclasses
+import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -193,3 +195,16 @@ def test_samples_without_grasp_labels_are_the_same_draws(tiny_dataset) -> None:
         labelled = b["instance"] > 0  # SceneDataset zeroes object points without a label point
         np.testing.assert_array_equal(a["instance"][labelled], b["instance"][labelled])
         assert (a["instance"] > 0).sum() >= labelled.sum() > 0
+
+
+def test_scenes_takes_the_first_complete_scenes_or_says_which_is_missing(tiny_dataset, tmp_path) -> None:
+    root = tmp_path / "growing"
+    shutil.copytree(tiny_dataset, root)
+    info = json.loads((root / "dataset.json").read_text())
+    (root / "dataset.json").write_text(json.dumps({**info, "num_scenes": 2}))  # scene 1 not made yet
+    everything, first = SceneDataset(root), SceneDataset(root, scenes=1)
+    assert everything.frames == first.frames == [(0, 0), (0, 1)]
+    with pytest.raises(ValueError, match="scene 1 of the first 2 is not complete"):
+        SceneDataset(root, scenes=2)
+    with pytest.raises(ValueError, match=r"scenes must be in \[1, 2\]"):
+        SceneDataset(root, scenes=3)

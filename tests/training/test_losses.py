@@ -1,4 +1,5 @@
-"""GSNet's targets on a hand-made label table: what each seed is trained towards."""
+"""GSNet's targets on a hand-made label table: what each seed is trained towards; the
+scale-balanced seed weights of the score and width terms."""
 
 import math
 
@@ -7,7 +8,15 @@ import torch
 from graspd.datasets.samples import good_grasp_counts
 from graspd.labels.force_closure import MU_LABEL
 from graspd.models.network import NetworkOutput
-from graspd.training.losses import MU_MAX, MU_MIN, WIDTH_QUANTUM, grasp_targets
+from graspd.training.losses import (
+    MU_MAX,
+    MU_MIN,
+    WIDTH_QUANTUM,
+    GraspTargets,
+    grasp_losses,
+    grasp_targets,
+    scale_balance_weights,
+)
 
 V, A, D = 300, 12, 4
 
@@ -81,3 +90,57 @@ def test_score_target_is_taken_at_the_view_the_network_chose():
     at_7 = grasp_targets(_output([[0]], [[7]]), batch).score[0, 0]
     assert math.isclose(at_11[3, 2], _score(0.8), rel_tol=1e-6) and at_11.count_nonzero() == 1
     assert at_7.count_nonzero() == 0
+
+
+def _targets(best_widths: list[float | None]) -> GraspTargets:
+    """One cloud, a seed per entry: its best grasp (score 0.9) that wide, beside a wide weaker one
+    (score 0.3, 0.09 m); None: a seed without any grasp at its view."""
+    m = len(best_widths)
+    score, width = torch.zeros(1, m, A, D), torch.zeros(1, m, A, D)
+    for i, w in enumerate(best_widths):
+        if w is not None:
+            score[0, i, 2, 1], width[0, i, 2, 1] = 0.9, w
+            score[0, i, 5, 0], width[0, i, 5, 0] = 0.3, 0.09
+    return GraspTargets(view=torch.zeros(1, m, V), score=score, width=width,
+                        has_label=torch.ones(1, m, dtype=torch.bool))
+
+
+def test_scale_balance_weighs_each_width_class_by_its_rarity_in_the_batch():
+    # best grasps: 1 small, 2 medium (0.04 m itself is medium), 4 large; one seed has none
+    weights = scale_balance_weights(_targets([0.02, 0.04, 0.05, 0.07, 0.08, 0.1, 0.12, None]))[0]
+    small, medium, large = 1 - math.log(1 / 4), 1 - math.log(2 / 4), 1.0
+    expected = torch.tensor([small, medium, medium, large, large, large, large])
+    expected /= expected.mean()  # mean 1 over the seeds with a grasp
+    torch.testing.assert_close(weights[:7], expected)
+    assert weights[7] == 1.0
+    # one class only: every weight 1, as without balancing
+    assert torch.all(scale_balance_weights(_targets([0.1, 0.08, None])) == 1.0)
+
+
+def _loss_batch() -> tuple[NetworkOutput, dict[str, torch.Tensor]]:
+    """Two seeds on label rows 0 (best grasp 0.02 m wide) and 1 (0.1 m) and one large one, all at view 0;
+    the network predicts zeros, so every term's error is its target."""
+    mu, width = torch.zeros(2, V, A, D, dtype=torch.uint8), torch.zeros(2, V, A, D, dtype=torch.uint8)
+    mu[:, 0, 0, 0] = _code(0.2)
+    width[0, 0, 0, 0], width[1, 0, 0, 0] = round(0.02 / WIDTH_QUANTUM), round(0.1 / WIDTH_QUANTUM)
+    batch = {"label_index": torch.tensor([[0, 1, 1, -1]]), "label_mu": mu, "label_width": width,
+             "label_good": _good(mu), "objectness": torch.tensor([[1, 1, 1, 0]]),
+             "graspness": torch.zeros(1, 4)}
+    return _output([[0, 1, 2]], [[0, 0, 0]]), batch
+
+
+def test_scale_balanced_loss_moves_weight_to_the_rare_narrow_grasp():
+    out, batch = _loss_batch()
+    plain, balanced = grasp_losses(out, batch), grasp_losses(out, batch, scale_balanced=True)
+    for name in ("objectness", "graspness", "view"):  # untouched terms
+        assert balanced[name] == plain[name]
+    # the plain width term is the mean of the three grasps' errors (x 10 in the loss: WIDTH_LABEL_SCALE)
+    w_small, w_large = 1 - math.log(1 / 2), 1.0
+    norm = (w_small + 2 * w_large) / 3
+    x = torch.tensor([round(0.02 / WIDTH_QUANTUM), *[round(0.1 / WIDTH_QUANTUM)] * 2]) * WIDTH_QUANTUM * 10
+    errors = torch.where(x < 1, 0.5 * x**2, x - 0.5)  # smooth L1, beta 1
+    torch.testing.assert_close(plain["width"], 10 * errors.mean())
+    expected = 10 * (errors * torch.tensor([w_small, w_large, w_large]) / norm).sum() / 3
+    torch.testing.assert_close(balanced["width"], expected)
+    # the score term: the same error per seed, so weights of mean 1 leave it unchanged
+    torch.testing.assert_close(balanced["score"], plain["score"])

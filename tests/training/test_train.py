@@ -101,9 +101,10 @@ def test_grasp_train_init_starts_a_run_from_given_weights(tiny_dataset, tmp_path
     assert train_main(args(tmp_path / "a")) == 0
     start = tmp_path / "a" / "tiny.pt"
     # lr 1e-12: the one step leaves the parameters where --init put them.
-    assert train_main([*args(tmp_path / "b"), "--init", str(start), "--lr", "1e-12"]) == 0
+    assert train_main([*args(tmp_path / "b"), "--init", str(start), "--lr", "1e-12", "--scale-balance"]) == 0
     a, b = (load_checkpoint(p / "tiny.pt", kind="grasp") for p in (tmp_path / "a", tmp_path / "b"))
     assert b["metadata"]["init"] == {"path": str(start), "version": file_version(start), "steps": 1}
+    assert [m["metadata"]["train_config"]["scale_balanced"] for m in (a, b)] == [False, True]
     # Resumed, the run still names where it started.
     resume = [*args(tmp_path / "b")[:-1], "2", "--init", str(start), "--lr", "1e-12", "--resume"]
     assert train_main(resume) == 0
