@@ -198,6 +198,12 @@ stage_balance_240() {  # erf-cpu continued from its t240 weights, plain and scal
       "${flags[@]}"
   done
   wait_for_pids
+  for split in "${SPLITS[@]}"; do  # the oracle and the starting weights, for the paired differences
+    [[ -f $out/${split}_oracle.json ]] || grasp-eval --data "data/$split" --split "$split" --ycb "$YCB" \
+      --oracle --out "$out/${split}_oracle.json"
+    [[ -f $out/${split}_erf-cpu.json ]] || grasp-eval --data "data/$split" --split "$split" --ycb "$YCB" \
+      --checkpoint "$(t240_weights erf-cpu)" --out "$out/${split}_erf-cpu.json"
+  done
   for variant in plain balanced; do
     select_snapshot erf-cpu "runs/erf-cpu-b240-$variant" "$(t240_weights erf-cpu)" "$out/val" "erf-cpu-$variant"
     for split in "${SPLITS[@]}"; do

@@ -35,6 +35,8 @@ METHODS = {  # report suffix -> row label
     "erf-cpu": "erf-cpu (MrCG + PA)",
     "erf-cpu-gbs": "erf-cpu + GBS (learned segmenter)",
     "erf-cpu-gbs-gt": "erf-cpu + GBS (true masks, diagnostic)",
+    "erf-cpu-plain": "erf-cpu continued, plain loss",  # tools/reproduce_results.sh balance-240
+    "erf-cpu-balanced": "erf-cpu continued, scale-balanced loss",
 }
 PAIRS = (  # (a, b): a - b per frame
     ("erf-cpu", "gsnet-cpu"),
@@ -44,6 +46,9 @@ PAIRS = (  # (a, b): a - b per frame
     ("erf-no-mrcg-cpu", "gsnet-cpu"),
     ("erf-cpu-gbs", "erf-cpu"),
     ("erf-cpu-gbs-gt", "erf-cpu"),
+    ("erf-cpu-plain", "erf-cpu"),
+    ("erf-cpu-balanced", "erf-cpu"),
+    ("erf-cpu-balanced", "erf-cpu-plain"),
 )
 SEGMENTERS = {"segmenter": "learned segmenter (segmenter-cpu)", "plane-dbscan": "plane + DBSCAN fallback"}
 SEGMENT_COLUMNS = ("overlap_precision", "overlap_recall", "overlap_f", "mean_iou", "objects_075")
