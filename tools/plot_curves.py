@@ -6,7 +6,8 @@
 Reads each run's curves.csv (a resumed run repeats the steps it redid: the last row of a
 step wins), smooths with a centred moving average, and draws log-scale axes. --val adds a
 panel of validation AP (linear axis) from grasp-eval reports SPLIT_CONFIG-stepNNNNNN.json,
-CONFIG being the longest config name that starts the run's folder name. Written as
+CONFIG being the longest config name that starts the run's folder name, with or without its
+budget tag (runs/erf-cpu-b240-plain: erf-cpu-plain, or erf-cpu). Written as
 plain SVG because no plotting library is among graspd's dependencies.
 """
 
@@ -15,6 +16,7 @@ from __future__ import annotations
 import argparse
 import csv
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -45,7 +47,8 @@ def smooth(values: np.ndarray, window: int) -> np.ndarray:
 def read_val_ap(folder: Path, run: str) -> tuple[np.ndarray, np.ndarray]:
     """(steps, AP) of the run's snapshot reports in folder (empty when it has none)."""
     configs = {p.stem.split("_", 1)[1].rsplit("-step", 1)[0] for p in folder.glob("*_*-step*.json")}
-    matching = [c for c in configs if run.startswith(c)]
+    untagged = re.sub(r"-[a-z]?\d+(?=-|$)", "", run)  # erf-cpu-b240-plain -> erf-cpu-plain
+    matching = [c for c in configs if run.startswith(c) or untagged.startswith(c)]
     if not matching:
         return np.zeros(0), np.zeros(0)
     scored = snapshot_aps(folder, max(matching, key=len))

@@ -42,9 +42,9 @@ SEG_STEPS=640
 # The 240-object continuation: 1.4 passes over data/train-240 (5000 frames) from the lr where
 # the paper's 13-epoch schedule ends (0.001 x 0.95^12), for both networks alike.
 T240_STEPS=${T240_STEPS:-1750} T240_LR=0.0005 T240_SNAPSHOT=250 T240_CONFIGS=(erf-cpu gsnet-cpu)
-# Scale-balanced learning against plain, erf-cpu from its t240 weights on the first 128 scenes of
-# data/train-240 (1024 frames; T240_DATA_SCENES=128 makes only those), at equal budget.
-B240_STEPS=${B240_STEPS:-1500} B240_SNAPSHOT=500 B240_SCENES=128 T240_DATA_SCENES=${T240_DATA_SCENES:-625}
+# Scale-balanced learning against plain, erf-cpu from its t240 weights on the first 64 scenes of
+# data/train-240 (512 frames; T240_DATA_SCENES=64 makes only those), at equal budget.
+B240_STEPS=${B240_STEPS:-1000} B240_SNAPSHOT=250 B240_SCENES=64 T240_DATA_SCENES=${T240_DATA_SCENES:-625}
 COMMITTED=("models/checkpoints/budget-$BUDGET")  # folders of committed weights at this budget
 [[ $BUDGET != "$SHIPPED" ]] || COMMITTED=(models/checkpoints)
 if [[ $BUDGET == "$STUDY_STEPS" ]]; then
@@ -198,6 +198,9 @@ stage_balance_240() {  # erf-cpu continued from its t240 weights, plain and scal
       "${flags[@]}"
   done
   wait_for_pids
+  for variant in plain balanced; do
+    select_snapshot erf-cpu "runs/erf-cpu-b240-$variant" "$(t240_weights erf-cpu)" "$out/val" "erf-cpu-$variant"
+  done
   for split in "${SPLITS[@]}"; do  # the oracle and the starting weights, for the paired differences
     [[ -f $out/${split}_oracle.json ]] || grasp-eval --data "data/$split" --split "$split" --ycb "$YCB" \
       --oracle --out "$out/${split}_oracle.json"
@@ -205,7 +208,6 @@ stage_balance_240() {  # erf-cpu continued from its t240 weights, plain and scal
       --checkpoint "$(t240_weights erf-cpu)" --out "$out/${split}_erf-cpu.json"
   done
   for variant in plain balanced; do
-    select_snapshot erf-cpu "runs/erf-cpu-b240-$variant" "$(t240_weights erf-cpu)" "$out/val" "erf-cpu-$variant"
     for split in "${SPLITS[@]}"; do
       grasp-eval --data "data/$split" --split "$split" --ycb "$YCB" \
         --checkpoint "runs/erf-cpu-b240-$variant/selected/erf-cpu.pt" --out "$out/${split}_erf-cpu-$variant.json"
