@@ -82,6 +82,23 @@ def shard_spec(text: str) -> tuple[int, int]:
     return index, count
 
 
+def extends_existing(root: Path, args: argparse.Namespace) -> str | None:
+    """Why this run cannot continue the dataset already at root (None: it can, or there is
+    none). Complete scenes are kept on a rerun, so a rerun must make the same scenes; it may
+    add scenes but not drop any (dataset.json would then leave out their objects)."""
+    if not (root / "dataset.json").is_file():
+        return None
+    info = DatasetInfo.load(root)
+    for flag, held, asked in (("--split", info.split, args.split), ("--seed", info.seed, args.seed),
+                              ("--views", info.views_per_scene, args.views)):
+        if held != asked:
+            return f"--out {root} holds a dataset of {flag} {held}, not {asked}: use another --out"
+    if args.scenes < info.num_scenes:
+        return (f"--scenes {args.scenes} is fewer than the {info.num_scenes} scenes --out {root} "
+                "holds: pass at least as many (training reads a prefix with grasp-train --scenes)")
+    return None
+
+
 @reports_os_errors("grasp-datagen")
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
@@ -95,6 +112,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     root: Path = args.out
     try:
+        problem = extends_existing(root, args)
+        if problem:
+            print(f"grasp-datagen: {problem}", file=sys.stderr)
+            return 2
         ensure_writable(root / "objects", "--out", directory=True)
         models = object_set(args.split, cache_dir=root / "objects" / "meshes", ycb_dir=args.ycb,
                             num_primitives=args.primitives, seed=OBJECT_SET_SEED, limit=args.objects)

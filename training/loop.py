@@ -145,6 +145,21 @@ def describe_run(what: str, result: dict[str, Any], weights: Path) -> str:
             f"-> {weights}")
 
 
+# What a run trains on and with: a resume that changes one of them would mix two runs (an
+# epoch's step count, the loss, the schedule), so it is refused. Budgets and logging may change.
+RESUME_FIXED = ("batch_size", "lr", "seed", "init", "scenes", "scale_balanced")
+
+
+def check_resume_matches(stored: dict[str, Any], cfg: Any, last: Path) -> None:
+    """Refuse (ValueError) to resume last.pt under settings of RESUME_FIXED it was not trained with."""
+    now = jsonable(cfg)
+    changed = [f"{k}: {stored[k]!r} -> {now[k]!r}" for k in RESUME_FIXED
+               if k in stored and k in now and stored[k] != now[k]]
+    if changed:
+        raise ValueError(f"{last} was trained with other settings ({'; '.join(changed)}): "
+                         "resume it with its own, or start another --out")
+
+
 def check_new_or_resumed(out: Path, resume: bool) -> None:
     """Refuse (ValueError) to start a run over an earlier one's last.pt unless resuming it."""
     if (Path(out) / "last.pt").is_file() and not resume:
@@ -181,6 +196,7 @@ def run_training(cfg: Any, *, dataset: Dataset, collate_fn: Callable, model: nn.
     epoch, step, wall = 0, 0, 0.0
     if last.is_file():
         state = load_checkpoint(last, kind=kind)
+        check_resume_matches(state["metadata"].get("train_config", {}), cfg, last)
         if check_config is not None:
             check_config(state["config"])
         model.load_state_dict(state["state_dict"])

@@ -13,7 +13,8 @@ is > 0) x 10.
 Scale-balanced learning (Ma et al., "Towards Scale Balanced 6-DoF Grasp Detection in
 Cluttered Scenes": the cost-sensitive loss the paper's Sec. IV-B credits for their AP_S),
 optional: the score and width terms weigh each seed by the width class (small < 4 cm <=
-medium < 7 cm <= large) of its best label grasp at the chosen view, class c by
+medium < 7 cm <= large, of the width the detector reports: label width x WIDTH_MARGIN) of
+its best label grasp at the chosen view (of tied best bins, the narrowest), class c by
 1 - log(n_c / n_max) over the batch's seeds that have a grasp there, scaled to mean 1 over
 them, so rare narrow grasps count more without changing the terms' overall weight.
 """
@@ -30,7 +31,7 @@ from graspd.client.grasp_set import SCALE_LARGE_MIN, SCALE_SMALL_MAX
 from graspd.client.gripper import GRASPNET_GRIPPER
 from graspd.labels.annotation import WIDTH_CODES
 from graspd.labels.force_closure import MU_LABEL
-from graspd.models.decode import WIDTH_LABEL_SCALE
+from graspd.models.decode import WIDTH_LABEL_SCALE, WIDTH_MARGIN
 from graspd.models.network import NetworkOutput
 
 LOSS_WEIGHTS = {"objectness": 1.0, "graspness": 10.0, "view": 100.0, "score": 15.0, "width": 10.0}  # GSNet
@@ -73,12 +74,16 @@ def grasp_targets(out: NetworkOutput, batch: dict[str, torch.Tensor]) -> GraspTa
 
 def scale_balance_weights(targets: GraspTargets) -> torch.Tensor:
     """(B, M) seed weights of scale-balanced learning (module docstring); 1 for seeds without a grasp."""
-    best_score, best = targets.score.flatten(2).max(dim=-1)
-    best_width = torch.gather(targets.width.flatten(2), 2, best[..., None]).squeeze(-1)
+    score, width = targets.score.flatten(2), targets.width.flatten(2)
+    best_score = score.max(dim=-1).values
+    # scores take 10 levels, so bins tie: a seed is as small as its narrowest best grasp
+    best_width = width.masked_fill(score < best_score[..., None], float("inf")).min(dim=-1).values
     has_grasp = best_score > 0
-    # float32 bounds as graspd.client.grasp_set.width_class_masks: 0.04 m itself is medium
-    bounds = torch.tensor((SCALE_SMALL_MAX, SCALE_LARGE_MIN), dtype=best_width.dtype)
-    width_class = torch.bucketize(best_width, bounds, right=True)  # 0 small, 1 medium, 2 large
+    # classed by the width the detector reports for that bin (its margin included), as AP_S
+    # classes detections; float32 bounds as graspd.client.grasp_set.width_class_masks
+    reported = best_width * WIDTH_MARGIN
+    bounds = torch.tensor((SCALE_SMALL_MAX, SCALE_LARGE_MIN), dtype=reported.dtype, device=reported.device)
+    width_class = torch.bucketize(reported, bounds, right=True)  # 0 small, 1 medium, 2 large
     counts = torch.bincount(width_class[has_grasp], minlength=len(bounds) + 1).to(best_width.dtype)
     class_weight = torch.where(counts > 0, 1.0 - torch.log(counts / counts.max().clamp(min=1.0)),
                                torch.ones_like(counts))  # an empty class's weight is never used

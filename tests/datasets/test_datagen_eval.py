@@ -146,6 +146,13 @@ def test_two_shards_merged_are_the_unsharded_dataset_byte_for_byte(tmp_path, cap
     drawn = {o.name for i in range(3) for o in SceneRecord.load(scene_dir(tmp_path / "whole", i)).objects}
     assert drawn <= set(info.objects) and all((tmp_path / "whole" / e.annotation).is_file()
                                               for e in info.objects.values())
+    # A rerun continues the dataset there: it may add scenes, not drop any or make them otherwise.
+    capsys.readouterr()
+    assert datagen_main(["--out", str(tmp_path / "whole"), *common[:3], "2", *common[4:]]) == 2
+    assert "--scenes 2 is fewer than the 3 scenes" in capsys.readouterr().err
+    assert datagen_main(["--out", str(tmp_path / "whole"), *common[:-1], "1"]) == 2
+    assert "holds a dataset of --seed 0, not 1" in capsys.readouterr().err
+    assert files(tmp_path / "whole") == whole
 
 
 def test_merge_refuses_shards_of_different_generations(tmp_path, capsys) -> None:

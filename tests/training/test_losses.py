@@ -106,8 +106,9 @@ def _targets(best_widths: list[float | None]) -> GraspTargets:
 
 
 def test_scale_balance_weighs_each_width_class_by_its_rarity_in_the_batch():
-    # best grasps: 1 small, 2 medium (0.04 m itself is medium), 4 large; one seed has none
-    weights = scale_balance_weights(_targets([0.02, 0.04, 0.05, 0.07, 0.08, 0.1, 0.12, None]))[0]
+    # best grasps: 1 small, 2 medium, 4 large; one seed has none. Classed by the reported width
+    # (label x WIDTH_MARGIN, as AP_S): a 0.035 m label is a 0.042 m grasp, medium; 0.06 m large
+    weights = scale_balance_weights(_targets([0.02, 0.035, 0.05, 0.06, 0.08, 0.1, 0.12, None]))[0]
     small, medium, large = 1 - math.log(1 / 4), 1 - math.log(2 / 4), 1.0
     expected = torch.tensor([small, medium, medium, large, large, large, large])
     expected /= expected.mean()  # mean 1 over the seeds with a grasp
@@ -115,6 +116,13 @@ def test_scale_balance_weighs_each_width_class_by_its_rarity_in_the_batch():
     assert weights[7] == 1.0
     # one class only: every weight 1, as without balancing
     assert torch.all(scale_balance_weights(_targets([0.1, 0.08, None])) == 1.0)
+
+
+def test_scale_balance_classes_a_seed_by_its_narrowest_best_grasp():
+    targets = _targets([0.1, 0.1, 0.1, 0.1])
+    targets.score[0, 0, 7, 3], targets.width[0, 0, 7, 3] = 0.9, 0.02  # ties the 0.1 m best bin
+    weights = scale_balance_weights(targets)[0]
+    assert weights[0] > 1.0 and torch.all(weights[1:] < 1.0)  # the one small seed is the rare class
 
 
 def _loss_batch() -> tuple[NetworkOutput, dict[str, torch.Tensor]]:

@@ -105,9 +105,12 @@ def test_grasp_train_init_starts_a_run_from_given_weights(tiny_dataset, tmp_path
     a, b = (load_checkpoint(p / "tiny.pt", kind="grasp") for p in (tmp_path / "a", tmp_path / "b"))
     assert b["metadata"]["init"] == {"path": str(start), "version": file_version(start), "steps": 1}
     assert [m["metadata"]["train_config"]["scale_balanced"] for m in (a, b)] == [False, True]
-    # Resumed, the run still names where it started.
+    # Resumed under other settings (here the plain loss), the run is refused, named, exit 2.
     resume = [*args(tmp_path / "b")[:-1], "2", "--init", str(start), "--lr", "1e-12", "--resume"]
-    assert train_main(resume) == 0
+    assert train_main(resume) == 2
+    assert "scale_balanced: True -> False" in capsys.readouterr().err
+    # Resumed with its own, the run still names where it started.
+    assert train_main([*resume, "--scale-balance"]) == 0
     resumed = load_checkpoint(tmp_path / "b" / "tiny.pt", kind="grasp")["metadata"]
     assert resumed["steps"] == 2 and resumed["init"] == b["metadata"]["init"]
     params = {name for name, _ in GraspNetwork(ModelConfig.from_dict(a["config"])).named_parameters()}
