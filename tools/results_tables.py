@@ -37,6 +37,7 @@ METHODS = {  # report suffix -> row label
     "erf-cpu-gbs-gt": "erf-cpu + GBS (true masks, diagnostic)",
     "erf-cpu-plain": "erf-cpu continued, plain loss",  # tools/reproduce_results.sh balance-240
     "erf-cpu-balanced": "erf-cpu continued, scale-balanced loss",
+    "erf-cpu-balanced-gbs": "erf-cpu continued, scale-balanced loss, + GBS (learned segmenter)",
 }
 PAIRS = (  # (a, b): a - b per frame
     ("erf-cpu", "gsnet-cpu"),
@@ -49,6 +50,7 @@ PAIRS = (  # (a, b): a - b per frame
     ("erf-cpu-plain", "erf-cpu"),
     ("erf-cpu-balanced", "erf-cpu"),
     ("erf-cpu-balanced", "erf-cpu-plain"),
+    ("erf-cpu-balanced-gbs", "erf-cpu-balanced"),
 )
 SEGMENTERS = {"segmenter": "learned segmenter (segmenter-cpu)", "plane-dbscan": "plane + DBSCAN fallback"}
 SEGMENT_COLUMNS = ("overlap_precision", "overlap_recall", "overlap_f", "mean_iou", "objects_075")
