@@ -11,7 +11,7 @@
 #   bash tools/reproduce_results.sh train-240      # the 4160-step pair continued on it (1750 steps), with snapshots
 #   bash tools/reproduce_results.sh select-240     # each snapshot on data/val; the best -> selected/
 #   BUDGET=t240 bash tools/reproduce_results.sh eval erf-cpu gsnet-cpu gbs   # its reports
-#   bash tools/reproduce_results.sh balance-240    # erf-cpu from those, plain vs scale-balanced: train, val, test
+#   bash tools/reproduce_results.sh balance-240    # from those: erf-cpu plain vs scale-balanced, gsnet-cpu balanced
 # BUDGET (steps, default 480: the four-network study) picks the runs and reports: 480 uses
 # runs/CONFIG and reports/; another budget uses runs/CONFIG-BUDGET, which starts from the
 # last.pt of the longest shorter run (runs/CONFIG-B, B < BUDGET, else the study's: a longer
@@ -43,7 +43,8 @@ SEG_STEPS=640
 # the paper's 13-epoch schedule ends (0.001 x 0.95^12), for both networks alike.
 T240_STEPS=${T240_STEPS:-1750} T240_LR=0.0005 T240_SNAPSHOT=250 T240_CONFIGS=(erf-cpu gsnet-cpu)
 # Scale-balanced learning against plain, erf-cpu from its t240 weights on the first 64 scenes of
-# data/train-240 (512 frames; T240_DATA_SCENES=64 makes only those), at equal budget.
+# data/train-240 (512 frames; T240_DATA_SCENES=64 makes only those in an empty data/train-240),
+# and gsnet-cpu scale-balanced, at equal budget; the lr decays x 0.95 per 128-step epoch there.
 B240_STEPS=${B240_STEPS:-1000} B240_SNAPSHOT=250 B240_SCENES=64 T240_DATA_SCENES=${T240_DATA_SCENES:-625}
 COMMITTED=("models/checkpoints/budget-$BUDGET")  # folders of committed weights at this budget
 [[ $BUDGET != "$SHIPPED" ]] || COMMITTED=(models/checkpoints)
@@ -189,29 +190,41 @@ t240_weights() {  # config $1 as the train-240 stage left it: the selected snaps
   echo "$path"
 }
 
-stage_balance_240() {  # erf-cpu continued from its t240 weights, plain and scale-balanced; val; test reports
-  local pids=() variant flags out=reports/balance-240
-  for variant in plain balanced; do
-    flags=(--scenes "$B240_SCENES")
+B240_RUNS=(erf-cpu:plain erf-cpu:balanced gsnet-cpu:balanced)  # config:loss, all at equal budget
+
+stage_balance_240() {  # erf-cpu (plain, scale-balanced) and gsnet-cpu (scale-balanced) from their t240 weights
+  local pids=() entry config variant flags out=reports/balance-240
+  for entry in "${B240_RUNS[@]}"; do
+    config=${entry%:*} variant=${entry#*:} flags=(--scenes "$B240_SCENES")
     [[ $variant == plain ]] || flags+=(--scale-balance)
-    continue_on_240 erf-cpu "runs/erf-cpu-b240-$variant" "$(t240_weights erf-cpu)" "$B240_STEPS" $B240_SNAPSHOT \
-      "${flags[@]}"
+    continue_on_240 "$config" "runs/$config-b240-$variant" "$(t240_weights "$config")" "$B240_STEPS" \
+      $B240_SNAPSHOT "${flags[@]}"
   done
   wait_for_pids
-  for variant in plain balanced; do
-    select_snapshot erf-cpu "runs/erf-cpu-b240-$variant" "$(t240_weights erf-cpu)" "$out/val" "erf-cpu-$variant"
+  for entry in "${B240_RUNS[@]}"; do
+    config=${entry%:*} variant=${entry#*:}
+    select_snapshot "$config" "runs/$config-b240-$variant" "$(t240_weights "$config")" "$out/val" \
+      "$config-$variant"
   done
   for split in "${SPLITS[@]}"; do  # the oracle and the starting weights, for the paired differences
     [[ -f $out/${split}_oracle.json ]] || grasp-eval --data "data/$split" --split "$split" --ycb "$YCB" \
       --oracle --out "$out/${split}_oracle.json"
-    [[ -f $out/${split}_erf-cpu.json ]] || grasp-eval --data "data/$split" --split "$split" --ycb "$YCB" \
-      --checkpoint "$(t240_weights erf-cpu)" --out "$out/${split}_erf-cpu.json"
-  done
-  for variant in plain balanced; do
-    for split in "${SPLITS[@]}"; do
-      grasp-eval --data "data/$split" --split "$split" --ycb "$YCB" \
-        --checkpoint "runs/erf-cpu-b240-$variant/selected/erf-cpu.pt" --out "$out/${split}_erf-cpu-$variant.json"
+    for config in erf-cpu gsnet-cpu; do
+      [[ -f $out/${split}_$config.json ]] || grasp-eval --data "data/$split" --split "$split" --ycb "$YCB" \
+        --checkpoint "$(t240_weights "$config")" --out "$out/${split}_$config.json"
     done
+  done
+  for entry in "${B240_RUNS[@]}"; do
+    config=${entry%:*} variant=${entry#*:}
+    for split in "${SPLITS[@]}"; do
+      grasp-eval --data "data/$split" --split "$split" --ycb "$YCB" --checkpoint \
+        "runs/$config-b240-$variant/selected/$config.pt" --out "$out/${split}_$config-$variant.json"
+    done
+  done
+  for split in "${SPLITS[@]}"; do  # GBS on the scale-balanced erf-cpu
+    grasp-eval --data "data/$split" --split "$split" --ycb "$YCB" --checkpoint \
+      runs/erf-cpu-b240-balanced/selected/erf-cpu.pt --balanced --segmentation models/checkpoints/segmenter-cpu.pt \
+      --out "$out/${split}_erf-cpu-balanced-gbs.json"
   done
 }
 

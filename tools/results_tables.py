@@ -38,6 +38,7 @@ METHODS = {  # report suffix -> row label
     "erf-cpu-plain": "erf-cpu continued, plain loss",  # tools/reproduce_results.sh balance-240
     "erf-cpu-balanced": "erf-cpu continued, scale-balanced loss",
     "erf-cpu-balanced-gbs": "erf-cpu continued, scale-balanced loss, + GBS (learned segmenter)",
+    "gsnet-cpu-balanced": "gsnet-cpu continued, scale-balanced loss",
 }
 PAIRS = (  # (a, b): a - b per frame
     ("erf-cpu", "gsnet-cpu"),
@@ -51,6 +52,8 @@ PAIRS = (  # (a, b): a - b per frame
     ("erf-cpu-balanced", "erf-cpu"),
     ("erf-cpu-balanced", "erf-cpu-plain"),
     ("erf-cpu-balanced-gbs", "erf-cpu-balanced"),
+    ("erf-cpu-balanced", "gsnet-cpu-balanced"),
+    ("gsnet-cpu-balanced", "gsnet-cpu"),
 )
 SEGMENTERS = {"segmenter": "learned segmenter (segmenter-cpu)", "plane-dbscan": "plane + DBSCAN fallback"}
 SEGMENT_COLUMNS = ("overlap_precision", "overlap_recall", "overlap_f", "mean_iou", "objects_075")
