@@ -12,19 +12,21 @@
 #   bash tools/reproduce_results.sh select-240     # each snapshot on data/val; the best -> selected/
 #   BUDGET=t240 bash tools/reproduce_results.sh eval erf-cpu gsnet-cpu gbs   # its reports
 #   bash tools/reproduce_results.sh balance-240    # from those: erf-cpu plain vs scale-balanced, gsnet-cpu balanced
+#   bash tools/reproduce_results.sh longer-240     # the scale-balanced pair continued on 128 scenes
 # BUDGET (steps, default 480: the four-network study) picks the runs and reports: 480 uses
 # runs/CONFIG and reports/; another budget uses runs/CONFIG-BUDGET, which starts from the
 # last.pt of the longest shorter run (runs/CONFIG-B, B < BUDGET, else the study's: a longer
 # run continues a shorter one; with none, it starts afresh), and reports/budget-BUDGET/.
 # Stages resume: datagen skips finished scenes, training resumes from last.pt.
 # BUDGET=t240 names the pair continued on data/train-240 (the train-240 stage): runs/CONFIG-t240,
-# scored from the snapshot select-240 chose (runs/CONFIG-t240/selected/CONFIG.pt), reports in
-# reports/train-240/.
+# reports in reports/train-240/; BUDGET=b240-LOSS and l240-LOSS the runs of balance-240 and
+# longer-240 (runs/CONFIG-b240-LOSS, ...). A run that snapshots is scored from the snapshot
+# chosen on data/val (runs/.../selected/CONFIG.pt), another from its last weights.
 # The study was scored with GSNet's collision threshold, 0.01; other budgets with the detector's
 # default (0, chosen on data/val). COLLISION_THRESH=T overrides it, into $REPORTS/collision-T/;
 # NUM_SEEDS=M scores with M seed points instead of the model's, into $REPORTS/seeds-M/.
 # A grasp config without trained weights in runs/ is scored from its committed ones
-# (models/checkpoints/budget-480/NAME.pt for the study; at the shipped budget, t240,
+# (models/checkpoints/budget-480/NAME.pt for the study; at the shipped budget, l240-balanced,
 # models/checkpoints/NAME.pt, else models/checkpoints/budget-BUDGET/NAME.pt).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -36,7 +38,7 @@ GRASP_CONFIGS=(erf-cpu gsnet-cpu erf-no-pa-cpu erf-no-mrcg-cpu)
 SPLITS=(seen similar novel)
 # One budget for every network of a comparison (paper ablations compare at equal training).
 STUDY_STEPS=480 PAPER_STEPS=4160 BATCH=4 EPOCHS=13 SEED=0
-SHIPPED=t240  # the budget whose weights models/checkpoints/ holds (the server's); each other one's are in budget-B/
+SHIPPED=l240-balanced  # the budget whose weights models/checkpoints/ holds (the server's); each other one's are in budget-B/
 BUDGET=${BUDGET:-$STUDY_STEPS}
 SEG_STEPS=640
 # The 240-object continuation: 1.4 passes over data/train-240 (5000 frames) from the lr where
@@ -46,6 +48,9 @@ T240_STEPS=${T240_STEPS:-1750} T240_LR=0.0005 T240_SNAPSHOT=250 T240_CONFIGS=(er
 # data/train-240 (512 frames; T240_DATA_SCENES=64 makes only those in an empty data/train-240),
 # and gsnet-cpu scale-balanced, at equal budget; the lr decays x 0.95 per 128-step epoch there.
 B240_STEPS=${B240_STEPS:-1000} B240_SNAPSHOT=250 B240_SCENES=64 T240_DATA_SCENES=${T240_DATA_SCENES:-625}
+# The scale-balanced pair continued from there, 2000 steps more on the first 128 scenes (1024
+# frames; T240_DATA_SCENES=128 extends a 64-scene data/train-240), snapshots as before.
+L240_STEPS=${L240_STEPS:-2000} L240_SCENES=128
 COMMITTED=("models/checkpoints/budget-$BUDGET")  # folders of committed weights at this budget
 [[ $BUDGET != "$SHIPPED" ]] || COMMITTED=(models/checkpoints)
 if [[ $BUDGET == "$STUDY_STEPS" ]]; then
@@ -71,10 +76,9 @@ run_dir() {  # the training folder of config $1 at this budget
   echo "runs/$1$RUN_SUFFIX"
 }
 
-checkpoint() {  # the trained weights of config $1 at this budget
-  local path run=$(run_dir "$1")/$1.pt
-  [[ $BUDGET != t240 ]] || run=$(run_dir "$1")/selected/$1.pt
-  for path in "$run" ${COMMITTED[@]+"${COMMITTED[@]/%//$1.pt}"}; do
+checkpoint() {  # the trained weights of config $1 at this budget: the snapshot chosen on data/val,
+  local path run=$(run_dir "$1")  # else the run's last, else the committed ones
+  for path in "$run/selected/$1.pt" "$run/$1.pt" ${COMMITTED[@]+"${COMMITTED[@]/%//$1.pt}"}; do
     if [[ -f $path ]]; then echo "$path"; return; fi
   done
   echo "reproduce_results.sh: no weights for $1 at $BUDGET steps (train it first)" >&2
@@ -186,46 +190,62 @@ stage_select_240() {  # the starting weights and every snapshot on data/val; the
 
 t240_weights() {  # config $1 as the train-240 stage left it: the selected snapshot, else the committed one
   local path=runs/$1-t240/selected/$1.pt
-  [[ -f $path ]] || path=models/checkpoints/$1.pt
+  [[ -f $path ]] || path=models/checkpoints/budget-t240/$1.pt
   echo "$path"
 }
 
 B240_RUNS=(erf-cpu:plain erf-cpu:balanced gsnet-cpu:balanced)  # config:loss, all at equal budget
+L240_RUNS=(erf-cpu:balanced gsnet-cpu:balanced)
 
-stage_balance_240() {  # erf-cpu (plain, scale-balanced) and gsnet-cpu (scale-balanced) from their t240 weights
-  local pids=() entry config variant flags out=reports/balance-240
-  for entry in "${B240_RUNS[@]}"; do
-    config=${entry%:*} variant=${entry#*:} flags=(--scenes "$B240_SCENES")
+b240_weights() {  # config $1 with loss $2 as the balance-240 stage left it: the selected snapshot, else the committed one
+  local path=runs/$1-b240-$2/selected/$1.pt
+  [[ -f $path ]] || path=models/checkpoints/budget-b240-$2/$1.pt
+  echo "$path"
+}
+
+continuation_study() {  # $1 tag, $2 start-weights function (config, loss), $3 steps, $4 scenes, $5 reports,
+  local tag=$1 start=$2 steps=$3 scenes=$4 out=$5 pids=() entry config variant flags  # then config:loss runs:
+  shift 5  # trained side by side into runs/CONFIG-TAG-LOSS, chosen on data/val, scored on the test splits
+  for entry in "$@"; do
+    config=${entry%:*} variant=${entry#*:} flags=(--scenes "$scenes")
     [[ $variant == plain ]] || flags+=(--scale-balance)
-    continue_on_240 "$config" "runs/$config-b240-$variant" "$(t240_weights "$config")" "$B240_STEPS" \
+    continue_on_240 "$config" "runs/$config-$tag-$variant" "$($start "$config" "$variant")" "$steps" \
       $B240_SNAPSHOT "${flags[@]}"
   done
   wait_for_pids
-  for entry in "${B240_RUNS[@]}"; do
+  for entry in "$@"; do
     config=${entry%:*} variant=${entry#*:}
-    select_snapshot "$config" "runs/$config-b240-$variant" "$(t240_weights "$config")" "$out/val" \
+    select_snapshot "$config" "runs/$config-$tag-$variant" "$($start "$config" "$variant")" "$out/val" \
       "$config-$variant"
   done
-  for split in "${SPLITS[@]}"; do  # the oracle and the starting weights, for the paired differences
+  for split in "${SPLITS[@]}"; do
     [[ -f $out/${split}_oracle.json ]] || grasp-eval --data "data/$split" --split "$split" --ycb "$YCB" \
       --oracle --out "$out/${split}_oracle.json"
+    for entry in "$@"; do
+      config=${entry%:*} variant=${entry#*:}
+      grasp-eval --data "data/$split" --split "$split" --ycb "$YCB" --checkpoint \
+        "runs/$config-$tag-$variant/selected/$config.pt" --out "$out/${split}_$config-$variant.json"
+    done
+    grasp-eval --data "data/$split" --split "$split" --ycb "$YCB" --checkpoint \
+      "runs/erf-cpu-$tag-balanced/selected/erf-cpu.pt" --balanced --segmentation models/checkpoints/segmenter-cpu.pt \
+      --out "$out/${split}_erf-cpu-balanced-gbs.json"  # GBS on the scale-balanced erf-cpu
+  done
+}
+
+stage_balance_240() {  # erf-cpu (plain, scale-balanced) and gsnet-cpu (scale-balanced) from their t240 weights
+  local split config out=reports/balance-240
+  continuation_study b240 t240_weights "$B240_STEPS" "$B240_SCENES" "$out" "${B240_RUNS[@]}"
+  for split in "${SPLITS[@]}"; do  # the starting weights, for the paired differences
     for config in erf-cpu gsnet-cpu; do
       [[ -f $out/${split}_$config.json ]] || grasp-eval --data "data/$split" --split "$split" --ycb "$YCB" \
         --checkpoint "$(t240_weights "$config")" --out "$out/${split}_$config.json"
     done
   done
-  for entry in "${B240_RUNS[@]}"; do
-    config=${entry%:*} variant=${entry#*:}
-    for split in "${SPLITS[@]}"; do
-      grasp-eval --data "data/$split" --split "$split" --ycb "$YCB" --checkpoint \
-        "runs/$config-b240-$variant/selected/$config.pt" --out "$out/${split}_$config-$variant.json"
-    done
-  done
-  for split in "${SPLITS[@]}"; do  # GBS on the scale-balanced erf-cpu
-    grasp-eval --data "data/$split" --split "$split" --ycb "$YCB" --checkpoint \
-      runs/erf-cpu-b240-balanced/selected/erf-cpu.pt --balanced --segmentation models/checkpoints/segmenter-cpu.pt \
-      --out "$out/${split}_erf-cpu-balanced-gbs.json"
-  done
+}
+
+stage_longer_240() {  # the scale-balanced pair of balance-240 continued on twice its scenes; compared
+  continuation_study l240 b240_weights "$L240_STEPS" "$L240_SCENES" reports/longer-240 "${L240_RUNS[@]}"
+  python tools/results_tables.py reports/longer-240 --against docs/results/balance-240  # the same names there
 }
 
 stage_train_segmenter() {
@@ -288,7 +308,7 @@ stage_tables() {
   python tools/results_tables.py "$REPORTS"
 }
 
-stage=${1:?usage: reproduce_results.sh data|data-240|train|train-240|select-240|balance-240|train-segmenter|eval|val|fit|tables [CONFIG...]}
+stage=${1:?usage: reproduce_results.sh data|data-240|train|train-240|select-240|balance-240|longer-240|train-segmenter|eval|val|fit|tables [CONFIG...]}
 shift
 case $stage in
   data) stage_data ;;
@@ -297,6 +317,7 @@ case $stage in
   train-240) mkdir -p runs && stage_train_240 ;;
   select-240) stage_select_240 ;;
   balance-240) mkdir -p runs && stage_balance_240 ;;
+  longer-240) mkdir -p runs && stage_longer_240 ;;
   train) mkdir -p runs && stage_train "$@" ;;
   train-segmenter) stage_train_segmenter ;;
   eval) stage_eval "$@" ;;
