@@ -41,6 +41,7 @@ from graspd.evaluation.benchmark import (
     prediction_source,
     random_grasps,
 )
+from graspd.models.checkpoint_io import file_version
 from graspd.models.collision_detector import COLLISION_THRESH, GSNET_COLLISION_THRESH
 from graspd.models.process_settings import configure_process
 from graspd.models.segmentation import PLANE_DBSCAN
@@ -115,7 +116,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"grasp-eval: {err}", file=sys.stderr)
         return 2
     report["source"] = source
-    if args.checkpoint:
+    if args.checkpoint:  # a path's file can change (a new shipped model): the report names its bytes
+        report["checkpoint_version"] = file_version(args.checkpoint)
         report["collision_thresh"] = None if args.no_collision else args.collision_thresh
         report["num_seeds"] = args.num_seeds  # None: the model's
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -152,11 +152,21 @@ continue_on_240() {  # config $1 into run $2 from weights $3: $4 steps, snapshot
     --snapshot-every "$snapshot_every" --resume "$@"
 }
 
+step0_report() {  # weights $1 on data/val into $3: a copy of a report in $2 on the same bytes, else scored
+  local version same
+  version=$(sha256sum "$1" | cut -c1-12)  # grasp-eval's checkpoint_version
+  same=$(grep -lF "\"checkpoint_version\": \"$version\"" "$2"/seen_*-step000000.json 2>/dev/null | head -n 1) || true
+  if [[ -n $same ]]; then
+    cp "$same" "$3"
+  else
+    grasp-eval --data data/val --split seen --checkpoint "$1" --out "$3"
+  fi
+}
+
 select_snapshot() {  # config $1's run $2 (from weights $3): each snapshot on data/val as $4/seen_$5-stepN.json;
   local config=$1 run=$2 init=$3 out=$4 name=$5 snapshot step best  # the best AP -> $2/selected/
   mkdir -p "$out" "$run/selected"
-  [[ -f $out/seen_$name-step000000.json ]] || grasp-eval --data data/val --split seen \
-    --checkpoint "$init" --out "$out/seen_$name-step000000.json"
+  [[ -f $out/seen_$name-step000000.json ]] || step0_report "$init" "$out" "$out/seen_$name-step000000.json"
   for snapshot in "$run/snapshots/$config"-step*.pt; do
     [[ -f $snapshot ]] || continue  # none yet: the glob stays unexpanded
     step=${snapshot##*-step} && step=${step%.pt}

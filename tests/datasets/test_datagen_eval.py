@@ -12,6 +12,7 @@ from graspd.datasets.dataset_format import DatasetInfo, FrameRecord, SceneRecord
 from graspd.datasets.generation import OBJECT_SET_SEED, DatagenConfig, generate_scene
 from graspd.datasets.samples import SampleConfig, SceneDataset
 from graspd.evaluation.eval_cli import main as eval_main
+from graspd.models.checkpoint_io import file_version
 from graspd.models.collision_detector import COLLISION_THRESH
 from graspd.sim_client.objects import object_set
 
@@ -107,6 +108,7 @@ def test_grasp_eval_runs_a_checkpoint_with_and_without_gbs(tiny_dataset, tmp_pat
         if len(extra) == 3:
             assert report["source"].endswith("+GBS(ground-truth)")
         assert report["collision_thresh"] == COLLISION_THRESH
+        assert report["checkpoint_version"] == file_version(ckpt)
     out = tmp_path / "gsnet_thresh.json"
     assert eval_main(["--data", str(tiny_dataset), "--checkpoint", str(ckpt), "--out", str(out),
                       "--collision-thresh", "0.01", "--num-seeds", "128"]) == 0
