@@ -13,14 +13,15 @@
 #   BUDGET=t240 bash tools/reproduce_results.sh eval erf-cpu gsnet-cpu gbs   # its reports
 #   bash tools/reproduce_results.sh balance-240    # from those: erf-cpu plain vs scale-balanced, gsnet-cpu balanced
 #   bash tools/reproduce_results.sh longer-240     # the scale-balanced pair continued on 128 scenes
+#   bash tools/reproduce_results.sh prior-256      # that pair continued on 256 scenes, class weights from the data
 # BUDGET (steps, default 480: the four-network study) picks the runs and reports: 480 uses
 # runs/CONFIG and reports/; another budget uses runs/CONFIG-BUDGET, which starts from the
 # last.pt of the longest shorter run (runs/CONFIG-B, B < BUDGET, else the study's: a longer
 # run continues a shorter one; with none, it starts afresh), and reports/budget-BUDGET/.
 # Stages resume: datagen skips finished scenes, training resumes from last.pt.
 # BUDGET=t240 names the pair continued on data/train-240 (the train-240 stage): runs/CONFIG-t240,
-# reports in reports/train-240/; BUDGET=b240-LOSS and l240-LOSS the runs of balance-240 and
-# longer-240 (runs/CONFIG-b240-LOSS, ...). A run that snapshots is scored from the snapshot
+# reports in reports/train-240/; BUDGET=b240-LOSS, l240-LOSS and p256-LOSS the runs of
+# balance-240, longer-240 and prior-256 (runs/CONFIG-b240-LOSS, ...). A run that snapshots is scored from the snapshot
 # chosen on data/val (runs/.../selected/CONFIG.pt), another from its last weights.
 # The study was scored with GSNet's collision threshold, 0.01; other budgets with the detector's
 # default (0, chosen on data/val). COLLISION_THRESH=T overrides it, into $REPORTS/collision-T/;
@@ -51,8 +52,14 @@ B240_STEPS=${B240_STEPS:-1000} B240_SNAPSHOT=250 B240_SCENES=64 T240_DATA_SCENES
 # The scale-balanced pair continued from there, 2000 steps more on the first 128 scenes (1024
 # frames; T240_DATA_SCENES=128 extends a 64-scene data/train-240), snapshots as before.
 L240_STEPS=${L240_STEPS:-2000} L240_SCENES=128
-COMMITTED=("models/checkpoints/budget-$BUDGET")  # folders of committed weights at this budget
-[[ $BUDGET != "$SHIPPED" ]] || COMMITTED=(models/checkpoints)
+# And from there 2000 steps more on the first 256 scenes (2048 frames; T240_DATA_SCENES=256),
+# the width classes' weights counted once on the training data (grasp-train --scale-counts data).
+P256_STEPS=${P256_STEPS:-2000} P256_SCENES=256
+
+committed_dir() {  # the folder of budget $1's committed weights
+  if [[ $1 == "$SHIPPED" ]]; then echo models/checkpoints; else echo "models/checkpoints/budget-$1"; fi
+}
+COMMITTED=("$(committed_dir "$BUDGET")")  # folders of committed weights at this budget
 if [[ $BUDGET == "$STUDY_STEPS" ]]; then
   RUN_SUFFIX="" REPORTS=reports
 elif [[ $BUDGET == t240 ]]; then
@@ -198,27 +205,38 @@ stage_select_240() {  # the starting weights and every snapshot on data/val; the
   done
 }
 
-t240_weights() {  # config $1 as the train-240 stage left it: the selected snapshot, else the committed one
-  local path=runs/$1-t240/selected/$1.pt
-  [[ -f $path ]] || path=models/checkpoints/budget-t240/$1.pt
+chosen_weights() {  # config $1 of budget $2: its run's snapshot chosen on data/val, else the committed one
+  local path=runs/$1-$2/selected/$1.pt
+  [[ -f $path ]] || path=$(committed_dir "$2")/$1.pt
   echo "$path"
+}
+
+t240_weights() {  # config $1 as the train-240 stage left it
+  chosen_weights "$1" t240
 }
 
 B240_RUNS=(erf-cpu:plain erf-cpu:balanced gsnet-cpu:balanced)  # config:loss, all at equal budget
 L240_RUNS=(erf-cpu:balanced gsnet-cpu:balanced)
+P256_RUNS=(erf-cpu:prior gsnet-cpu:prior)
 
-b240_weights() {  # config $1 with loss $2 as the balance-240 stage left it: the selected snapshot, else the committed one
-  local path=runs/$1-b240-$2/selected/$1.pt
-  [[ -f $path ]] || path=models/checkpoints/budget-b240-$2/$1.pt
-  echo "$path"
+b240_weights() {  # config $1 with loss $2 as the balance-240 stage left it
+  chosen_weights "$1" "b240-$2"
+}
+
+l240_weights() {  # config $1 as shipped by the longer-240 stage (its scale-balanced runs; whatever loss $2
+  echo "$(committed_dir l240-balanced)/$1.pt"  # follows): the committed file, the same on every machine
 }
 
 continuation_study() {  # $1 tag, $2 start-weights function (config, loss), $3 steps, $4 scenes, $5 reports,
-  local tag=$1 start=$2 steps=$3 scenes=$4 out=$5 pids=() entry config variant flags  # then config:loss runs:
-  shift 5  # trained side by side into runs/CONFIG-TAG-LOSS, chosen on data/val, scored on the test splits
-  for entry in "$@"; do
+  local tag=$1 start=$2 steps=$3 scenes=$4 out=$5 pids=() entry config variant flags gbs=""  # then config:loss
+  shift 5  # runs: trained side by side into runs/CONFIG-TAG-LOSS, chosen on data/val, scored on the test
+  for entry in "$@"; do  # splits; GBS on the first erf-cpu run that is not plain
     config=${entry%:*} variant=${entry#*:} flags=(--scenes "$scenes")
-    [[ $variant == plain ]] || flags+=(--scale-balance)
+    case $variant in  # plain; balanced: class counts per batch; prior: counted on the data
+      balanced) flags+=(--scale-balance) ;;
+      prior) flags+=(--scale-balance --scale-counts data) ;;
+    esac
+    [[ -n $gbs || $config != erf-cpu || $variant == plain ]] || gbs=$variant
     continue_on_240 "$config" "runs/$config-$tag-$variant" "$($start "$config" "$variant")" "$steps" \
       $B240_SNAPSHOT "${flags[@]}"
   done
@@ -236,9 +254,9 @@ continuation_study() {  # $1 tag, $2 start-weights function (config, loss), $3 s
       grasp-eval --data "data/$split" --split "$split" --ycb "$YCB" --checkpoint \
         "runs/$config-$tag-$variant/selected/$config.pt" --out "$out/${split}_$config-$variant.json"
     done
-    grasp-eval --data "data/$split" --split "$split" --ycb "$YCB" --checkpoint \
-      "runs/erf-cpu-$tag-balanced/selected/erf-cpu.pt" --balanced --segmentation models/checkpoints/segmenter-cpu.pt \
-      --out "$out/${split}_erf-cpu-balanced-gbs.json"  # GBS on the scale-balanced erf-cpu
+    [[ -z $gbs ]] || grasp-eval --data "data/$split" --split "$split" --ycb "$YCB" --checkpoint \
+      "runs/erf-cpu-$tag-$gbs/selected/erf-cpu.pt" --balanced --segmentation models/checkpoints/segmenter-cpu.pt \
+      --out "$out/${split}_erf-cpu-$gbs-gbs.json"
   done
 }
 
@@ -256,6 +274,17 @@ stage_balance_240() {  # erf-cpu (plain, scale-balanced) and gsnet-cpu (scale-ba
 stage_longer_240() {  # the scale-balanced pair of balance-240 continued on twice its scenes; compared
   continuation_study l240 b240_weights "$L240_STEPS" "$L240_SCENES" reports/longer-240 "${L240_RUNS[@]}"
   python tools/results_tables.py reports/longer-240 --against docs/results/balance-240  # the same names there
+}
+
+stage_prior_256() {  # the pair of longer-240 continued on twice its scenes, class weights from the data
+  local split config out=reports/prior-256
+  continuation_study p256 l240_weights "$P256_STEPS" "$P256_SCENES" "$out" "${P256_RUNS[@]}"
+  for split in "${SPLITS[@]}"; do  # the starting weights' reports (longer-240's), for the paired differences
+    for config in erf-cpu gsnet-cpu; do
+      cp "docs/results/longer-240/${split}_$config-balanced.json" "$out/"
+    done
+  done
+  python tools/results_tables.py "$out"
 }
 
 stage_train_segmenter() {
@@ -318,7 +347,7 @@ stage_tables() {
   python tools/results_tables.py "$REPORTS"
 }
 
-stage=${1:?usage: reproduce_results.sh data|data-240|train|train-240|select-240|balance-240|longer-240|train-segmenter|eval|val|fit|tables [CONFIG...]}
+stage=${1:?usage: reproduce_results.sh data|data-240|train|train-240|select-240|balance-240|longer-240|prior-256|train-segmenter|eval|val|fit|tables [CONFIG...]}
 shift
 case $stage in
   data) stage_data ;;
@@ -328,6 +357,7 @@ case $stage in
   select-240) stage_select_240 ;;
   balance-240) mkdir -p runs && stage_balance_240 ;;
   longer-240) mkdir -p runs && stage_longer_240 ;;
+  prior-256) mkdir -p runs && stage_prior_256 ;;
   train) mkdir -p runs && stage_train "$@" ;;
   train-segmenter) stage_train_segmenter ;;
   eval) stage_eval "$@" ;;

@@ -39,6 +39,9 @@ METHODS = {  # report suffix -> row label
     "erf-cpu-balanced": "erf-cpu continued, scale-balanced loss",
     "erf-cpu-balanced-gbs": "erf-cpu continued, scale-balanced loss, + GBS (learned segmenter)",
     "gsnet-cpu-balanced": "gsnet-cpu continued, scale-balanced loss",
+    "erf-cpu-prior": "erf-cpu continued, scale-balanced by the data's class counts",  # prior-256
+    "erf-cpu-prior-gbs": "erf-cpu continued, scale-balanced by the data's class counts, + GBS",
+    "gsnet-cpu-prior": "gsnet-cpu continued, scale-balanced by the data's class counts",
 }
 PAIRS = (  # (a, b): a - b per frame
     ("erf-cpu", "gsnet-cpu"),
@@ -54,6 +57,10 @@ PAIRS = (  # (a, b): a - b per frame
     ("erf-cpu-balanced-gbs", "erf-cpu-balanced"),
     ("erf-cpu-balanced", "gsnet-cpu-balanced"),
     ("gsnet-cpu-balanced", "gsnet-cpu"),
+    ("erf-cpu-prior", "erf-cpu-balanced"),
+    ("gsnet-cpu-prior", "gsnet-cpu-balanced"),
+    ("erf-cpu-prior", "gsnet-cpu-prior"),
+    ("erf-cpu-prior-gbs", "erf-cpu-prior"),
 )
 SEGMENTERS = {"segmenter": "learned segmenter (segmenter-cpu)", "plane-dbscan": "plane + DBSCAN fallback"}
 SEGMENT_COLUMNS = ("overlap_precision", "overlap_recall", "overlap_f", "mean_iou", "objects_075")

@@ -7,7 +7,9 @@ optimizer, epoch, step, RNG) and is rewritten every ``checkpoint_every`` steps a
 epoch end; out/curves.csv gets one row per logged step; out/<config>.pt is the final float16
 weights. ``init`` starts a new run from trained weights (e.g. committed ones, when the run's
 last.pt is gone); the final metadata names them. ``scale_balanced`` trains with
-training/losses.py's scale-balanced score and width terms (recorded in train_config).
+training/losses.py's scale-balanced score and width terms (recorded in train_config), their
+class counts per batch or, with ``scale_counts="data"``, counted once on SCALE_PRIOR_FRAMES
+frames spread over the training data (the counts go into the metadata).
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from pathlib import Path
 
 import torch
 
+from graspd.client.grasp_set import WIDTH_CLASSES
 from graspd.datasets.samples import SampleConfig, SceneDataset, collate
 from graspd.models.checkpoint_io import file_version, load_checkpoint
 from graspd.models.config import ModelConfig, model_config
@@ -30,9 +33,11 @@ from graspd.training.loop import (
     run_training,
     validate_loop_config,
 )
-from graspd.training.losses import LOSS_WEIGHTS, grasp_losses
+from graspd.training.losses import LOSS_WEIGHTS, class_weights, data_class_counts, grasp_losses
 
 EPOCHS = 13  # the paper's
+SCALE_COUNTS = ("batch", "data")  # where scale-balanced learning counts its width classes
+SCALE_PRIOR_FRAMES = 64  # frames the "data" counts come from: ~10^5 labelled points, a few seconds
 
 
 @dataclass(frozen=True)
@@ -53,9 +58,19 @@ class TrainConfig:
     init: Path | None = None  # start from these weights (a fresh run only; optimizer and schedule start anew)
     scenes: int | None = None  # train on the data's first N scenes (each complete), else on all complete ones
     scale_balanced: bool = False  # Ma et al.'s scale-balanced score and width terms (training/losses.py)
+    scale_counts: str = "batch"  # one of SCALE_COUNTS
 
     def __post_init__(self) -> None:
         validate_loop_config(self)
+        if self.scale_counts not in SCALE_COUNTS:
+            raise ValueError(f"scale_counts must be one of {', '.join(SCALE_COUNTS)}, "
+                             f"got {self.scale_counts!r}")
+
+
+def prior_frames(frames: int) -> list[int]:
+    """SCALE_PRIOR_FRAMES frame indices spread evenly over ``frames`` (all of them if fewer)."""
+    count = min(frames, SCALE_PRIOR_FRAMES)
+    return sorted({round(i * (frames - 1) / max(count - 1, 1)) for i in range(count)})
 
 
 def train(cfg: TrainConfig) -> dict:
@@ -75,11 +90,17 @@ def train(cfg: TrainConfig) -> dict:
         model.load_state_dict(init["state_dict"])  # a resume then loads last.pt's over them
         metadata["init"] = {"path": str(cfg.init), "version": file_version(cfg.init),
                             "steps": init["metadata"].get("steps")}
+    class_weight = None
+    if cfg.scale_balanced and cfg.scale_counts == "data":
+        # samples depend on (seed, epoch, index) only, so reading them here moves no RNG
+        counts = data_class_counts(dataset[i] for i in prior_frames(len(dataset)))
+        class_weight = class_weights(counts)
+        metadata["scale_class_counts"] = dict(zip(WIDTH_CLASSES, counts.tolist(), strict=True))
     generator = torch.Generator(device=cfg.device).manual_seed(cfg.seed * 1000 + rank)
 
     def loss(net, batch):
         out = net(batch["points"], generator=generator)
-        return grasp_losses(out, batch, scale_balanced=cfg.scale_balanced)
+        return grasp_losses(out, batch, scale_balanced=cfg.scale_balanced, class_weight=class_weight)
 
     result = run_training(cfg, dataset=dataset, collate_fn=collate, model=model, loss=loss, kind="grasp",
                           model_config=model_cfg.to_dict(), loss_names=LOSS_WEIGHTS,

@@ -147,7 +147,7 @@ def describe_run(what: str, result: dict[str, Any], weights: Path) -> str:
 
 # What a run trains on and with: a resume that changes one of them would mix two runs (an
 # epoch's step count, the loss, the schedule), so it is refused. Budgets and logging may change.
-RESUME_FIXED = ("batch_size", "lr", "seed", "init", "scenes", "scale_balanced")
+RESUME_FIXED = ("batch_size", "lr", "seed", "init", "scenes", "scale_balanced", "scale_counts")
 
 
 def check_resume_matches(stored: dict[str, Any], cfg: Any, last: Path) -> None:

@@ -2,7 +2,8 @@
 
     grasp-train --data DIR --config NAME --out DIR [--resume] [--epochs E] [--max-steps S]
                 [--batch-size B] [--seed S] [--loader-workers W] [--device cpu|cuda] [--init CKPT]
-                [--checkpoint-every N] [--snapshot-every N] [--scenes N] [--scale-balance]
+                [--checkpoint-every N] [--snapshot-every N] [--scenes N]
+                [--scale-balance [--scale-counts batch|data]]
 
 Data-parallel: torchrun --nproc-per-node 2 -m graspd.training.train_cli ... (gloo on CPU).
 Configs: graspd.models.config (gsnet, erf, erf-no-pa, erf-no-mrcg and their -cpu variants).
@@ -18,7 +19,7 @@ from graspd.client.argtypes import add_version_flag, reports_os_errors
 from graspd.client.files import ensure_writable
 from graspd.models.config import MODEL_CONFIGS, model_config
 from graspd.models.process_settings import configure_process
-from graspd.training.grasp_training import EPOCHS, TrainConfig, train
+from graspd.training.grasp_training import EPOCHS, SCALE_COUNTS, SCALE_PRIOR_FRAMES, TrainConfig, train
 from graspd.training.loop import add_loop_arguments, check_new_or_resumed, describe_run, loop_arguments
 
 
@@ -39,7 +40,13 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                         help="weigh the score and width losses' seeds by the width class of their best "
                              "label grasp (Ma et al.'s scale-balanced learning: rare narrow grasps "
                              "count more)")
-    return parser.parse_args(argv)
+    parser.add_argument("--scale-counts", choices=SCALE_COUNTS, default="batch",
+                        help="with --scale-balance: count the width classes per batch, or once over "
+                             f"{SCALE_PRIOR_FRAMES} frames of the training data (fixed weights for the run)")
+    args = parser.parse_args(argv)
+    if args.scale_counts != "batch" and not args.scale_balance:
+        parser.error("--scale-counts needs --scale-balance")
+    return args
 
 
 @reports_os_errors("grasp-train")
@@ -51,7 +58,8 @@ def main(argv: list[str] | None = None) -> int:
         ensure_writable(args.out, "--out", directory=True)
         model_config(args.config)  # fail early with the list of names
         cfg = TrainConfig(args.data, args.config, args.out, init=args.init, scenes=args.scenes,
-                          scale_balanced=args.scale_balance, **loop_arguments(args))
+                          scale_balanced=args.scale_balance, scale_counts=args.scale_counts,
+                          **loop_arguments(args))
         result = train(cfg)
     except (ValueError, FileNotFoundError) as err:
         print(f"grasp-train: {err}", file=sys.stderr)

@@ -13,6 +13,8 @@ from graspd.training.losses import (
     MU_MIN,
     WIDTH_QUANTUM,
     GraspTargets,
+    class_weights,
+    data_class_counts,
     grasp_losses,
     grasp_targets,
     scale_balance_weights,
@@ -123,6 +125,28 @@ def test_scale_balance_classes_a_seed_by_its_narrowest_best_grasp():
     targets.score[0, 0, 7, 3], targets.width[0, 0, 7, 3] = 0.9, 0.02  # ties the 0.1 m best bin
     weights = scale_balance_weights(targets)[0]
     assert weights[0] > 1.0 and torch.all(weights[1:] < 1.0)  # the one small seed is the rare class
+
+
+def test_fixed_class_weights_replace_the_batch_counts():
+    targets = _targets([0.02, 0.05, 0.1, 0.12, None])  # the batch: 1 small, 1 medium, 2 large
+    counts = torch.tensor([10, 100, 1000])  # a data set's: small 100 times rarer than large
+    weights = scale_balance_weights(targets, class_weights(counts))[0]
+    expected = torch.tensor([1 - math.log(0.01), 1 - math.log(0.1), 1.0, 1.0])
+    torch.testing.assert_close(weights[:4], expected / expected.mean())
+    assert weights[4] == 1.0
+    assert not torch.allclose(weights, scale_balance_weights(targets)[0])  # the batch's own counts differ
+
+
+def test_data_class_counts_class_each_labelled_point_at_its_best_view():
+    mu, width = torch.zeros(3, V, A, D, dtype=torch.uint8), torch.zeros(3, V, A, D, dtype=torch.uint8)
+    mu[0, 7], width[0, 7] = _code(0.2), round(0.02 / WIDTH_QUANTUM)  # row 0: small at its best view 7,
+    mu[0, 9, 0, 0], width[0, 9, 0, 0] = _code(0.2), round(0.1 / WIDTH_QUANTUM)  # large at a worse view
+    mu[1, 3], width[1, 3] = _code(0.4), round(0.05 / WIDTH_QUANTUM)  # row 1: medium
+    mu[2, 5], width[2, 5] = _code(1.0), round(0.02 / WIDTH_QUANTUM)  # row 2: no good view, not counted
+    sample = {"label_index": torch.tensor([0, 0, 1, 2, -1]), "label_mu": mu, "label_width": width,
+              "label_good": _good(mu)}
+    sample = {k: v.numpy() for k, v in sample.items()}
+    assert data_class_counts([sample, sample]).tolist() == [4, 2, 0]  # per point, over both samples
 
 
 def _loss_batch() -> tuple[NetworkOutput, dict[str, torch.Tensor]]:

@@ -116,6 +116,14 @@ def test_grasp_train_init_starts_a_run_from_given_weights(tiny_dataset, tmp_path
     params = {name for name, _ in GraspNetwork(ModelConfig.from_dict(a["config"])).named_parameters()}
     for name in params:
         torch.testing.assert_close(b["state_dict"][name], a["state_dict"][name], atol=1e-6, rtol=0)
+    # Class counts fixed from the data: counted once, named in the metadata; not without --scale-balance.
+    prior = ["--init", str(start), "--scale-balance", "--scale-counts", "data"]
+    assert train_main([*args(tmp_path / "d"), *prior]) == 0
+    d = load_checkpoint(tmp_path / "d" / "tiny.pt", kind="grasp")["metadata"]
+    assert d["train_config"]["scale_counts"] == "data" and sum(d["scale_class_counts"].values()) > 0
+    with pytest.raises(SystemExit):
+        train_main([*args(tmp_path / "e"), "--scale-counts", "data"])
+    assert "--scale-counts needs --scale-balance" in capsys.readouterr().err
     # Weights of another config are refused with a message, exit 2.
     assert train_main([*args(tmp_path / "c"), "--config", "gsnet-cpu", "--init", str(start)]) == 2
     assert "holds config" in capsys.readouterr().err
