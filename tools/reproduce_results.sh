@@ -161,7 +161,7 @@ continue_on_240() {  # config $1 into run $2 from weights $3: $4 steps, snapshot
 
 step0_report() {  # weights $1 on data/val into $3: a copy of a report in $2 on the same bytes, else scored
   local version same
-  version=$(sha256sum "$1" | cut -c1-12)  # grasp-eval's checkpoint_version
+  version=$(python -c 'import sys; from graspd.models.checkpoint_io import file_version as v; print(v(sys.argv[1]))' "$1")
   same=$(grep -lF "\"checkpoint_version\": \"$version\"" "$2"/seen_*-step000000.json 2>/dev/null | head -n 1) || true
   if [[ -n $same ]]; then
     cp "$same" "$3"
