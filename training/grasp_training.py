@@ -65,6 +65,8 @@ class TrainConfig:
         if self.scale_counts not in SCALE_COUNTS:
             raise ValueError(f"scale_counts must be one of {', '.join(SCALE_COUNTS)}, "
                              f"got {self.scale_counts!r}")
+        if self.scale_counts != "batch" and not self.scale_balanced:
+            raise ValueError(f"scale_counts {self.scale_counts!r} needs scale_balanced")
 
 
 def prior_frames(frames: int) -> list[int]:
@@ -94,7 +96,7 @@ def train(cfg: TrainConfig) -> dict:
     if cfg.scale_balanced and cfg.scale_counts == "data":
         # samples depend on (seed, epoch, index) only, so reading them here moves no RNG
         counts = data_class_counts(dataset[i] for i in prior_frames(len(dataset)))
-        class_weight = class_weights(counts)
+        class_weight = class_weights(counts).to(cfg.device)
         metadata["scale_class_counts"] = dict(zip(WIDTH_CLASSES, counts.tolist(), strict=True))
     generator = torch.Generator(device=cfg.device).manual_seed(cfg.seed * 1000 + rank)
 

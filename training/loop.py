@@ -116,11 +116,12 @@ def jsonable(cfg: Any) -> dict:
 
 
 def _save_resume(path: Path, kind: str, model_config: dict, model: nn.Module, optimizer, scheduler,
-                 epoch: int, step: int, wall: float, cfg: Any, generators: Sequence[torch.Generator]) -> None:
+                 epoch: int, step: int, wall: float, cfg: Any, generators: Sequence[torch.Generator],
+                 metadata: dict[str, Any]) -> None:
     extra = {"optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "epoch": epoch,
              "step": step, "wall_seconds": wall, "torch_rng": torch.get_rng_state(),
              "generator_states": [g.get_state() for g in generators]}
-    save_checkpoint(path, kind, model_config, model.state_dict(), {"train_config": jsonable(cfg)},
+    save_checkpoint(path, kind, model_config, model.state_dict(), {**metadata, "train_config": jsonable(cfg)},
                     extra=extra)
 
 
@@ -148,11 +149,19 @@ def describe_run(what: str, result: dict[str, Any], weights: Path) -> str:
 # What a run trains on and with: a resume that changes one of them would mix two runs (an
 # epoch's step count, the loss, the schedule), so it is refused. Budgets and logging may change.
 RESUME_FIXED = ("batch_size", "lr", "seed", "init", "scenes", "scale_balanced", "scale_counts")
+RESUME_DEFAULTS = {"scale_counts": "batch"}  # settings added later: what a last.pt without one trained with
 
 
-def check_resume_matches(stored: dict[str, Any], cfg: Any, last: Path) -> None:
-    """Refuse (ValueError) to resume last.pt under settings of RESUME_FIXED it was not trained with."""
+def check_resume_matches(stored_metadata: dict[str, Any], cfg: Any, last: Path,
+                         metadata: dict[str, Any]) -> None:
+    """Refuse (ValueError) to resume last.pt under settings of RESUME_FIXED it was not trained
+    with. The starting weights (``init``) are compared by version where last.pt names one
+    (metadata["init"]["version"]): a committed file may move between a run's start and its resume."""
+    stored = {**RESUME_DEFAULTS, **stored_metadata.get("train_config", {})}
     now = jsonable(cfg)
+    stored_init, now_init = (m.get("init", {}).get("version") for m in (stored_metadata, metadata))
+    if stored_init is not None and now_init is not None:
+        stored, now = {**stored, "init": stored_init}, {**now, "init": now_init}
     changed = [f"{k}: {stored[k]!r} -> {now[k]!r}" for k in RESUME_FIXED
                if k in stored and k in now and stored[k] != now[k]]
     if changed:
@@ -196,7 +205,7 @@ def run_training(cfg: Any, *, dataset: Dataset, collate_fn: Callable, model: nn.
     epoch, step, wall = 0, 0, 0.0
     if last.is_file():
         state = load_checkpoint(last, kind=kind)
-        check_resume_matches(state["metadata"].get("train_config", {}), cfg, last)
+        check_resume_matches(state["metadata"], cfg, last, metadata or {})
         if check_config is not None:
             check_config(state["config"])
         model.load_state_dict(state["state_dict"])
@@ -211,7 +220,7 @@ def run_training(cfg: Any, *, dataset: Dataset, collate_fn: Callable, model: nn.
 
     def save_resume() -> None:
         _save_resume(last, kind, model_config, model, optimizer, scheduler, epoch, step, wall, cfg,
-                     generators)
+                     generators, metadata or {})
 
     def save_weights(path: Path) -> None:  # the final weights, or a snapshot of them at this step
         # from the steps: a run that --max-steps stops at an epoch's last step has not

@@ -2,12 +2,14 @@
 scale-balanced seed weights of the score and width terms."""
 
 import math
+from itertools import pairwise
 
 import torch
 
 from graspd.datasets.samples import good_grasp_counts
 from graspd.labels.force_closure import MU_LABEL
 from graspd.models.network import NetworkOutput
+from graspd.training.grasp_training import SCALE_PRIOR_FRAMES, prior_frames
 from graspd.training.losses import (
     MU_MAX,
     MU_MIN,
@@ -176,3 +178,13 @@ def test_scale_balanced_loss_moves_weight_to_the_rare_narrow_grasp():
     torch.testing.assert_close(balanced["width"], expected)
     # the score term: the same error per seed, so weights of mean 1 leave it unchanged
     torch.testing.assert_close(balanced["score"], plain["score"])
+    # fixed class weights replace the batch's: equal ones give the plain terms back
+    even = grasp_losses(out, batch, scale_balanced=True, class_weight=torch.ones(3))
+    torch.testing.assert_close(even["width"], plain["width"])
+
+
+def test_prior_frames_spread_over_the_data():
+    assert prior_frames(1) == [0] and prior_frames(10) == list(range(10))
+    frames = prior_frames(2048)
+    assert len(frames) == SCALE_PRIOR_FRAMES and frames[0] == 0 and frames[-1] == 2047
+    assert len(set(frames)) == len(frames) and max(b - a for a, b in pairwise(frames)) <= 33

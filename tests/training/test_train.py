@@ -14,7 +14,7 @@ import torch
 
 from graspd.client.local_server import free_port
 from graspd.datasets.samples import SampleConfig, SceneDataset, collate
-from graspd.models.checkpoint_io import file_version, load_checkpoint
+from graspd.models.checkpoint_io import file_version, load_checkpoint, save_checkpoint
 from graspd.models.config import ModelConfig
 from graspd.models.network import GraspNetwork
 from graspd.training.losses import grasp_losses
@@ -124,6 +124,25 @@ def test_grasp_train_init_starts_a_run_from_given_weights(tiny_dataset, tmp_path
     with pytest.raises(SystemExit):
         train_main([*args(tmp_path / "e"), "--scale-counts", "data"])
     assert "--scale-counts needs --scale-balance" in capsys.readouterr().err
+    resume_d = [*args(tmp_path / "d")[:-1], "2", "--resume", "--scale-balance"]
+    # The counts per batch instead: refused. The starting weights moved (a committed file does
+    # when newer ones ship): the same bytes resume, other bytes are refused.
+    assert train_main([*resume_d, "--init", str(start)]) == 2
+    assert "scale_counts: 'data' -> 'batch'" in capsys.readouterr().err
+    moved = tmp_path / "moved" / "tiny.pt"
+    moved.parent.mkdir()
+    moved.write_bytes(start.read_bytes())
+    other = tmp_path / "b" / "tiny.pt"
+    assert train_main([*resume_d, "--scale-counts", "data", "--init", str(other)]) == 2
+    assert f"init: {file_version(start)!r} -> {file_version(other)!r}" in capsys.readouterr().err
+    assert train_main([*resume_d, "--scale-counts", "data", "--init", str(moved)]) == 0
+    # A last.pt from before --scale-counts existed trained with the counts per batch.
+    last = load_checkpoint(tmp_path / "b" / "last.pt", kind="grasp")
+    del last["metadata"]["train_config"]["scale_counts"]
+    save_checkpoint(tmp_path / "b" / "last.pt", "grasp", last["config"], last["state_dict"], last["metadata"],
+                    extra=last["extra"])
+    assert train_main([*resume, "--scale-balance", "--scale-counts", "data"]) == 2
+    assert "scale_counts: 'batch' -> 'data'" in capsys.readouterr().err
     # Weights of another config are refused with a message, exit 2.
     assert train_main([*args(tmp_path / "c"), "--config", "gsnet-cpu", "--init", str(start)]) == 2
     assert "holds config" in capsys.readouterr().err
