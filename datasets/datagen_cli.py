@@ -1,7 +1,7 @@
 """grasp-datagen: synthetic cluttered-scene datasets with grasp and graspness labels.
 
     grasp-datagen --out DIR --split {train,seen,similar,novel} --scenes N --views V --seed S
-                  [--workers W] [--objects K] [--primitives Q] [--points P] [--ycb DIR]
+                  [--workers W] [--objects K] [--primitives Q] [--shaped R] [--points P] [--ycb DIR]
                   [--no-noise] [--shard INDEX/COUNT]
     grasp-datagen merge --out DIR SHARD_DIR...
     grasp-datagen check DIR
@@ -63,6 +63,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--objects", type=int, default=None, help="size of the object pool (default all)")
     parser.add_argument("--primitives", type=int, default=DEFAULT_PRIMITIVES,
                         help="generated primitives in a train / seen pool, interleaved with random_urdfs")
+    parser.add_argument("--shaped", type=int, default=0,
+                        help="generated household shapes (bottles, cups, bowls, arcs, rings) in a "
+                             "train / seen pool, interleaved with the primitives")
     parser.add_argument("--shard", type=shard_spec, default=(0, 1), metavar="INDEX/COUNT",
                         help="make only scenes i with i %% COUNT == INDEX (default 0/1: all)")
     parser.add_argument("--points", type=int, default=DATAGEN_LABEL_POINTS, help="label points per object")
@@ -118,7 +121,8 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         ensure_writable(root / "objects", "--out", directory=True)
         models = object_set(args.split, cache_dir=root / "objects" / "meshes", ycb_dir=args.ycb,
-                            num_primitives=args.primitives, seed=OBJECT_SET_SEED, limit=args.objects)
+                            num_primitives=args.primitives, num_shaped=args.shaped,
+                            seed=OBJECT_SET_SEED, limit=args.objects)
     except (ValueError, FileNotFoundError) as err:
         print(f"grasp-datagen: {err}", file=sys.stderr)
         return 2

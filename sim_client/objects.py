@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import functools
 import xml.etree.ElementTree as ET
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -30,14 +31,19 @@ HELD_OUT_MODULUS, HELD_OUT_REMAINDER = 10, 9  # "similar" = IDs with id % 10 == 
 
 PRIMITIVE_KINDS = ("box", "cylinder", "sphere", "plate", "cube", "rod", "disc")
 SMALL_PART_KINDS = ("cube", "rod", "disc")  # grasp widths under 4 cm
-# Bump when the generator changes so that caches written by an older one are not reused.
+# Household shapes the convex primitives lack: necks, thin rims, curved and looped handles
+# (YCB's bottles, mugs and bowls, bananas, scissors and padlocks).
+SHAPED_KINDS = ("bottle", "cup", "bowl", "arc", "ring")
+# Bump when a generator changes so that caches written by an older one are not reused.
 PRIMITIVE_GENERATOR_VERSION = 1
+SHAPED_GENERATOR_VERSION = 1
 PRIMITIVE_DENSITY = 600.0  # kg/m^3, between wood and solid plastic: household-object masses
 PRIMITIVE_FRICTION = 1.0  # lateral, as pybullet_data's random_urdfs
 # Small rolling/spinning friction so that spheres and cylinders come to rest on the table
 # instead of rolling out of the workspace for seconds.
 PRIMITIVE_ROLLING_FRICTION = 0.001
 CYLINDER_SECTIONS = 32
+TUBE_SECTIONS = (32, 16)  # along and around the curved tubes (arcs, rings)
 SPHERE_SUBDIVISIONS = 3  # 642 vertices: a 4 cm ball is round to 0.1 mm
 
 YCB_URDF = "model.urdf"
@@ -73,29 +79,34 @@ DEFAULT_PRIMITIVES = 40  # generated primitives in the train / seen pool
 
 
 def object_set(split: str, *, cache_dir: Path, ycb_dir: Path | None = None,
-               num_primitives: int = DEFAULT_PRIMITIVES,
+               num_primitives: int = DEFAULT_PRIMITIVES, num_shaped: int = 0,
                seed: int = 0, limit: int | None = None) -> list[ObjectModel]:
     """The objects of one split, in a fixed order; ``limit`` keeps the first ``limit``.
 
-    "train"/"seen": held-in random_urdfs interleaved with ``num_primitives`` primitives
-    (generated into ``cache_dir`` from ``seed``), so that a small limit still holds both;
-    "similar": held-out random_urdfs; "novel": the YCB objects in ``ycb_dir``.
+    "train"/"seen": held-in random_urdfs interleaved with the generated objects
+    (``num_primitives`` primitives interleaved with ``num_shaped`` shaped objects, made in
+    ``cache_dir`` from ``seed``), so that a small limit still holds every source and a pool
+    without shaped objects is the same as before they existed; "similar": held-out
+    random_urdfs; "novel": the YCB objects in ``ycb_dir``.
     """
     if split not in SPLITS:
         raise ValueError(f"unknown split {split!r}: expected one of {SPLITS}")
-    if num_primitives < 0:
-        raise ValueError(f"num_primitives must be >= 0, got {num_primitives}")
+    if num_primitives < 0 or num_shaped < 0:
+        raise ValueError(f"num_primitives and num_shaped must be >= 0, got {num_primitives} and {num_shaped}")
     if limit is not None and limit < 0:
         raise ValueError(f"limit must be >= 0 or None, got {limit}")
     if split == "novel":
         return ycb_models(ycb_dir)[:limit]
     if split == "similar":
         return [random_urdf_model(i) for i in random_urdf_ids("similar")[:limit]]
-    # Interleave lazily: with a limit only the primitives that are used get generated.
-    entries = _interleave([("random", i) for i in random_urdf_ids("train")],
-                          [("primitive", i) for i in range(num_primitives)])[:limit]
-    return [random_urdf_model(i) if kind == "random"
-            else primitive_model(i, cache_dir=Path(cache_dir), seed=seed) for kind, i in entries]
+    # Interleave lazily: with a limit only the generated objects that are used get made.
+    generated = _interleave([("primitive", i) for i in range(num_primitives)],
+                            [("shaped", i) for i in range(num_shaped)])
+    entries = _interleave([("random", i) for i in random_urdf_ids("train")], generated)[:limit]
+    make = {"random": lambda i: random_urdf_model(i),
+            "primitive": lambda i: primitive_model(i, cache_dir=Path(cache_dir), seed=seed),
+            "shaped": lambda i: shaped_model(i, cache_dir=Path(cache_dir), seed=seed)}
+    return [make[kind](i) for kind, i in entries]
 
 
 def _interleave(a: list, b: list) -> list:
@@ -189,13 +200,33 @@ def primitive_model(index: int, *, cache_dir: Path, seed: int = 0) -> ObjectMode
     of mass; cylinders and discs stand along z, rods lie along x.
     """
     kind = primitive_kind(index)
-    name = f"prim_{kind}_{index:04d}"
-    folder = Path(cache_dir) / f"primitives_v{PRIMITIVE_GENERATOR_VERSION}_seed{seed}"
+    return _generated_model(f"prim_{kind}_{index:04d}",
+                            Path(cache_dir) / f"primitives_v{PRIMITIVE_GENERATOR_VERSION}_seed{seed}",
+                            [seed, index], lambda rng: _primitive_mesh(kind, rng))
+
+
+def shaped_kind(index: int) -> str:
+    """Kinds cycle with the index, as the primitives' do."""
+    return SHAPED_KINDS[index % len(SHAPED_KINDS)]
+
+
+def shaped_model(index: int, *, cache_dir: Path, seed: int = 0) -> ObjectModel:
+    """Shaped object ``index`` of ``seed``: shaped_<kind>_<index:04d>.{obj,urdf}, made once;
+    like ``primitive_model`` (metres, centred on the centre of mass, standing along z), from
+    a random stream of its own."""
+    kind = shaped_kind(index)
+    return _generated_model(f"shaped_{kind}_{index:04d}",
+                            Path(cache_dir) / f"shaped_v{SHAPED_GENERATOR_VERSION}_seed{seed}",
+                            [seed, index, 1], lambda rng: _shaped_mesh(kind, rng))
+
+
+def _generated_model(name: str, folder: Path, rng_key: list[int],
+                     make_mesh: Callable[[np.random.Generator], trimesh.Trimesh]) -> ObjectModel:
     mesh_path, urdf_path = folder / f"{name}.obj", folder / f"{name}.urdf"
     # The URDF is written last, so its presence means the pair is complete.
     if not (urdf_path.is_file() and mesh_path.is_file()):
-        rng = np.random.default_rng([seed, index])
-        mesh = _primitive_mesh(kind, rng)
+        rng = np.random.default_rng(rng_key)
+        mesh = make_mesh(rng)
         colour = rng.uniform(0.15, 0.95, 3)
         folder.mkdir(parents=True, exist_ok=True)
         write_text_atomic(mesh_path, mesh.export(file_type="obj"))
@@ -224,6 +255,70 @@ def _primitive_mesh(kind: str, rng: np.random.Generator) -> trimesh.Trimesh:
     if kind == "disc":
         return _cylinder(u(0.005, 0.015), u(0.01, 0.03))
     raise ValueError(f"unknown primitive kind {kind!r}: expected one of {PRIMITIVE_KINDS}")
+
+
+def _shaped_mesh(kind: str, rng: np.random.Generator) -> trimesh.Trimesh:
+    """A watertight shaped object, metres, centred on its centre of mass, at most 23 cm tall
+    and 16 cm across; rims 3-6 mm thick, ring tubes 6-16 mm across (small-scale grasps)."""
+    u = rng.uniform
+    if kind == "bottle":  # body, shoulder, neck
+        radius, body = u(0.02, 0.04), u(0.08, 0.18)
+        neck, shoulder = u(0.008, 0.015), body * u(0.6, 0.8)
+        top = body + u(0.02, 0.05)
+        mesh = _lathe([(0, 0), (radius, 0), (radius, shoulder), (neck, shoulder + u(0.01, 0.03)),
+                       (neck, top), (0, top)])
+    elif kind in ("cup", "bowl"):  # open top, thin wall; a bowl flares from a narrow foot
+        wall, base = u(0.003, 0.006), u(0.004, 0.008)
+        if kind == "cup":
+            foot = rim = u(0.03, 0.045)
+            height = u(0.06, 0.12)
+        else:
+            foot, rim, height = u(0.025, 0.04), u(0.05, 0.08), u(0.03, 0.06)
+        mesh = _lathe([(0, 0), (foot, 0), (rim, height), (rim - wall, height), (foot - wall, base),
+                       (0, base)])
+    elif kind == "arc":  # a curved tube thinning towards its ends, like a banana
+        mesh = _arc_tube(bend=u(0.06, 0.12), angle=u(0.6, 1.6), radius=u(0.01, 0.02))
+    elif kind == "ring":  # a loop of thin tube: handles, shackles
+        mesh = trimesh.creation.torus(major_radius=u(0.02, 0.04), minor_radius=u(0.003, 0.008),
+                                      major_sections=TUBE_SECTIONS[0], minor_sections=TUBE_SECTIONS[1])
+    else:
+        raise ValueError(f"unknown shaped kind {kind!r}: expected one of {SHAPED_KINDS}")
+    mesh.apply_translation(-mesh.center_mass)
+    return mesh
+
+
+def _lathe(profile: list[tuple[float, float]]) -> trimesh.Trimesh:
+    """The solid of revolution about z of a closed (radius, z) profile from axis to axis."""
+    mesh = trimesh.creation.revolve(np.asarray(profile, dtype=np.float64), sections=CYLINDER_SECTIONS)
+    if mesh.volume < 0:  # the profile's winding decides the faces' orientation
+        mesh.invert()
+    return mesh
+
+
+def _arc_tube(bend: float, angle: float, radius: float) -> trimesh.Trimesh:
+    """A closed tube along a circular arc of radius ``bend`` in the xy plane, ``radius`` at
+    its middle and half that at its capped ends."""
+    along, around = TUBE_SECTIONS
+    theta = np.linspace(-angle / 2, angle / 2, along)
+    s = np.linspace(-1.0, 1.0, along)
+    rho = radius * (1.0 - 0.5 * s**2)
+    alpha = np.linspace(0.0, 2 * np.pi, around, endpoint=False)
+    normal = np.stack([np.cos(theta), np.sin(theta), np.zeros(along)], axis=1)
+    centre = bend * normal
+    rings = (centre[:, None, :] + rho[:, None, None] * (np.cos(alpha)[None, :, None] * normal[:, None, :]
+             + np.sin(alpha)[None, :, None] * np.array([0.0, 0.0, 1.0])))
+    vertices = np.concatenate([rings.reshape(-1, 3), centre[[0, -1]]])
+    i, j = np.meshgrid(np.arange(along - 1), np.arange(around), indexing="ij")
+    a, b = i * around + j, i * around + (j + 1) % around
+    c, d = a + around, b + around
+    sides = np.concatenate([np.stack([a, b, d], -1).reshape(-1, 3), np.stack([a, d, c], -1).reshape(-1, 3)])
+    first, last = along * around, along * around + 1
+    ring0, ring1 = np.arange(around), (along - 1) * around + np.arange(around)
+    caps = np.concatenate([np.stack([np.full(around, first), np.roll(ring0, -1), ring0], 1),
+                           np.stack([np.full(around, last), ring1, np.roll(ring1, -1)], 1)])
+    mesh = trimesh.Trimesh(vertices, np.concatenate([sides, caps]), process=True)
+    trimesh.repair.fix_normals(mesh)
+    return mesh
 
 
 def _cylinder(radius: float, height: float) -> trimesh.Trimesh:

@@ -14,6 +14,8 @@
 #   bash tools/reproduce_results.sh balance-240    # from those: erf-cpu plain vs scale-balanced, gsnet-cpu balanced
 #   bash tools/reproduce_results.sh longer-240     # the scale-balanced pair continued on 128 scenes
 #   bash tools/reproduce_results.sh prior-256      # that pair continued on 256 scenes, class weights from the data
+#   bash tools/reproduce_results.sh data-shaped    # data/train-shaped: train-240's objects plus 80 shaped ones
+#   bash tools/reproduce_results.sh shaped-320     # prior-256's erf-cpu continued on it, against train-240 alone
 # BUDGET (steps, default 480: the four-network study) picks the runs and reports: 480 uses
 # runs/CONFIG and reports/; another budget uses runs/CONFIG-BUDGET, which starts from the
 # last.pt of the longest shorter run (runs/CONFIG-B, B < BUDGET, else the study's: a longer
@@ -55,6 +57,12 @@ L240_STEPS=${L240_STEPS:-2000} L240_SCENES=128
 # And from there 2000 steps more on the first 256 scenes (2048 frames; T240_DATA_SCENES=256),
 # the width classes' weights counted once on the training data (grasp-train --scale-counts data).
 P256_STEPS=${P256_STEPS:-2000} P256_SCENES=256
+# prior-256's pair continued on data/train-shaped (the 240 objects and 80 shaped ones:
+# bottles, cups, bowls, arcs, rings; new scenes, seed 2), and its erf-cpu continued on
+# train-240's 256 scenes as the control, at equal budget (S320_DATA_SCENES are made, the
+# first S320_SCENES used).
+S320_STEPS=${S320_STEPS:-1000} S320_SCENES=${S320_SCENES:-128}
+S320_DATA_SCENES=${S320_DATA_SCENES:-128}
 
 committed_dir() {  # the folder of budget $1's committed weights
   if [[ $1 == "$SHIPPED" ]]; then echo models/checkpoints; else echo "models/checkpoints/budget-$1"; fi
@@ -154,7 +162,8 @@ continue_on_240() {  # config $1 into run $2 from weights $3: $4 steps, snapshot
   local config=$1 out=$2 init=$3 steps=$4 snapshot_every=$5
   shift 5
   mkdir -p "$out"
-  one_thread_in_background "$out.log" grasp-train --data data/train-240 --config "$config" --out "$out" \
+  one_thread_in_background "$out.log" grasp-train --data "${train_data:-data/train-240}" --config "$config" \
+    --out "$out" \
     --init "$init" --lr $T240_LR --max-steps "$steps" --batch-size $BATCH --seed $SEED --checkpoint-every 50 \
     --snapshot-every "$snapshot_every" --resume "$@"
 }
@@ -289,6 +298,18 @@ stage_prior_256() {  # the pair of longer-240 continued on twice its scenes, cla
   python tools/results_tables.py "$out"
 }
 
+p256_weights() {  # config $1 as prior-256 shipped it: the committed file
+  echo "$(committed_dir p256-prior)/$1.pt"
+}
+
+stage_shaped_320() {  # the shaped objects' run (s320) and its control on train-240 (c256), then their tables
+  local out=reports/shaped-320 train_data=data/train-shaped  # continue_on_240 reads train_data
+  continuation_study s320 p256_weights "$S320_STEPS" "$S320_SCENES" "$out" erf-cpu:prior gsnet-cpu:prior
+  train_data=data/train-240
+  continuation_study c256 p256_weights "$S320_STEPS" "$P256_SCENES" "$out/control" erf-cpu:prior
+  python tools/results_tables.py "$out" --against "$out/control"
+}
+
 stage_train_segmenter() {
   OMP_NUM_THREADS=1 grasp-segtrain --data data/train --out runs/seg --epochs 10 --batch-size $BATCH \
     --checkpoint-every 25 --max-steps $SEG_STEPS --resume
@@ -349,7 +370,7 @@ stage_tables() {
   python tools/results_tables.py "$REPORTS"
 }
 
-stage=${1:?usage: reproduce_results.sh data|data-240|train|train-240|select-240|balance-240|longer-240|prior-256|train-segmenter|eval|val|fit|tables [CONFIG...]}
+stage=${1:?usage: reproduce_results.sh data|data-240|train|train-240|select-240|balance-240|longer-240|prior-256|data-shaped|shaped-320|train-segmenter|eval|val|fit|tables [CONFIG...]}
 shift
 case $stage in
   data) stage_data ;;
@@ -360,6 +381,9 @@ case $stage in
   balance-240) mkdir -p runs && stage_balance_240 ;;
   longer-240) mkdir -p runs && stage_longer_240 ;;
   prior-256) mkdir -p runs && stage_prior_256 ;;
+  data-shaped) grasp-datagen --out data/train-shaped --split train --scenes "$S320_DATA_SCENES" --views 8 \
+    --objects 320 --primitives 80 --shaped 80 --seed 2 --workers "$WORKERS" ;;
+  shaped-320) mkdir -p runs && stage_shaped_320 ;;
   train) mkdir -p runs && stage_train "$@" ;;
   train-segmenter) stage_train_segmenter ;;
   eval) stage_eval "$@" ;;

@@ -13,11 +13,13 @@ from pybullet_utils.bullet_client import BulletClient
 from graspd.sim_client.objects import (
     PRIMITIVE_DENSITY,
     PRIMITIVE_KINDS,
+    SHAPED_KINDS,
     SMALL_PART_KINDS,
     ObjectModel,
     object_set,
     primitive_model,
     random_urdf_ids,
+    shaped_model,
 )
 
 
@@ -50,6 +52,45 @@ def test_limit_keeps_both_sources_in_a_fixed_order(tmp_path: Path) -> None:
     assert len(list(tmp_path.rglob("*.urdf"))) == 3
     assert [m.name for m in small] == [m.name for m in object_set("train", cache_dir=tmp_path)[:6]]
     assert object_set("train", cache_dir=tmp_path, limit=0) == []
+
+
+def test_shaped_objects_extend_the_pool_without_changing_it(tmp_path: Path) -> None:
+    plain = [m.name for m in object_set("train", cache_dir=tmp_path, num_primitives=4, limit=8)]
+    mixed = object_set("train", cache_dir=tmp_path, num_primitives=4, num_shaped=4, limit=16)
+    # The generated half alternates primitive and shaped, so the pool of 2n holds the n before.
+    assert set(plain) <= {m.name for m in mixed}
+    assert [m.name.split("_")[0] for m in mixed[1:8:2]] == ["prim", "shaped", "prim", "shaped"]
+    assert sum(m.name.startswith("shaped_") for m in mixed) == 4
+    with pytest.raises(ValueError, match="num_shaped"):
+        object_set("train", cache_dir=tmp_path, num_shaped=-1)
+
+
+def test_shaped_objects_are_deterministic_watertight_and_physical(tmp_path: Path) -> None:
+    n = 2 * len(SHAPED_KINDS)
+    models = [shaped_model(i, cache_dir=tmp_path / "a", seed=3) for i in range(n)]
+    again = [shaped_model(i, cache_dir=tmp_path / "b", seed=3) for i in range(n)]
+    assert {m.name.split("_")[1] for m in models} == set(SHAPED_KINDS)
+    assert all(a.mesh.read_bytes() == b.mesh.read_bytes() for a, b in zip(models, again, strict=True))
+    # Their random stream is not the primitives' of the same index.
+    assert primitive_model(0, cache_dir=tmp_path / "a", seed=3).urdf.read_text().split("<mass")[1] \
+        != models[0].urdf.read_text().split("<mass")[1]
+    client = BulletClient(pybullet.DIRECT)
+    try:
+        for model in models:
+            mesh = trimesh.load(model.mesh, force="mesh")
+            assert mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0, model.name
+            np.testing.assert_allclose(mesh.center_mass, 0.0, atol=1e-6)
+            assert mesh.extents.max() <= 0.23 and np.sort(mesh.extents)[1] <= 0.16, (model.name, mesh.extents)
+            mass = float(ET.parse(model.urdf).getroot().find("link/inertial/mass").get("value"))
+            assert mass == pytest.approx(PRIMITIVE_DENSITY * mesh.volume, rel=1e-4)
+            body = client.loadURDF(str(model.urdf))
+            assert client.getDynamicsInfo(body, -1)[0] == pytest.approx(mass, rel=1e-6)
+        kinds = {m.name.split("_")[1]: trimesh.load(m.mesh, force="mesh") for m in models}
+        # The thin parts that make small-scale grasps: ring tubes under 2 cm, open-top rims.
+        assert kinds["ring"].extents[2] < 0.02
+        assert kinds["cup"].volume < 0.5 * kinds["cup"].convex_hull.volume
+    finally:
+        client.disconnect()
 
 
 def test_unknown_split_and_bad_arguments(tmp_path: Path) -> None:
