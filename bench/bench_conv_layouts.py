@@ -1,39 +1,46 @@
-"""The sparse conv's compute layout against three others, layer by layer, on a real detection.
+"""The sparse conv's compute layouts against each other, layer by layer, on a real detection.
 
     python bench/bench_conv_layouts.py [--checkpoint CKPT] [--data DIR] [--repeats 7] [--threads 2]
+                                       [--detections 20]
 
 Records every kernel-map conv of one detection of the shipped erf-cpu on frame 0 of a graspd
-dataset (bench_detector's frame), then times each layer's forward (no grad) in four layouts,
-alternating, median of the repeats:
-- kernel map: graspd's (models/sparse_conv.py): one gather of all pairs, a matmul per
+dataset (bench_detector's frame), then times each layer's forward (no grad) in each layout,
+one after the other, median of the repeats:
+- per offset (models/sparse_conv.py kernel_map_conv): one gather of all pairs, a matmul per
   kernel offset into one buffer, one index_add_;
-- im2col: a (sites, K^3 * Cin) gather with a zero row for empty offsets and one matmul;
-- padded bmm: every offset's pairs padded to the largest count, one gather, one bmm, one
-  index_add_;
-- fused: gather, matmul and index_add_ per offset through reused buffers (cache-sized).
+- im2col (models/sparse_conv.py im2col_conv): a (sites, K^3 * Cin) gather with a zero row
+  for empty offsets and one matmul;
+- chosen: what graspd runs (apply_kernel_map picks one of the two per layer);
+- padded bmm, tried: every offset's pairs padded to the largest count, one gather, one bmm,
+  one index_add_;
+- fused, tried: gather, matmul and index_add_ per offset through reused (cache-sized) buffers.
 Prints each layer (kernel, channels, output sites, the share of the K^3 offsets that hold a
-site), the four times, the largest difference from the kernel-map output, the totals, and
-the achieved GFLOP/s of the kernel map's matmuls against a plain 1024^3 matmul.
-The layouts other than graspd's live here only: they are what docs/RESULTS.md measured
-against it ("Sixth pass").
+site), the times, the largest difference from the per-offset output, the totals, and the
+achieved GFLOP/s of the chosen layouts against a plain 1024^3 matmul (docs/RESULTS.md
+"Sixth pass"). The tried layouts live here only. Then whole detections in one process,
+alternating per offset everywhere (the layout before im2col existed) with the chosen
+layouts: the medians of the total and the backbone, and how far the grasps moved.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import dataclasses
 import statistics
 import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 import torch
 from torch import Tensor
 
 import graspd.models.sparse_conv as sparse_conv
 from graspd.models.detector import DetectOptions, GraspDetector
 from graspd.models.process_settings import configure_process
-from graspd.models.sparse_conv import KernelMap
+from graspd.models.sparse_conv import KernelMap, MapCache
 
 sys.path.insert(0, str(Path(__file__).parent))
 from bench_detector import frame_points  # noqa: E402 - the same frame as the detector's bench
@@ -44,9 +51,9 @@ def record_convs(detector: GraspDetector, points) -> list[tuple[Tensor, Tensor, 
     calls: list[tuple[Tensor, Tensor, KernelMap]] = []
     original = sparse_conv.apply_kernel_map
 
-    def recording(feats: Tensor, weight: Tensor, kmap: KernelMap) -> Tensor:
+    def recording(feats: Tensor, weight: Tensor, kmap: KernelMap, maps: MapCache) -> Tensor:
         calls.append((feats.detach(), weight.detach(), kmap))
-        return original(feats, weight, kmap)
+        return original(feats, weight, kmap, maps)
 
     sparse_conv.apply_kernel_map = recording
     try:
@@ -58,20 +65,13 @@ def record_convs(detector: GraspDetector, points) -> list[tuple[Tensor, Tensor, 
 
 
 def im2col(feats: Tensor, weight: Tensor, kmap: KernelMap) -> Callable[[], Tensor]:
-    num_offsets, cin, cout = weight.shape
-    table = torch.full((num_offsets, kmap.num_out), len(feats), dtype=torch.int64)  # the zero row
-    for k, rows in sparse_conv._segments(kmap):
-        table[k, kmap.out_idx[rows]] = kmap.in_idx[rows]
-    if kmap.identity is not None:
-        table[kmap.identity] = torch.arange(kmap.num_out)
-    index = table.t().reshape(-1)
-    flat_weight = weight.reshape(num_offsets * cin, cout)
+    index = MapCache().im2col_index(kmap, weight.shape[0], len(feats))
+    return lambda: sparse_conv.im2col_conv(feats, weight, index)
 
-    def run() -> Tensor:
-        padded = torch.cat([feats, feats.new_zeros(1, cin)])
-        return padded.index_select(0, index).view(kmap.num_out, num_offsets * cin).mm(flat_weight)
 
-    return run
+def chosen(feats: Tensor, weight: Tensor, kmap: KernelMap) -> Callable[[], Tensor]:
+    maps = MapCache()
+    return lambda: sparse_conv.apply_kernel_map(feats, weight, kmap, maps)
 
 
 def padded_bmm(feats: Tensor, weight: Tensor, kmap: KernelMap) -> Callable[[], Tensor]:
@@ -112,7 +112,45 @@ def fused(feats: Tensor, weight: Tensor, kmap: KernelMap) -> Callable[[], Tensor
     return run
 
 
-LAYOUTS = {"im2col": im2col, "padded bmm": padded_bmm, "fused": fused}
+LAYOUTS = {"im2col": im2col, "chosen": chosen, "padded bmm": padded_bmm, "fused": fused}
+
+
+@contextlib.contextmanager
+def per_offset_only():
+    saved = sparse_conv.IM2COL_MAX_ELEMENTS
+    sparse_conv.IM2COL_MAX_ELEMENTS = -1
+    try:
+        yield
+    finally:
+        sparse_conv.IM2COL_MAX_ELEMENTS = saved
+
+
+def detection_ab(detector: GraspDetector, points: np.ndarray, runs: int) -> None:
+    """Alternating detections, per offset only against the chosen layouts, same seeds."""
+    layouts = {"per offset": per_offset_only, "chosen": contextlib.nullcontext}
+    times: dict[str, dict[str, list[float]]] = {name: {"total": [], "backbone": []} for name in layouts}
+    grasps: dict[str, np.ndarray] = {}
+    options = DetectOptions(max_grasps=100)
+    for run in range(runs + 1):  # round 0 warms both up
+        for name in list(layouts)[::1 if run % 2 else -1]:
+            with layouts[name]():
+                result = detector.detect(points, dataclasses.replace(options, seed=run))
+            grasps[name] = result.grasps.array
+            if run:
+                times[name]["total"].append(sum(result.timings_ms.values()))
+                times[name]["backbone"].append(result.timings_ms["backbone"])
+    medians = {name: {k: statistics.median(v) for k, v in t.items()} for name, t in times.items()}
+    for name, m in medians.items():
+        print(f"detection, {name:10s}: total {m['total']:.1f} ms, backbone {m['backbone']:.1f} ms "
+              f"(median of {runs})")
+    print(f"chosen / per offset: total {medians['chosen']['total'] / medians['per offset']['total']:.3f}, "
+          f"backbone {medians['chosen']['backbone'] / medians['per offset']['backbone']:.3f}")
+    a, b = grasps["per offset"], grasps["chosen"]
+    if a.shape != b.shape:
+        print(f"grasps of the last seed: {len(a)} per offset against {len(b)} chosen")
+    else:
+        print(f"grasps of the last seed: {len(a)}, {int((a == b).all(1).sum())} identical; largest change "
+              f"{float(np.abs(a - b).max()):.2e} (score, width, pose: graspnetAPI rows)")
 
 
 def median_ms(fn: Callable[[], Tensor], repeats: int) -> float:
@@ -131,42 +169,39 @@ def main() -> int:
     parser.add_argument("--data", type=Path, default=Path("data/seen"))
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--detections", type=int, default=20, help="alternating pairs of whole detections")
     args = parser.parse_args()
     configure_process()
     torch.set_num_threads(args.threads)
-    calls = [c for c in record_convs(GraspDetector.from_checkpoint(args.checkpoint), frame_points(args.data))
-             if c[1].shape[0] > 1]  # 1x1 convs are one matmul in every layout
-    totals = dict.fromkeys(["kernel map", *LAYOUTS], 0.0)
-    mm_flops = mm_seconds = 0.0
+    detector, points = GraspDetector.from_checkpoint(args.checkpoint), frame_points(args.data)
+    calls = [c for c in record_convs(detector, points) if c[1].shape[0] > 1]  # 1x1: one matmul in any layout
+    totals = dict.fromkeys(["per offset", *LAYOUTS], 0.0)
+    flops = 0.0
     print(f"{'layer':24s} {'fill':>5s} " + " ".join(f"{name:>11s}" for name in totals) + "  max |diff|")
     with torch.no_grad():
         for feats, weight, kmap in calls:
             num_offsets, cin, cout = weight.shape
             pairs = len(kmap.in_idx) + (kmap.num_out if kmap.identity is not None else 0)
-            reference = sparse_conv.apply_kernel_map(feats, weight, kmap)
-            runs = {"kernel map": lambda f=feats, w=weight, m=kmap: sparse_conv.apply_kernel_map(f, w, m)}
+            reference = sparse_conv.kernel_map_conv(feats, weight, kmap)
+            runs = {"per offset": lambda f=feats, w=weight, m=kmap: sparse_conv.kernel_map_conv(f, w, m)}
             runs |= {name: make(feats, weight, kmap) for name, make in LAYOUTS.items()}
             times = {name: median_ms(fn, args.repeats) for name, fn in runs.items()}
             diff = max(float((fn() - reference).abs().max()) for fn in runs.values())
             for name, ms in times.items():
                 totals[name] += ms
-            gathered = feats.index_select(0, kmap.in_idx)
-
-            def matmuls(g=gathered, w=weight, m=kmap) -> Tensor:
-                for k, rows in sparse_conv._segments(m):
-                    g[rows].mm(w[k])
-                return g
-
-            mm_seconds += median_ms(matmuls, args.repeats) / 1e3
-            mm_flops += 2.0 * len(kmap.in_idx) * cin * cout
+            flops += 2.0 * pairs * cin * cout
             label = f"K={num_offsets} {cin}->{cout} x{kmap.num_out}"
             print(f"{label:24s} {pairs / (kmap.num_out * num_offsets):5.2f} "
                   + " ".join(f"{times[name]:8.2f} ms" for name in totals) + f"  {diff:.1e}")
     print(f"{'total':24s} {'':5s} " + " ".join(f"{ms:8.1f} ms" for ms in totals.values()))
     a, b = torch.randn(1024, 1024), torch.randn(1024, 1024)
     plain = 2 * 1024**3 / (median_ms(lambda: a.mm(b), args.repeats) / 1e3)
-    print(f"kernel map's per-offset matmuls: {mm_flops / mm_seconds / 1e9:.1f} GFLOP/s; plain 1024^3 "
-          f"matmul {plain / 1e9:.1f} GFLOP/s ({mm_flops / mm_seconds / plain:.0%})")
+    for name in ("per offset", "chosen"):
+        achieved = flops / (totals[name] / 1e3)
+        print(f"{name}: {achieved / 1e9:.1f} GFLOP/s of the pairs' FLOPs, {achieved / plain:.0%} of a plain "
+              f"1024^3 matmul's {plain / 1e9:.1f} GFLOP/s")
+    if args.detections:
+        detection_ab(detector, points, args.detections)
     return 0
 
 
