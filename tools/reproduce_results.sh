@@ -57,11 +57,10 @@ L240_STEPS=${L240_STEPS:-2000} L240_SCENES=128
 # And from there 2000 steps more on the first 256 scenes (2048 frames; T240_DATA_SCENES=256),
 # the width classes' weights counted once on the training data (grasp-train --scale-counts data).
 P256_STEPS=${P256_STEPS:-2000} P256_SCENES=256
-# prior-256's pair continued on data/train-shaped (the 240 objects and 80 shaped ones:
-# bottles, cups, bowls, arcs, rings; new scenes, seed 2), and its erf-cpu continued on
-# train-240's 256 scenes as the control, at equal budget (S320_DATA_SCENES are made, the
-# first S320_SCENES used).
-S320_STEPS=${S320_STEPS:-1000} S320_SCENES=${S320_SCENES:-128}
+# prior-256's erf-cpu continued on data/train-shaped (the 240 objects and 80 shaped ones:
+# bottles, cups, bowls, arcs, rings; new scenes, seed 2), and continued on train-240's 256
+# scenes as the control, at equal budget (S320_DATA_SCENES are made, the first S320_SCENES used).
+S320_STEPS=${S320_STEPS:-750} S320_SCENES=${S320_SCENES:-128}
 S320_DATA_SCENES=${S320_DATA_SCENES:-128}
 
 committed_dir() {  # the folder of budget $1's committed weights
@@ -304,7 +303,7 @@ p256_weights() {  # config $1 as prior-256 shipped it: the committed file
 
 stage_shaped_320() {  # the shaped objects' run (s320) and its control on train-240 (c256), then their tables
   local out=reports/shaped-320 train_data=data/train-shaped  # continue_on_240 reads train_data
-  continuation_study s320 p256_weights "$S320_STEPS" "$S320_SCENES" "$out" erf-cpu:prior gsnet-cpu:prior
+  continuation_study s320 p256_weights "$S320_STEPS" "$S320_SCENES" "$out" erf-cpu:prior
   train_data=data/train-240
   continuation_study c256 p256_weights "$S320_STEPS" "$P256_SCENES" "$out/control" erf-cpu:prior
   python tools/results_tables.py "$out" --against "$out/control"

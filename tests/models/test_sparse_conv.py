@@ -122,13 +122,13 @@ def lookup(request, monkeypatch) -> str:
     return request.param
 
 
-@pytest.fixture(params=["chosen", "per-offset", "im2col"])
+@pytest.fixture(params=["per-offset", "im2col"])
 def layout(request, monkeypatch) -> str:
-    """The conv's inference layouts: as chosen per map, and each one forced on every map
-    (training always runs per offset)."""
+    """The conv's two inference layouts, each forced on every map (the choice between them
+    has a test of its own; training always runs per offset)."""
     if request.param == "per-offset":
         monkeypatch.setattr(sparse_conv, "IM2COL_MAX_ELEMENTS", -1)
-    elif request.param == "im2col":
+    else:
         monkeypatch.setattr(sparse_conv, "IM2COL_MAX_ELEMENTS", 1 << 62)
         monkeypatch.setattr(sparse_conv, "IM2COL_MIN_FILL", 0.0)
     return request.param
