@@ -1,25 +1,27 @@
 """The sparse conv's compute layouts against each other, layer by layer, on a real detection.
 
-    python bench/bench_conv_layouts.py [--checkpoint CKPT] [--data DIR] [--repeats 7] [--threads 2]
-                                       [--detections 20]
+    python bench/bench_conv_layouts.py [--checkpoint CKPT | --config NAME] [--data DIR] [--repeats 7]
+                                       [--threads 2] [--detections 20]
 
-Records every kernel-map conv of one detection of the shipped erf-cpu on frame 0 of a graspd
-dataset (bench_detector's frame), then times each layer's forward (no grad) in each layout,
-one after the other, median of the repeats:
-- per offset (models/sparse_conv.py kernel_map_conv): one gather of all pairs, a matmul per
-  kernel offset into one buffer, one index_add_;
-- im2col (models/sparse_conv.py im2col_conv): a (sites, K^3 * Cin) gather with a zero row
-  for empty offsets and one matmul;
-- chosen: what graspd runs (apply_kernel_map picks one of the two per layer);
-- padded bmm, tried: every offset's pairs padded to the largest count, one gather, one bmm,
-  one index_add_;
-- fused, tried: gather, matmul and index_add_ per offset through reused (cache-sized) buffers.
+Records every kernel-map conv of one detection of the shipped erf-cpu (or another checkpoint,
+or an untrained network of a config) on frame 0 of a graspd dataset (bench_detector's frame),
+then times each layer's forward (no grad) in each layout, one after the other, median of the
+repeats:
+- per offset, graspd's (models/sparse_conv.py apply_kernel_map): one gather of all pairs, a
+  matmul per kernel offset into one buffer, one index_add_;
+- im2col: a (sites, K^3 * Cin) gather with a zero row for empty offsets and one matmul;
+- hybrid: im2col where its gather holds at most IM2COL_MAX_ELEMENTS values and at least
+  IM2COL_MIN_FILL of the (site, offset) cells hold a pair, else per offset;
+- padded bmm: every offset's pairs padded to the largest count, one gather, one bmm, one
+  index_add_;
+- fused: gather, matmul and index_add_ per offset through reused (cache-sized) buffers.
 Prints each layer (kernel, channels, output sites, the share of the K^3 offsets that hold a
 site), the times, the largest difference from the per-offset output, the totals, and the
-achieved GFLOP/s of the chosen layouts against a plain 1024^3 matmul (docs/RESULTS.md
-"Sixth pass"). The tried layouts live here only. Then whole detections in one process,
-alternating per offset everywhere (the layout before im2col existed) with the chosen
-layouts: the medians of the total and the backbone, and how far the grasps moved.
+achieved GFLOP/s of the per-offset and hybrid layouts against a plain 1024^3 matmul. Then
+whole detections in one process, alternating graspd's layout with the hybrid one (the
+im2col index built per detection, as new clouds need): the medians of the total and the
+backbone, and how far the grasps moved. The layouts other than graspd's live here only:
+docs/RESULTS.md "Sixth pass" measured them and kept graspd's.
 """
 
 from __future__ import annotations
@@ -38,12 +40,16 @@ import torch
 from torch import Tensor
 
 import graspd.models.sparse_conv as sparse_conv
+from graspd.models.config import model_config
 from graspd.models.detector import DetectOptions, GraspDetector
+from graspd.models.network import GraspNetwork
 from graspd.models.process_settings import configure_process
-from graspd.models.sparse_conv import KernelMap, MapCache
+from graspd.models.sparse_conv import KernelMap
 
 sys.path.insert(0, str(Path(__file__).parent))
 from bench_detector import frame_points  # noqa: E402 - the same frame as the detector's bench
+
+graspd_conv = sparse_conv.apply_kernel_map  # the per-offset layout
 
 
 def record_convs(detector: GraspDetector, points) -> list[tuple[Tensor, Tensor, KernelMap]]:
@@ -51,9 +57,9 @@ def record_convs(detector: GraspDetector, points) -> list[tuple[Tensor, Tensor, 
     calls: list[tuple[Tensor, Tensor, KernelMap]] = []
     original = sparse_conv.apply_kernel_map
 
-    def recording(feats: Tensor, weight: Tensor, kmap: KernelMap, maps: MapCache) -> Tensor:
+    def recording(feats: Tensor, weight: Tensor, kmap: KernelMap) -> Tensor:
         calls.append((feats.detach(), weight.detach(), kmap))
-        return original(feats, weight, kmap, maps)
+        return original(feats, weight, kmap)
 
     sparse_conv.apply_kernel_map = recording
     try:
@@ -64,14 +70,50 @@ def record_convs(detector: GraspDetector, points) -> list[tuple[Tensor, Tensor, 
     return calls
 
 
+IM2COL_MAX_ELEMENTS = 1 << 21  # the hybrid's limits: 8 MiB of float32 gathered
+IM2COL_MIN_FILL = 0.25  # a transposed kernel-2 conv has 1/8; submanifold 3^3 on surfaces 0.3-0.5
+
+
+def im2col_index(kmap: KernelMap, num_offsets: int, num_in: int) -> Tensor:
+    """(num_out * num_offsets,): the input row of each (output site, offset), num_in where empty."""
+    index = torch.full((kmap.num_out, num_offsets), num_in, dtype=torch.int64)
+    if kmap.offsets:
+        offset = torch.repeat_interleave(torch.tensor(kmap.offsets), torch.tensor(kmap.counts))
+        index[kmap.out_idx, offset] = kmap.in_idx
+    if kmap.identity is not None:
+        index[:, kmap.identity] = torch.arange(kmap.num_out)
+    return index.view(-1)
+
+
+def im2col_conv(feats: Tensor, weight: Tensor, index: Tensor) -> Tensor:
+    num_offsets, cin, cout = weight.shape
+    padded = torch.cat([feats, feats.new_zeros((1, cin))])
+    return padded.index_select(0, index).view(-1, num_offsets * cin).mm(weight.reshape(-1, cout))
+
+
+def im2col_pays(kmap: KernelMap, num_offsets: int, cin: int) -> bool:
+    cells = kmap.num_out * num_offsets
+    pairs = len(kmap.in_idx) + (kmap.num_out if kmap.identity is not None else 0)
+    return num_offsets > 1 and cells * cin <= IM2COL_MAX_ELEMENTS and pairs >= IM2COL_MIN_FILL * cells
+
+
+def hybrid_conv(feats: Tensor, weight: Tensor, kmap: KernelMap) -> Tensor:
+    """The hybrid layout, building its im2col index as a detection must (new maps per cloud)."""
+    if im2col_pays(kmap, weight.shape[0], weight.shape[1]):
+        return im2col_conv(feats, weight, im2col_index(kmap, weight.shape[0], len(feats)))
+    return graspd_conv(feats, weight, kmap)
+
+
 def im2col(feats: Tensor, weight: Tensor, kmap: KernelMap) -> Callable[[], Tensor]:
-    index = MapCache().im2col_index(kmap, weight.shape[0], len(feats))
-    return lambda: sparse_conv.im2col_conv(feats, weight, index)
+    index = im2col_index(kmap, weight.shape[0], len(feats))
+    return lambda: im2col_conv(feats, weight, index)
 
 
-def chosen(feats: Tensor, weight: Tensor, kmap: KernelMap) -> Callable[[], Tensor]:
-    maps = MapCache()
-    return lambda: sparse_conv.apply_kernel_map(feats, weight, kmap, maps)
+def hybrid(feats: Tensor, weight: Tensor, kmap: KernelMap) -> Callable[[], Tensor]:
+    if not im2col_pays(kmap, weight.shape[0], weight.shape[1]):
+        return lambda: graspd_conv(feats, weight, kmap)
+    index = im2col_index(kmap, weight.shape[0], len(feats))
+    return lambda: im2col_conv(feats, weight, index)
 
 
 def padded_bmm(feats: Tensor, weight: Tensor, kmap: KernelMap) -> Callable[[], Tensor]:
@@ -112,22 +154,21 @@ def fused(feats: Tensor, weight: Tensor, kmap: KernelMap) -> Callable[[], Tensor
     return run
 
 
-LAYOUTS = {"im2col": im2col, "chosen": chosen, "padded bmm": padded_bmm, "fused": fused}
+LAYOUTS = {"im2col": im2col, "hybrid": hybrid, "padded bmm": padded_bmm, "fused": fused}
 
 
 @contextlib.contextmanager
-def per_offset_only():
-    saved = sparse_conv.IM2COL_MAX_ELEMENTS
-    sparse_conv.IM2COL_MAX_ELEMENTS = -1
+def hybrid_layout():
+    sparse_conv.apply_kernel_map = hybrid_conv
     try:
         yield
     finally:
-        sparse_conv.IM2COL_MAX_ELEMENTS = saved
+        sparse_conv.apply_kernel_map = graspd_conv
 
 
 def detection_ab(detector: GraspDetector, points: np.ndarray, runs: int) -> None:
-    """Alternating detections, per offset only against the chosen layouts, same seeds."""
-    layouts = {"per offset": per_offset_only, "chosen": contextlib.nullcontext}
+    """Alternating detections, graspd's layout against the hybrid one, same seeds."""
+    layouts = {"per offset": contextlib.nullcontext, "hybrid": hybrid_layout}
     times: dict[str, dict[str, list[float]]] = {name: {"total": [], "backbone": []} for name in layouts}
     grasps: dict[str, np.ndarray] = {}
     options = DetectOptions(max_grasps=100)
@@ -143,11 +184,11 @@ def detection_ab(detector: GraspDetector, points: np.ndarray, runs: int) -> None
     for name, m in medians.items():
         print(f"detection, {name:10s}: total {m['total']:.1f} ms, backbone {m['backbone']:.1f} ms "
               f"(median of {runs})")
-    print(f"chosen / per offset: total {medians['chosen']['total'] / medians['per offset']['total']:.3f}, "
-          f"backbone {medians['chosen']['backbone'] / medians['per offset']['backbone']:.3f}")
-    a, b = grasps["per offset"], grasps["chosen"]
-    if a.shape != b.shape:
-        print(f"grasps of the last seed: {len(a)} per offset against {len(b)} chosen")
+    print(f"hybrid / per offset: total {medians['hybrid']['total'] / medians['per offset']['total']:.3f}, "
+          f"backbone {medians['hybrid']['backbone'] / medians['per offset']['backbone']:.3f}")
+    a, b = grasps["per offset"], grasps["hybrid"]
+    if a.shape != b.shape or not len(a):
+        print(f"grasps of the last seed: {len(a)} per offset against {len(b)} hybrid")
     else:
         print(f"grasps of the last seed: {len(a)}, {int((a == b).all(1).sum())} identical; largest change "
               f"{float(np.abs(a - b).max()):.2e} (score, width, pose: graspnetAPI rows)")
@@ -166,6 +207,7 @@ def median_ms(fn: Callable[[], Tensor], repeats: int) -> float:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--checkpoint", type=Path, default=Path("models/checkpoints/erf-cpu.pt"))
+    parser.add_argument("--config", default=None, help="an untrained network of this config instead")
     parser.add_argument("--data", type=Path, default=Path("data/seen"))
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--threads", type=int, default=2)
@@ -173,7 +215,9 @@ def main() -> int:
     args = parser.parse_args()
     configure_process()
     torch.set_num_threads(args.threads)
-    detector, points = GraspDetector.from_checkpoint(args.checkpoint), frame_points(args.data)
+    detector = (GraspDetector(GraspNetwork(model_config(args.config))) if args.config
+                else GraspDetector.from_checkpoint(args.checkpoint))
+    points = frame_points(args.data)
     calls = [c for c in record_convs(detector, points) if c[1].shape[0] > 1]  # 1x1: one matmul in any layout
     totals = dict.fromkeys(["per offset", *LAYOUTS], 0.0)
     flops = 0.0
@@ -182,8 +226,8 @@ def main() -> int:
         for feats, weight, kmap in calls:
             num_offsets, cin, cout = weight.shape
             pairs = len(kmap.in_idx) + (kmap.num_out if kmap.identity is not None else 0)
-            reference = sparse_conv.kernel_map_conv(feats, weight, kmap)
-            runs = {"per offset": lambda f=feats, w=weight, m=kmap: sparse_conv.kernel_map_conv(f, w, m)}
+            reference = graspd_conv(feats, weight, kmap)
+            runs = {"per offset": lambda f=feats, w=weight, m=kmap: graspd_conv(f, w, m)}
             runs |= {name: make(feats, weight, kmap) for name, make in LAYOUTS.items()}
             times = {name: median_ms(fn, args.repeats) for name, fn in runs.items()}
             diff = max(float((fn() - reference).abs().max()) for fn in runs.values())
@@ -196,7 +240,7 @@ def main() -> int:
     print(f"{'total':24s} {'':5s} " + " ".join(f"{ms:8.1f} ms" for ms in totals.values()))
     a, b = torch.randn(1024, 1024), torch.randn(1024, 1024)
     plain = 2 * 1024**3 / (median_ms(lambda: a.mm(b), args.repeats) / 1e3)
-    for name in ("per offset", "chosen"):
+    for name in ("per offset", "hybrid"):
         achieved = flops / (totals[name] / 1e3)
         print(f"{name}: {achieved / 1e9:.1f} GFLOP/s of the pairs' FLOPs, {achieved / plain:.0%} of a plain "
               f"1024^3 matmul's {plain / 1e9:.1f} GFLOP/s")

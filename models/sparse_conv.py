@@ -26,13 +26,10 @@ Conventions (MinkowskiEngine's, so that MinkUNet-style networks carry over):
 Kernel maps come from a dense table of the sites' bounding box (or, where that box is
 large, from sorted keys and torch.searchsorted), are built once per (coordinates, kernel,
 stride) and kept in the ``MapCache`` that every tensor derived from one input shares.
-Compute per map, one of two layouts: per offset, one index_select of all input rows, one
-matmul per offset, one index_add_ (index_select, not fancy indexing: its backward is 5x faster,
-docs/CONVENTIONS.md); or, in inference, im2col: one index_select into a (sites, K**3 * Cin)
-buffer with a zero row for empty offsets and one matmul, where that buffer is small and mostly
-occupied (the narrow and the coarse layers: there the per-offset matmuls are too thin for
-MKL's fast path, docs/RESULTS.md "Sixth pass"). On CPU the result is deterministic; on CUDA index_add_
-accumulates with atomics, so float sums may differ in the last bits between runs.
+Compute per map: one index_select of all input rows, one matmul per
+offset, one index_add_ (index_select, not fancy indexing: its backward is 5x faster, docs/CONVENTIONS.md).
+On CPU the result is deterministic; on CUDA index_add_ accumulates with atomics, so float
+sums may differ in the last bits between runs.
 """
 
 from __future__ import annotations
@@ -54,11 +51,6 @@ _BATCH_SHIFT = 3 * _FIELD_BITS
 # Kernel maps look sites up in a dense table of their bounding box up to this many cells a
 # site (int32: 1 KiB a site), else by binary search in sorted keys.
 DENSE_CELLS_PER_SITE = 256
-# A conv runs as im2col when its gather holds at most this many values (8 MiB of float32)
-# and at least this share of its (site, offset) cells hold a pair (a transposed kernel-2
-# conv has 1/8, a submanifold 3^3 conv on surfaces 0.3-0.5): docs/RESULTS.md "Sixth pass".
-IM2COL_MAX_ELEMENTS = 1 << 21
-IM2COL_MIN_FILL = 0.25
 
 
 # -- keys ------------------------------------------------------------------------------------
@@ -230,22 +222,6 @@ class MapCache:
 
         return self.get("up", (coords, target), (kernel_size, tensor_stride), build)
 
-    def im2col_index(self, kmap: KernelMap, num_offsets: int, num_in: int) -> Tensor:
-        """(num_out * num_offsets,) int64: the input row of each (output site, offset), site
-        major, and num_in (the row of zeros appended to the input) where the offset is empty."""
-        def build() -> Tensor:
-            device = kmap.in_idx.device
-            index = torch.full((kmap.num_out, num_offsets), num_in, dtype=torch.int64, device=device)
-            if kmap.offsets:
-                offset = torch.repeat_interleave(torch.tensor(kmap.offsets, device=device),
-                                                 torch.tensor(kmap.counts, device=device))
-                index[kmap.out_idx, offset] = kmap.in_idx
-            if kmap.identity is not None:
-                index[:, kmap.identity] = torch.arange(kmap.num_out, device=device)
-            return index.view(-1)
-
-        return self.get("im2col", (kmap.in_idx, kmap.out_idx), (num_offsets, num_in), build)
-
     def occupancy(self, coords: Tensor, kernel_size: int, tensor_stride: int) -> Tensor:
         """(N, K**3) bool: which of each site's submanifold kernel offsets hold a site."""
         def build() -> Tensor:
@@ -325,38 +301,11 @@ def _grouped(in_idx: Tensor, out_idx: Tensor, counts: list[int], num_out: int) -
     return KernelMap(in_idx, out_idx, tuple(keep), tuple(counts[k] for k in keep), num_out)
 
 
-def apply_kernel_map(feats: Tensor, weight: Tensor, kmap: KernelMap, maps: MapCache) -> Tensor:
-    """out[o] = sum over pairs (i, o, k) of feats[i] @ weight[k], differentiable in feats and weight,
-    in the layout that suits the map and the mode (the module docstring); ``maps`` keeps the
-    im2col index.
+def apply_kernel_map(feats: Tensor, weight: Tensor, kmap: KernelMap) -> Tensor:
+    """out[o] = sum over pairs (i, o, k) of feats[i] @ weight[k], differentiable in feats and weight.
 
     feats: (N_in, Cin) float; weight: (K**3, Cin, Cout) same dtype -> (num_out, Cout).
     """
-    num_offsets, in_channels = weight.shape[:2]
-    # Inference only: in training the gather's backward adds every cell, empty ones too, and
-    # a step took 5 % longer (docs/RESULTS.md "Sixth pass").
-    if not torch.is_grad_enabled() and im2col_pays(kmap, num_offsets, in_channels):
-        return im2col_conv(feats, weight, maps.im2col_index(kmap, num_offsets, len(feats)))
-    return kernel_map_conv(feats, weight, kmap)
-
-
-def im2col_pays(kmap: KernelMap, num_offsets: int, in_channels: int) -> bool:
-    cells = kmap.num_out * num_offsets
-    pairs = len(kmap.in_idx) + (kmap.num_out if kmap.identity is not None else 0)
-    return num_offsets > 1 and cells * in_channels <= IM2COL_MAX_ELEMENTS and pairs >= IM2COL_MIN_FILL * cells
-
-
-def im2col_conv(feats: Tensor, weight: Tensor, index: Tensor) -> Tensor:
-    """The conv as one matmul: rows ``index`` (MapCache.im2col_index) of feats plus a zero row,
-    (num_out, K**3 * Cin) @ (K**3 * Cin, Cout)."""
-    num_offsets, in_channels, out_channels = weight.shape
-    padded = torch.cat([feats, feats.new_zeros((1, in_channels))])
-    columns = padded.index_select(0, index).view(-1, num_offsets * in_channels)
-    return columns.mm(weight.reshape(num_offsets * in_channels, out_channels))
-
-
-def kernel_map_conv(feats: Tensor, weight: Tensor, kmap: KernelMap) -> Tensor:
-    """The conv per kernel offset: gather, a matmul per offset, scatter."""
     return _KernelMapConv.apply(feats, weight, kmap)
 
 
@@ -551,7 +500,7 @@ class SparseConv3d(nn.Module):
         else:
             coords, stride = self._target_coords(x, target), s // 2
             kmap = x.maps.upsample_map(x.coords, coords, k, s)
-        out = apply_kernel_map(x.feats, self.weight, kmap, x.maps)
+        out = apply_kernel_map(x.feats, self.weight, kmap)
         if self.bias is not None:
             out = out + self.bias
         return SparseTensor._derived(coords, out, stride, x.maps)

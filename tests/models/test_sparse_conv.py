@@ -72,11 +72,8 @@ def sparse_weight_grad(dense_grad: torch.Tensor, conv: SparseConv3d) -> torch.Te
 def run_both(conv: SparseConv3d, x: SparseTensor, size: int, target: torch.Tensor | None = None):
     """Sparse and dense outputs at the output sites and the gradients of a random loss."""
     gen = torch.Generator().manual_seed(1)
-    with torch.no_grad():  # inference has a layout of its own (im2col where it pays)
-        inferred = conv(x, target=target)
     feats = x.feats.detach().clone().requires_grad_(True)
     out = conv(x.with_feats(feats), target=target)
-    torch.testing.assert_close(inferred.feats, out.feats.detach(), rtol=1e-10, atol=1e-10)
     grad_out = torch.randn(out.feats.shape, generator=gen, dtype=torch.float64)
     (out.feats * grad_out).sum().backward()
 
@@ -122,22 +119,10 @@ def lookup(request, monkeypatch) -> str:
     return request.param
 
 
-@pytest.fixture(params=["per-offset", "im2col"])
-def layout(request, monkeypatch) -> str:
-    """The conv's two inference layouts, each forced on every map (the choice between them
-    has a test of its own; training always runs per offset)."""
-    if request.param == "per-offset":
-        monkeypatch.setattr(sparse_conv, "IM2COL_MAX_ELEMENTS", -1)
-    else:
-        monkeypatch.setattr(sparse_conv, "IM2COL_MAX_ELEMENTS", 1 << 62)
-        monkeypatch.setattr(sparse_conv, "IM2COL_MIN_FILL", 0.0)
-    return request.param
-
-
 @pytest.mark.parametrize("size,per_batch,cin,cout", SIZES)
 @pytest.mark.parametrize("kernel", [1, 3, 5])
 @pytest.mark.parametrize("stride", [1, 4])
-def test_submanifold_matches_dense(size, per_batch, cin, cout, kernel, stride, lookup, layout) -> None:
+def test_submanifold_matches_dense(size, per_batch, cin, cout, kernel, stride, lookup) -> None:
     gen = torch.Generator().manual_seed(size * kernel + stride)
     coords = random_coords(gen, size, per_batch, stride)
     x = SparseTensor(coords, torch.randn(len(coords), cin, generator=gen, dtype=torch.float64), stride)
@@ -151,7 +136,7 @@ def test_submanifold_matches_dense(size, per_batch, cin, cout, kernel, stride, l
 @pytest.mark.parametrize("size,per_batch,cin,cout", SIZES)
 @pytest.mark.parametrize("kernel", [2, 3])
 @pytest.mark.parametrize("stride", [1, 2])
-def test_downsample_matches_dense(size, per_batch, cin, cout, kernel, stride, lookup, layout) -> None:
+def test_downsample_matches_dense(size, per_batch, cin, cout, kernel, stride, lookup) -> None:
     gen = torch.Generator().manual_seed(size * kernel + stride)
     coords = random_coords(gen, size, per_batch, stride)
     x = SparseTensor(coords, torch.randn(len(coords), cin, generator=gen, dtype=torch.float64), stride)
@@ -168,8 +153,7 @@ def test_downsample_matches_dense(size, per_batch, cin, cout, kernel, stride, lo
 @pytest.mark.parametrize("size,per_batch,cin,cout", SIZES)
 @pytest.mark.parametrize("kernel", [2, 3])
 @pytest.mark.parametrize("fine_stride", [1, 4])
-def test_transposed_matches_dense(size, per_batch, cin, cout, kernel, fine_stride, lookup,
-                                  layout) -> None:
+def test_transposed_matches_dense(size, per_batch, cin, cout, kernel, fine_stride, lookup) -> None:
     """Upsampling from the downsampled sites of ``target`` back onto ``target`` (a UNet decoder)."""
     gen = torch.Generator().manual_seed(size * kernel + fine_stride)
     target = random_coords(gen, 2 * size, per_batch, fine_stride)
@@ -319,18 +303,3 @@ def test_cuda_matches_cpu() -> None:
     torch.testing.assert_close(g_gpu, g_cpu)
     for a, b in zip(w_gpu, w_cpu, strict=True):
         torch.testing.assert_close(a, b)
-
-
-def test_layout_choice_follows_the_gather_size_and_fill() -> None:
-    block = torch.stack(torch.meshgrid(*[torch.arange(4)] * 3, indexing="ij"), -1).reshape(-1, 3)
-    coords = torch.cat([torch.zeros(len(block), 1, dtype=torch.int64), block], 1)
-    maps = MapCache()
-    full = maps.submanifold_map(coords, 3, 1)  # a 4^3 block: 10^3 of its 27 * 64 cells hold a pair
-    assert sparse_conv.im2col_pays(full, 27, 16)
-    assert not sparse_conv.im2col_pays(full, 27, sparse_conv.IM2COL_MAX_ELEMENTS // (27 * 64) + 1)
-    up = maps.upsample_map(maps.coarse_coords(coords, 1), coords, 2, 2)  # one of 8 offsets per site
-    assert not sparse_conv.im2col_pays(up, 8, 16)
-    # The index: the zero row (64) where an offset is empty, the site itself at the centre.
-    index = maps.im2col_index(full, 27, len(coords)).view(len(coords), 27)
-    assert torch.equal(index[:, 13], torch.arange(len(coords)))
-    assert int((index < len(coords)).sum()) == len(full.in_idx) + len(coords) == 1000
