@@ -380,8 +380,10 @@ case $stage in
   balance-240) mkdir -p runs && stage_balance_240 ;;
   longer-240) mkdir -p runs && stage_longer_240 ;;
   prior-256) mkdir -p runs && stage_prior_256 ;;
-  data-shaped) grasp-datagen --out data/train-shaped --split train --scenes "$S320_DATA_SCENES" --views 8 \
-    --objects 320 --primitives 80 --shaped 80 --seed 2 --workers "$WORKERS" ;;
+  data-shaped) mkdir -p data/train-shaped/objects  # train-240's labels serve (same meshes, same settings)
+    [[ ! -d data/train-240/objects ]] || cp -aln data/train-240/objects/. data/train-shaped/objects/
+    grasp-datagen --out data/train-shaped --split train --scenes "$S320_DATA_SCENES" --views 8 \
+      --objects 320 --primitives 80 --shaped 80 --seed 2 --workers "$WORKERS" ;;
   shaped-320) mkdir -p runs && stage_shaped_320 ;;
   train) mkdir -p runs && stage_train "$@" ;;
   train-segmenter) stage_train_segmenter ;;
