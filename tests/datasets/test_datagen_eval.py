@@ -157,6 +157,20 @@ def test_two_shards_merged_are_the_unsharded_dataset_byte_for_byte(tmp_path, cap
     assert files(tmp_path / "whole") == whole
 
 
+def test_shaped_objects_enter_a_generated_dataset_with_labels(tmp_path) -> None:
+    from graspd.datasets.datagen_cli import main as datagen_main
+
+    out = tmp_path / "shaped"
+    # A pool of one random_urdf and one shaped object (--shaped, no primitives).
+    assert datagen_main(["--out", str(out), "--split", "train", "--scenes", "1", "--views", "1", "--objects",
+                         "2", "--primitives", "0", "--shaped", "1", "--points", "30", "--seed", "0"]) == 0
+    info = DatasetInfo.load(out)
+    assert set(info.objects) == {"random_urdf_000", "shaped_bottle_0000"}
+    assert "shaped_bottle_0000" in {o.name for o in SceneRecord.load(scene_dir(out, 0)).objects}
+    with np.load(out / info.objects["shaped_bottle_0000"].annotation) as labels:
+        assert labels["points"].shape == (30, 3) and (labels["mu"] > 0).any(axis=(1, 2, 3)).mean() > 0.5
+
+
 def test_merge_refuses_shards_of_different_generations(tmp_path, capsys) -> None:
     from graspd.datasets.datagen_cli import main as datagen_main
 
