@@ -14,12 +14,13 @@ repeats:
   IM2COL_MIN_FILL of the (site, offset) cells hold a pair, else per offset;
 - padded bmm: every offset's pairs padded to the largest count, one gather, one bmm, one
   index_add_;
-- fused: gather, matmul and index_add_ per offset through reused (cache-sized) buffers.
+- fused: gather, matmul and index_add_ per offset through two buffers reused across offsets
+  (sized to the largest offset's pairs).
 Prints each layer (kernel, channels, output sites, the share of the K^3 offsets that hold a
 site), the times, the largest difference from the per-offset output, the totals, and the
 achieved GFLOP/s of the per-offset and hybrid layouts against a plain 1024^3 matmul. Then
-whole detections in one process, alternating graspd's layout with the hybrid one (the
-im2col index built per detection, as new clouds need): the medians of the total and the
+whole detections in one process, alternating graspd's layout with the hybrid one (each
+map's im2col index built once per detection, as new clouds need): the medians of the total and the
 backbone, and how far the grasps moved. The layouts other than graspd's live here only:
 docs/RESULTS.md "Sixth pass" measured them and kept graspd's.
 """
@@ -97,11 +98,18 @@ def im2col_pays(kmap: KernelMap, num_offsets: int, cin: int) -> bool:
     return num_offsets > 1 and cells * cin <= IM2COL_MAX_ELEMENTS and pairs >= IM2COL_MIN_FILL * cells
 
 
+_detection_indices: dict[int, tuple[KernelMap, Tensor]] = {}  # one detection's im2col indices
+
+
 def hybrid_conv(feats: Tensor, weight: Tensor, kmap: KernelMap) -> Tensor:
-    """The hybrid layout, building its im2col index as a detection must (new maps per cloud)."""
-    if im2col_pays(kmap, weight.shape[0], weight.shape[1]):
-        return im2col_conv(feats, weight, im2col_index(kmap, weight.shape[0], len(feats)))
-    return graspd_conv(feats, weight, kmap)
+    """The hybrid layout, building each map's im2col index once per detection (a new cloud has
+    new maps; the layers that share a map share its index)."""
+    if not im2col_pays(kmap, weight.shape[0], weight.shape[1]):
+        return graspd_conv(feats, weight, kmap)
+    entry = _detection_indices.get(id(kmap))
+    if entry is None or entry[0] is not kmap:
+        entry = _detection_indices[id(kmap)] = (kmap, im2col_index(kmap, weight.shape[0], len(feats)))
+    return im2col_conv(feats, weight, entry[1])
 
 
 def im2col(feats: Tensor, weight: Tensor, kmap: KernelMap) -> Callable[[], Tensor]:
@@ -159,11 +167,14 @@ LAYOUTS = {"im2col": im2col, "hybrid": hybrid, "padded bmm": padded_bmm, "fused"
 
 @contextlib.contextmanager
 def hybrid_layout():
+    """One detection in the hybrid layout."""
+    _detection_indices.clear()
     sparse_conv.apply_kernel_map = hybrid_conv
     try:
         yield
     finally:
         sparse_conv.apply_kernel_map = graspd_conv
+        _detection_indices.clear()
 
 
 def detection_ab(detector: GraspDetector, points: np.ndarray, runs: int) -> None:

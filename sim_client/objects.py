@@ -212,8 +212,11 @@ def shaped_kind(index: int) -> str:
 
 def shaped_model(index: int, *, cache_dir: Path, seed: int = 0) -> ObjectModel:
     """Shaped object ``index`` of ``seed``: shaped_<kind>_<index:04d>.{obj,urdf}, made once;
-    like ``primitive_model`` (metres, centred on the centre of mass, standing along z), from
-    a random stream of its own."""
+    like ``primitive_model`` (metres, centred on the centre of mass, source "primitive"), from
+    a random stream of its own. Bottles, cups and bowls stand along z; arcs and rings lie in
+    the xy plane. pybullet simulates a mesh as its convex hull, so the cups' and bowls'
+    openings and the rings' holes are closed in the physics (objects can rest on them), as
+    for the random_urdfs' concavities; labels and rendering use the mesh itself."""
     kind = shaped_kind(index)
     return _generated_model(f"shaped_{kind}_{index:04d}",
                             Path(cache_dir) / f"shaped_v{SHAPED_GENERATOR_VERSION}_seed{seed}",
@@ -258,8 +261,9 @@ def _primitive_mesh(kind: str, rng: np.random.Generator) -> trimesh.Trimesh:
 
 
 def _shaped_mesh(kind: str, rng: np.random.Generator) -> trimesh.Trimesh:
-    """A watertight shaped object, metres, centred on its centre of mass, at most 23 cm tall
-    and 16 cm across; rims 3-6 mm thick, ring tubes 6-16 mm across (small-scale grasps)."""
+    """A watertight shaped object, metres, centred on its centre of mass, at most 23 cm long;
+    walls 3-6 mm thick measured across (a flared bowl's are thinner along their normal),
+    ring tubes 6-16 mm across: small-scale grasps."""
     u = rng.uniform
     if kind == "bottle":  # body, shoulder, neck
         radius, body = u(0.02, 0.04), u(0.08, 0.18)

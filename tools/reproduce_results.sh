@@ -62,6 +62,7 @@ P256_STEPS=${P256_STEPS:-2000} P256_SCENES=256
 # scenes as the control, at equal budget (S320_DATA_SCENES are made, the first S320_SCENES used).
 S320_STEPS=${S320_STEPS:-750} S320_SCENES=${S320_SCENES:-128}
 S320_DATA_SCENES=${S320_DATA_SCENES:-128}
+TRAIN_DATA=data/train-240  # what continue_on_240 trains on; the shaped-320 stage switches it
 
 committed_dir() {  # the folder of budget $1's committed weights
   if [[ $1 == "$SHIPPED" ]]; then echo models/checkpoints; else echo "models/checkpoints/budget-$1"; fi
@@ -161,8 +162,7 @@ continue_on_240() {  # config $1 into run $2 from weights $3: $4 steps, snapshot
   local config=$1 out=$2 init=$3 steps=$4 snapshot_every=$5
   shift 5
   mkdir -p "$out"
-  one_thread_in_background "$out.log" grasp-train --data "${train_data:-data/train-240}" --config "$config" \
-    --out "$out" \
+  one_thread_in_background "$out.log" grasp-train --data "$TRAIN_DATA" --config "$config" --out "$out" \
     --init "$init" --lr $T240_LR --max-steps "$steps" --batch-size $BATCH --seed $SEED --checkpoint-every 50 \
     --snapshot-every "$snapshot_every" --resume "$@"
 }
@@ -302,11 +302,22 @@ p256_weights() {  # config $1 as prior-256 shipped it: the committed file
 }
 
 stage_shaped_320() {  # the shaped objects' run (s320) and its control on train-240 (c256), then their tables
-  local out=reports/shaped-320 train_data=data/train-shaped  # continue_on_240 reads train_data
+  local out=reports/shaped-320 run split
+  TRAIN_DATA=data/train-shaped
   continuation_study s320 p256_weights "$S320_STEPS" "$S320_SCENES" "$out" erf-cpu:prior
-  train_data=data/train-240
+  TRAIN_DATA=data/train-240
   continuation_study c256 p256_weights "$S320_STEPS" "$P256_SCENES" "$out/control" erf-cpu:prior
   python tools/results_tables.py "$out" --against "$out/control"
+  for run in s320 c256; do  # a diagnostic, not a selection: both runs' last snapshots on the test splits
+    mkdir -p "$out/last-$run"
+    for split in "${SPLITS[@]}"; do
+      grasp-eval --data "data/$split" --split "$split" --ycb "$YCB" --checkpoint \
+        "runs/erf-cpu-$run-prior/snapshots/erf-cpu-step$(printf %06d "$S320_STEPS").pt" \
+        --out "$out/last-$run/${split}_erf-cpu-prior.json"
+    done
+  done
+  python tools/results_tables.py "$out/last-s320" --against "$out/last-c256"
+  python tools/plot_curves.py runs/erf-cpu-s320-prior runs/erf-cpu-c256-prior --out "$out/loss_curves_s320.svg"
 }
 
 stage_train_segmenter() {
@@ -381,7 +392,8 @@ case $stage in
   longer-240) mkdir -p runs && stage_longer_240 ;;
   prior-256) mkdir -p runs && stage_prior_256 ;;
   data-shaped) mkdir -p data/train-shaped/objects  # train-240's labels serve (same meshes, same settings)
-    [[ ! -d data/train-240/objects ]] || cp -aln data/train-240/objects/. data/train-shaped/objects/
+    # (newer coreutils make cp -n exit 1 when it skips a file: the files it skips are kept)
+    [[ ! -d data/train-240/objects ]] || cp -aln data/train-240/objects/. data/train-shaped/objects/ || true
     grasp-datagen --out data/train-shaped --split train --scenes "$S320_DATA_SCENES" --views 8 \
       --objects 320 --primitives 80 --shaped 80 --seed 2 --workers "$WORKERS" ;;
   shaped-320) mkdir -p runs && stage_shaped_320 ;;

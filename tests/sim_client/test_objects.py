@@ -16,6 +16,7 @@ from graspd.sim_client.objects import (
     SHAPED_KINDS,
     SMALL_PART_KINDS,
     ObjectModel,
+    _shaped_mesh,
     object_set,
     primitive_model,
     random_urdf_ids,
@@ -71,9 +72,9 @@ def test_shaped_objects_are_deterministic_watertight_and_physical(tmp_path: Path
     again = [shaped_model(i, cache_dir=tmp_path / "b", seed=3) for i in range(n)]
     assert {m.name.split("_")[1] for m in models} == set(SHAPED_KINDS)
     assert all(a.mesh.read_bytes() == b.mesh.read_bytes() for a, b in zip(models, again, strict=True))
-    # Their random stream is not the primitives' of the same index.
-    assert primitive_model(0, cache_dir=tmp_path / "a", seed=3).urdf.read_text().split("<mass")[1] \
-        != models[0].urdf.read_text().split("<mass")[1]
+    # Their random stream is their own, not the primitives' of the same (seed, index).
+    on_primitive_stream = _shaped_mesh("bottle", np.random.default_rng([3, 0]))
+    assert trimesh.load(models[0].mesh, force="mesh").volume != pytest.approx(on_primitive_stream.volume)
     client = BulletClient(pybullet.DIRECT)
     try:
         for model in models:
