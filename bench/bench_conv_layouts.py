@@ -20,8 +20,8 @@ Prints each layer (kernel, channels, output sites, the share of the K^3 offsets 
 site), the times, the largest difference from the per-offset output, the totals, and the
 achieved GFLOP/s of the per-offset and hybrid layouts against a plain 1024^3 matmul. Then
 whole detections in one process, alternating graspd's layout with the hybrid one (each
-map's im2col index built once per detection, as new clouds need): the medians of the total and the
-backbone, and how far the grasps moved. The layouts other than graspd's live here only:
+map's im2col index built once per detection, as new clouds need): the medians of the total
+and the backbone, and how far the grasps moved. The layouts other than graspd's live here only:
 docs/RESULTS.md "Sixth pass" measured them and kept graspd's.
 """
 
@@ -56,19 +56,23 @@ graspd_conv = sparse_conv.apply_kernel_map  # the per-offset layout
 def record_convs(detector: GraspDetector, points) -> list[tuple[Tensor, Tensor, KernelMap]]:
     """(feats, weight, kernel map) of every apply_kernel_map call of one detection."""
     calls: list[tuple[Tensor, Tensor, KernelMap]] = []
-    original = sparse_conv.apply_kernel_map
 
     def recording(feats: Tensor, weight: Tensor, kmap: KernelMap) -> Tensor:
         calls.append((feats.detach(), weight.detach(), kmap))
-        return original(feats, weight, kmap)
+        return graspd_conv(feats, weight, kmap)
 
     sparse_conv.apply_kernel_map = recording
     try:
         with torch.no_grad():
             detector.detect(points, DetectOptions())
     finally:
-        sparse_conv.apply_kernel_map = original
+        sparse_conv.apply_kernel_map = graspd_conv
     return calls
+
+
+def pair_count(kmap: KernelMap) -> int:
+    """The (input, output) pairs a map sums over, its identity offset's included."""
+    return len(kmap.in_idx) + (kmap.num_out if kmap.identity is not None else 0)
 
 
 IM2COL_MAX_ELEMENTS = 1 << 21  # the hybrid's limits: 8 MiB of float32 gathered
@@ -94,8 +98,8 @@ def im2col_conv(feats: Tensor, weight: Tensor, index: Tensor) -> Tensor:
 
 def im2col_pays(kmap: KernelMap, num_offsets: int, cin: int) -> bool:
     cells = kmap.num_out * num_offsets
-    pairs = len(kmap.in_idx) + (kmap.num_out if kmap.identity is not None else 0)
-    return num_offsets > 1 and cells * cin <= IM2COL_MAX_ELEMENTS and pairs >= IM2COL_MIN_FILL * cells
+    return (num_offsets > 1 and cells * cin <= IM2COL_MAX_ELEMENTS
+            and pair_count(kmap) >= IM2COL_MIN_FILL * cells)
 
 
 _detection_indices: dict[int, tuple[KernelMap, Tensor]] = {}  # one detection's im2col indices
@@ -118,10 +122,9 @@ def im2col(feats: Tensor, weight: Tensor, kmap: KernelMap) -> Callable[[], Tenso
 
 
 def hybrid(feats: Tensor, weight: Tensor, kmap: KernelMap) -> Callable[[], Tensor]:
-    if not im2col_pays(kmap, weight.shape[0], weight.shape[1]):
-        return lambda: graspd_conv(feats, weight, kmap)
-    index = im2col_index(kmap, weight.shape[0], len(feats))
-    return lambda: im2col_conv(feats, weight, index)
+    if im2col_pays(kmap, weight.shape[0], weight.shape[1]):
+        return im2col(feats, weight, kmap)
+    return lambda: graspd_conv(feats, weight, kmap)
 
 
 def padded_bmm(feats: Tensor, weight: Tensor, kmap: KernelMap) -> Callable[[], Tensor]:
@@ -236,7 +239,7 @@ def main() -> int:
     with torch.no_grad():
         for feats, weight, kmap in calls:
             num_offsets, cin, cout = weight.shape
-            pairs = len(kmap.in_idx) + (kmap.num_out if kmap.identity is not None else 0)
+            pairs = pair_count(kmap)
             reference = graspd_conv(feats, weight, kmap)
             runs = {"per offset": lambda f=feats, w=weight, m=kmap: graspd_conv(f, w, m)}
             runs |= {name: make(feats, weight, kmap) for name, make in LAYOUTS.items()}

@@ -103,7 +103,7 @@ def object_set(split: str, *, cache_dir: Path, ycb_dir: Path | None = None,
     generated = _interleave([("primitive", i) for i in range(num_primitives)],
                             [("shaped", i) for i in range(num_shaped)])
     entries = _interleave([("random", i) for i in random_urdf_ids("train")], generated)[:limit]
-    make = {"random": lambda i: random_urdf_model(i),
+    make = {"random": random_urdf_model,
             "primitive": lambda i: primitive_model(i, cache_dir=Path(cache_dir), seed=seed),
             "shaped": lambda i: shaped_model(i, cache_dir=Path(cache_dir), seed=seed)}
     return [make[kind](i) for kind, i in entries]
