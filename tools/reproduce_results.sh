@@ -16,6 +16,7 @@
 #   bash tools/reproduce_results.sh prior-256      # that pair continued on 256 scenes, class weights from the data
 #   bash tools/reproduce_results.sh data-shaped    # data/train-shaped: train-240's objects plus 80 shaped ones
 #   bash tools/reproduce_results.sh shaped-320     # prior-256's erf-cpu continued on it, against train-240 alone
+#   bash tools/reproduce_results.sh anneal-320     # the shipped pair, 1500 steps more on 320 scenes, lr annealed to 0
 # BUDGET (steps, default 480: the four-network study) picks the runs and reports: 480 uses
 # runs/CONFIG and reports/; another budget uses runs/CONFIG-BUDGET, which starts from the
 # last.pt of the longest shorter run (runs/CONFIG-B, B < BUDGET, else the study's: a longer
@@ -62,7 +63,11 @@ P256_STEPS=${P256_STEPS:-2000} P256_SCENES=256
 # scenes as the control, at equal budget (S320_DATA_SCENES are made, the first S320_SCENES used).
 S320_STEPS=${S320_STEPS:-750} S320_SCENES=${S320_SCENES:-128}
 S320_DATA_SCENES=${S320_DATA_SCENES:-128}
+# prior-256's pair continued on the first 320 scenes of data/train-240 (2560 frames;
+# T240_DATA_SCENES=320 or more), the lr annealed from T240_LR to 0 by a cosine over the run.
+A320_STEPS=${A320_STEPS:-1500} A320_SCENES=320
 TRAIN_DATA=data/train-240  # what continue_on_240 trains on; the shaped-320 stage switches it
+LR_SCHEDULE=exponential  # continue_on_240's grasp-train --lr-schedule; the anneal-320 stage switches it
 
 committed_dir() {  # the folder of budget $1's committed weights
   if [[ $1 == "$SHIPPED" ]]; then echo models/checkpoints; else echo "models/checkpoints/budget-$1"; fi
@@ -164,7 +169,7 @@ continue_on_240() {  # config $1 into run $2 from weights $3: $4 steps, snapshot
   mkdir -p "$out"
   one_thread_in_background "$out.log" grasp-train --data "$TRAIN_DATA" --config "$config" --out "$out" \
     --init "$init" --lr $T240_LR --max-steps "$steps" --batch-size $BATCH --seed $SEED --checkpoint-every 50 \
-    --snapshot-every "$snapshot_every" --resume "$@"
+    --snapshot-every "$snapshot_every" --lr-schedule "$LR_SCHEDULE" --resume "$@"
 }
 
 step0_report() {  # weights $1 on data/val into $3: a copy of a report in $2 on the same bytes, else scored
@@ -320,6 +325,20 @@ stage_shaped_320() {  # the shaped objects' run (s320) and its control on train-
   python tools/plot_curves.py runs/erf-cpu-s320-prior runs/erf-cpu-c256-prior --out "$out/loss_curves_s320.svg"
 }
 
+stage_anneal_320() {  # prior-256's pair, 1500 steps more on 320 scenes, the lr annealed to 0; compared
+  local split config out=reports/anneal-320
+  LR_SCHEDULE=cosine
+  continuation_study a320 p256_weights "$A320_STEPS" "$A320_SCENES" "$out" erf-cpu:prior gsnet-cpu:prior
+  for split in "${SPLITS[@]}"; do  # the starting weights' reports (the shipped ones), for the paired differences
+    for config in erf-cpu gsnet-cpu; do
+      cp "docs/results/prior-256/${split}_$config-prior.json" "$out/${split}_$config-shipped.json"
+    done
+  done
+  python tools/results_tables.py "$out"
+  python tools/plot_curves.py runs/erf-cpu-a320-prior runs/gsnet-cpu-a320-prior --val "$out/val" \
+    --out "$out/loss_curves_a320.svg"
+}
+
 stage_train_segmenter() {
   OMP_NUM_THREADS=1 grasp-segtrain --data data/train --out runs/seg --epochs 10 --batch-size $BATCH \
     --checkpoint-every 25 --max-steps $SEG_STEPS --resume
@@ -380,7 +399,7 @@ stage_tables() {
   python tools/results_tables.py "$REPORTS"
 }
 
-stage=${1:?usage: reproduce_results.sh data|data-240|train|train-240|select-240|balance-240|longer-240|prior-256|data-shaped|shaped-320|train-segmenter|eval|val|fit|tables [CONFIG...]}
+stage=${1:?usage: reproduce_results.sh data|data-240|train|train-240|select-240|balance-240|longer-240|prior-256|data-shaped|shaped-320|anneal-320|train-segmenter|eval|val|fit|tables [CONFIG...]}
 shift
 case $stage in
   data) stage_data ;;
@@ -397,6 +416,7 @@ case $stage in
     grasp-datagen --out data/train-shaped --split train --scenes "$S320_DATA_SCENES" --views 8 \
       --objects 320 --primitives 80 --shaped 80 --seed 2 --workers "$WORKERS" ;;
   shaped-320) mkdir -p runs && stage_shaped_320 ;;
+  anneal-320) mkdir -p runs && stage_anneal_320 ;;
   train) mkdir -p runs && stage_train "$@" ;;
   train-segmenter) stage_train_segmenter ;;
   eval) stage_eval "$@" ;;

@@ -28,6 +28,7 @@ from graspd.training.loop import (
     BATCH_SIZE,
     LEARNING_RATE,
     LR_DECAY,  # noqa: F401 - part of this module's recipe
+    LR_SCHEDULES,
     distributed,
     finish_distributed,
     run_training,
@@ -48,6 +49,7 @@ class TrainConfig:
     epochs: int = EPOCHS
     batch_size: int = BATCH_SIZE
     lr: float = LEARNING_RATE
+    lr_schedule: str = LR_SCHEDULES[0]  # training/loop.py
     seed: int = 0
     loader_workers: int = 0
     max_steps: int | None = None  # stop early (smoke tests, equal-budget runs)

@@ -1,7 +1,9 @@
 """The training loop that the grasp network (grasp_training.py) and the segmenter
 (segmenter_training.py) share: deterministic, resumable, data-parallel under ``torchrun``.
 
-Adam at ``cfg.lr`` x LR_DECAY per epoch. Each process trains on its shard of a seeded
+Adam at ``cfg.lr`` x LR_DECAY per epoch (GSNet's schedule), or with ``lr_schedule="cosine"``
+annealed per step from ``cfg.lr`` to zero at ``max_steps`` (a continuation that ends a run's
+budget at a small step size instead of at a constant one). Each process trains on its shard of a seeded
 per-epoch permutation (DistributedDataParallel when the world has several). out/last.pt
 holds everything needed to resume (model, optimizer, scheduler, epoch, step, wall time,
 the global RNG and the loss's own generators: a resumed run repeats an uninterrupted one
@@ -36,6 +38,7 @@ from graspd.models.checkpoint_io import load_checkpoint, save_checkpoint
 
 LEARNING_RATE = 1e-3  # GSNet / paper Sec. IV-A
 LR_DECAY = 0.95  # per epoch
+LR_SCHEDULES = ("exponential", "cosine")  # x LR_DECAY per epoch; cosine to 0 at max_steps
 BATCH_SIZE = 4
 
 LossFn = Callable[[nn.Module, dict[str, torch.Tensor]], dict[str, torch.Tensor]]
@@ -48,6 +51,9 @@ def add_loop_arguments(parser: argparse.ArgumentParser, epochs: int) -> None:
     parser.add_argument("--max-steps", type=int, default=None)
     parser.add_argument("--batch-size", type=int, default=BATCH_SIZE)
     parser.add_argument("--lr", type=float, default=LEARNING_RATE)
+    parser.add_argument("--lr-schedule", choices=LR_SCHEDULES, default=LR_SCHEDULES[0],
+                        help=f"exponential: x {LR_DECAY} per epoch (GSNet); cosine: from --lr to 0 "
+                             "at --max-steps, per step")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--loader-workers", type=int, default=0)
     parser.add_argument("--checkpoint-every", type=int, default=100, help="rewrite OUT/last.pt every N steps")
@@ -60,8 +66,8 @@ def add_loop_arguments(parser: argparse.ArgumentParser, epochs: int) -> None:
 def loop_arguments(args: argparse.Namespace) -> dict[str, Any]:
     """The loop's fields of a training config, from add_loop_arguments' flags."""
     return {name: getattr(args, name) for name in (
-        "epochs", "batch_size", "lr", "seed", "loader_workers", "max_steps", "checkpoint_every",
-        "snapshot_every", "device")}
+        "epochs", "batch_size", "lr", "lr_schedule", "seed", "loader_workers", "max_steps",
+        "checkpoint_every", "snapshot_every", "device")}
 
 
 def validate_loop_config(cfg: Any) -> None:
@@ -71,6 +77,10 @@ def validate_loop_config(cfg: Any) -> None:
             raise ValueError(f"{name} must be >= 1, got {getattr(cfg, name)}")
     if not cfg.lr > 0:
         raise ValueError(f"lr must be > 0, got {cfg.lr}")
+    if cfg.lr_schedule not in LR_SCHEDULES:
+        raise ValueError(f"lr_schedule must be one of {', '.join(LR_SCHEDULES)}, got {cfg.lr_schedule!r}")
+    if cfg.lr_schedule == "cosine" and cfg.max_steps is None:
+        raise ValueError("lr_schedule 'cosine' anneals to zero at max_steps: give max_steps")
     if cfg.max_steps is not None and cfg.max_steps < 1:
         raise ValueError(f"max_steps must be >= 1 or None, got {cfg.max_steps}")
     if cfg.snapshot_every is not None and cfg.snapshot_every < 1:
@@ -125,6 +135,14 @@ def _save_resume(path: Path, kind: str, model_config: dict, model: nn.Module, op
                     extra=extra)
 
 
+def _scheduler(optimizer: torch.optim.Optimizer, schedule: str,
+               max_steps: int | None) -> torch.optim.lr_scheduler.LRScheduler:
+    """The lr schedule: stepped per epoch (exponential) or per optimizer step (cosine)."""
+    if schedule == "cosine":
+        return torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=max_steps, eta_min=0.0)
+    return torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=LR_DECAY)
+
+
 def snapshot_path(out: Path, final_name: str, step: int) -> Path:
     """Where a run keeps its weights of ``step`` (``snapshot_every``)."""
     return Path(out) / "snapshots" / f"{Path(final_name).stem}-step{step:06d}.pt"
@@ -148,8 +166,9 @@ def describe_run(what: str, result: dict[str, Any], weights: Path) -> str:
 
 # What a run trains on and with: a resume that changes one of them would mix two runs (an
 # epoch's step count, the loss, the schedule), so it is refused. Budgets and logging may change.
-RESUME_FIXED = ("batch_size", "lr", "seed", "init", "scenes", "scale_balanced", "scale_counts")
-RESUME_DEFAULTS = {"scale_counts": "batch"}  # settings added later: what a last.pt without one trained with
+RESUME_FIXED = ("batch_size", "lr", "lr_schedule", "seed", "init", "scenes", "scale_balanced", "scale_counts")
+# settings added later: what a last.pt without one trained with
+RESUME_DEFAULTS = {"scale_counts": "batch", "lr_schedule": "exponential"}
 
 
 def check_resume_matches(stored_metadata: dict[str, Any], cfg: Any, last: Path,
@@ -159,10 +178,11 @@ def check_resume_matches(stored_metadata: dict[str, Any], cfg: Any, last: Path,
     (metadata["init"]["version"]): a committed file may move between a run's start and its resume."""
     stored = {**RESUME_DEFAULTS, **stored_metadata.get("train_config", {})}
     now = jsonable(cfg)
+    fixed = RESUME_FIXED + (("max_steps",) if now.get("lr_schedule") == "cosine" else ())  # where it ends
     stored_init, now_init = (m.get("init", {}).get("version") for m in (stored_metadata, metadata))
     if stored_init is not None and now_init is not None:
         stored, now = {**stored, "init": stored_init}, {**now, "init": now_init}
-    changed = [f"{k}: {stored[k]!r} -> {now[k]!r}" for k in RESUME_FIXED
+    changed = [f"{k}: {stored[k]!r} -> {now[k]!r}" for k in fixed
                if k in stored and k in now and stored[k] != now[k]]
     if changed:
         raise ValueError(f"{last} was trained with other settings ({'; '.join(changed)}): "
@@ -199,7 +219,8 @@ def run_training(cfg: Any, *, dataset: Dataset, collate_fn: Callable, model: nn.
                         num_workers=cfg.loader_workers, drop_last=True,
                         generator=torch.Generator().manual_seed(cfg.seed))
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-    scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=LR_DECAY)
+    scheduler = _scheduler(optimizer, cfg.lr_schedule, cfg.max_steps)
+    per_step = cfg.lr_schedule == "cosine"
     cfg.out.mkdir(parents=True, exist_ok=True)
     last = cfg.out / "last.pt"
     epoch, step, wall = 0, 0, 0.0
@@ -266,6 +287,8 @@ def run_training(cfg: Any, *, dataset: Dataset, collate_fn: Callable, model: nn.
                                          "seconds": round(wall, 2),
                                          **{k: round(v, 6) for k, v in losses.items()}})
                         log.flush()
+                    if per_step:  # after the row: it logs the lr this update used
+                        scheduler.step()
                     bar.update(1)
                     bar.set_postfix(loss=f"{losses['total']:.3f}")
                     if rank == 0 and step % cfg.checkpoint_every == 0:
@@ -277,11 +300,13 @@ def run_training(cfg: Any, *, dataset: Dataset, collate_fn: Callable, model: nn.
                         break
             if not done:
                 epoch += 1
-                with warnings.catch_warnings():
-                    # a run resumed at an epoch's end steps the schedule before this process's
-                    # first optimizer step; the lr restored from last.pt makes that step right
-                    warnings.filterwarnings("ignore", message=r"Detected call of `lr_scheduler\.step\(\)`")
-                    scheduler.step()
+                if not per_step:
+                    with warnings.catch_warnings():
+                        # a run resumed at an epoch's end steps the schedule before this process's
+                        # first optimizer step; the lr restored from last.pt makes that step right
+                        warnings.filterwarnings("ignore",
+                                                message=r"Detected call of `lr_scheduler\.step\(\)`")
+                        scheduler.step()
             if rank == 0:
                 save_resume()
     finally:

@@ -44,6 +44,7 @@ from graspd.training.loop import (  # the grasp network's recipe (GSNet), as gra
     BATCH_SIZE,
     LEARNING_RATE,
     LR_DECAY,  # noqa: F401 - part of this module's recipe
+    LR_SCHEDULES,
     run_training,
     validate_loop_config,
 )
@@ -61,6 +62,7 @@ class SegTrainConfig:
     epochs: int = EPOCHS
     batch_size: int = BATCH_SIZE
     lr: float = LEARNING_RATE
+    lr_schedule: str = LR_SCHEDULES[0]  # training/loop.py
     seed: int = 0
     loader_workers: int = 0
     max_steps: int | None = None  # stop early (smoke tests)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 import subprocess
 import sys
@@ -179,3 +180,28 @@ def test_resumed_training_repeats_an_uninterrupted_one(tiny_dataset, tmp_path, s
     straight, resumed = run(tmp_path / "straight", [5]), run(tmp_path / "resumed", [stop, 5])
     assert straight.keys() == resumed.keys()
     assert [k for k in straight if not torch.equal(straight[k], resumed[k])] == []
+
+
+def test_cosine_schedule_anneals_to_zero_and_resumes_bitwise(tiny_dataset, tmp_path, capsys) -> None:
+    """--lr-schedule cosine: lr(step) = lr * (1 + cos(pi * step / max_steps)) / 2 per step; a run
+    stopped at an epoch's end (--epochs 1, 2 frames) and resumed equals an uninterrupted one;
+    resuming under another max_steps (the end of the schedule) is refused."""
+    base = ["--data", str(tiny_dataset), "--config", tiny_config_file(tmp_path), "--batch-size", "1",
+            "--lr", "0.002", "--lr-schedule", "cosine", "--max-steps", "5", "--checkpoint-every", "1"]
+
+    def run(out, epoch_budgets: list[int]) -> dict[str, torch.Tensor]:
+        for epochs in epoch_budgets:
+            assert train_main([*base, "--out", str(out), "--epochs", str(epochs), "--resume"]) == 0
+        return torch.load(out / "tiny.pt", weights_only=True)["state_dict"]
+
+    straight, resumed = run(tmp_path / "straight", [3]), run(tmp_path / "resumed", [1, 3])
+    assert [k for k in straight if not torch.equal(straight[k], resumed[k])] == []
+    with open(tmp_path / "straight" / "curves.csv", newline="") as f:
+        logged = [(int(row["step"]), float(row["lr"])) for row in csv.DictReader(f)]
+    # the lr logged at a step is the one its update used
+    assert logged == [(s, pytest.approx(0.001 * (1 + math.cos(math.pi * (s - 1) / 5)))) for s in range(1, 6)]
+    longer = [*base[:-4], "--max-steps", "6", "--out", str(tmp_path / "resumed"), "--epochs", "3", "--resume"]
+    assert train_main(longer) == 2
+    assert "max_steps: 5 -> 6" in capsys.readouterr().err
+    assert train_main([*base[:-4], "--out", str(tmp_path / "open")]) == 2  # nothing to anneal towards
+    assert "give max_steps" in capsys.readouterr().err
