@@ -326,15 +326,10 @@ stage_shaped_320() {  # the shaped objects' run (s320) and its control on train-
 }
 
 stage_anneal_320() {  # prior-256's pair, 1500 steps more on 320 scenes, the lr annealed to 0; compared
-  local split config out=reports/anneal-320
+  local out=reports/anneal-320
   LR_SCHEDULE=cosine
   continuation_study a320 p256_weights "$A320_STEPS" "$A320_SCENES" "$out" erf-cpu:prior gsnet-cpu:prior
-  for split in "${SPLITS[@]}"; do  # the starting weights' reports (the shipped ones), for the paired differences
-    for config in erf-cpu gsnet-cpu; do
-      cp "docs/results/prior-256/${split}_$config-prior.json" "$out/${split}_$config-shipped.json"
-    done
-  done
-  python tools/results_tables.py "$out"
+  python tools/results_tables.py "$out" --against docs/results/prior-256  # the starting weights, same names
   python tools/plot_curves.py runs/erf-cpu-a320-prior runs/gsnet-cpu-a320-prior --val "$out/val" \
     --out "$out/loss_curves_a320.svg"
 }
