@@ -57,7 +57,9 @@ def model_card(name: str, state: dict, path: Path, reports: dict[str, dict], com
         "## Config", "```json", json.dumps(state["config"], indent=1, sort_keys=True), "```", "",
         "## Data",
         f"`{data}`: {meta.get('frames', '?')} frames, split {dataset.get('split', '?')!r}, "
-        f"{dataset.get('num_scenes', '?')} scenes x {dataset.get('views_per_scene', '?')} views, "
+        + (f"its first {train['scenes']} of {dataset.get('num_scenes', '?')} scenes"
+           if train.get("scenes") else f"{dataset.get('num_scenes', '?')} scenes")
+        + f" x {dataset.get('views_per_scene', '?')} views, "
         f"{len(dataset.get('objects', {}))} objects (graspd synthetic scenes; regenerate with the "
         "commands in docs/RESULTS.md).", "",
         "## Training",
@@ -68,8 +70,9 @@ def model_card(name: str, state: dict, path: Path, reports: dict[str, dict], com
         *([f"- started from `{meta['init']['path']}` (version `{meta['init']['version']}`, "
            f"{meta['init']['steps']} steps of its own), with a fresh optimizer and schedule"]
           if meta.get("init") else []),
-        f"- Adam, lr {train.get('lr', '?')} x 0.95 per epoch, "
-        f"seed {train.get('seed', '?')}",
+        f"- Adam, lr {train.get('lr', '?')} "
+        + ("annealed to 0 by a cosine over the run" if train.get("lr_schedule") == "cosine"
+           else "x 0.95 per epoch") + f", seed {train.get('seed', '?')}",
         f"- final losses: {losses}",
         f"- command: `{command}`", "",
         "## Metrics", *metrics_table(state["kind"], reports), "",
