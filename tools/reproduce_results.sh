@@ -17,6 +17,7 @@
 #   bash tools/reproduce_results.sh data-shaped    # data/train-shaped: train-240's objects plus 80 shaped ones
 #   bash tools/reproduce_results.sh shaped-320     # prior-256's erf-cpu continued on it, against train-240 alone
 #   bash tools/reproduce_results.sh anneal-320     # the shipped pair, 1500 steps more on 320 scenes, lr annealed to 0
+#   bash tools/reproduce_results.sh anneal-625     # that pair, 3000 steps more on all 625 scenes, annealed again
 # BUDGET (steps, default 480: the four-network study) picks the runs and reports: 480 uses
 # runs/CONFIG and reports/; another budget uses runs/CONFIG-BUDGET, which starts from the
 # last.pt of the longest shorter run (runs/CONFIG-B, B < BUDGET, else the study's: a longer
@@ -66,6 +67,8 @@ S320_DATA_SCENES=${S320_DATA_SCENES:-128}
 # prior-256's pair continued on the first 320 scenes of data/train-240 (2560 frames;
 # T240_DATA_SCENES=320 or more), the lr annealed from T240_LR to 0 by a cosine over the run.
 A320_STEPS=${A320_STEPS:-1500} A320_SCENES=320
+# And from there a second annealed run, twice as long, on all 625 scenes (5000 frames).
+A625_STEPS=${A625_STEPS:-3000} A625_SCENES=625
 TRAIN_DATA=data/train-240  # what continue_on_240 trains on; the shaped-320 stage switches it
 LR_SCHEDULE=exponential  # continue_on_240's grasp-train --lr-schedule; the anneal-320 stage switches it
 
@@ -334,6 +337,19 @@ stage_anneal_320() {  # prior-256's pair, 1500 steps more on 320 scenes, the lr 
     --out "$out/loss_curves_a320.svg"
 }
 
+a320_weights() {  # config $1 as anneal-320 shipped it: the committed file
+  echo "$(committed_dir a320-prior)/$1.pt"
+}
+
+stage_anneal_625() {  # anneal-320's pair, 3000 steps more on all 625 scenes, the lr annealed to 0 again
+  local out=reports/anneal-625
+  LR_SCHEDULE=cosine
+  continuation_study a625 a320_weights "$A625_STEPS" "$A625_SCENES" "$out" erf-cpu:prior gsnet-cpu:prior
+  python tools/results_tables.py "$out" --against docs/results/anneal-320  # the starting weights, same names
+  python tools/plot_curves.py runs/erf-cpu-a625-prior runs/gsnet-cpu-a625-prior --val "$out/val" \
+    --out "$out/loss_curves_a625.svg"
+}
+
 stage_train_segmenter() {
   OMP_NUM_THREADS=1 grasp-segtrain --data data/train --out runs/seg --epochs 10 --batch-size $BATCH \
     --checkpoint-every 25 --max-steps $SEG_STEPS --resume
@@ -394,7 +410,7 @@ stage_tables() {
   python tools/results_tables.py "$REPORTS"
 }
 
-stage=${1:?usage: reproduce_results.sh data|data-240|train|train-240|select-240|balance-240|longer-240|prior-256|data-shaped|shaped-320|anneal-320|train-segmenter|eval|val|fit|tables [CONFIG...]}
+stage=${1:?usage: reproduce_results.sh data|data-240|train|train-240|select-240|balance-240|longer-240|prior-256|data-shaped|shaped-320|anneal-320|anneal-625|train-segmenter|eval|val|fit|tables [CONFIG...]}
 shift
 case $stage in
   data) stage_data ;;
@@ -412,6 +428,7 @@ case $stage in
       --objects 320 --primitives 80 --shaped 80 --seed 2 --workers "$WORKERS" ;;
   shaped-320) mkdir -p runs && stage_shaped_320 ;;
   anneal-320) mkdir -p runs && stage_anneal_320 ;;
+  anneal-625) mkdir -p runs && stage_anneal_625 ;;
   train) mkdir -p runs && stage_train "$@" ;;
   train-segmenter) stage_train_segmenter ;;
   eval) stage_eval "$@" ;;
