@@ -15,6 +15,7 @@ at each approach depth. With several checkpoints, one table each, on the same fr
 from __future__ import annotations
 
 import argparse
+import functools
 from collections import defaultdict
 from pathlib import Path
 
@@ -34,8 +35,12 @@ def outcomes(checkpoint: Path, reader: SplitReader, max_frames: int | None) -> d
     """object name -> per-grasp columns (COLUMNS as bools, then width and depth)."""
     detect = detector_source(checkpoint)
     rows: dict[str, dict[str, list]] = defaultdict(lambda: defaultdict(list))
+    @functools.lru_cache(maxsize=1)  # a scene's frames come one after another
+    def names_of(scene: int) -> dict[int, str]:
+        return {o.instance_id: o.name for o in SceneRecord.load(scene_dir(reader.root, scene)).objects}
+
     for frame in reader.frames(max_frames):
-        names = {o.instance_id: o.name for o in SceneRecord.load(scene_dir(reader.root, frame.scene)).objects}
+        names = names_of(frame.scene)
         result = evaluate_frame(detect(frame), frame.eval_frame, EVAL_CONFIG)
         mu = result.mu
         columns = {"collision": result.collision, "empty": result.empty, "no_fc": mu == 0,

@@ -67,10 +67,11 @@ S320_DATA_SCENES=${S320_DATA_SCENES:-128}
 # prior-256's pair continued on the first 320 scenes of data/train-240 (2560 frames;
 # T240_DATA_SCENES=320 or more), the lr annealed from T240_LR to 0 by a cosine over the run.
 A320_STEPS=${A320_STEPS:-1500} A320_SCENES=320
-# And from there a second annealed run, twice as long, on all 625 scenes (5000 frames).
+# And from there a second annealed run, twice as long, on all 625 scenes (5000 frames: the
+# data-240 stage must have made them all; `grasp-datagen check data/train-240` says).
 A625_STEPS=${A625_STEPS:-3000} A625_SCENES=625
 TRAIN_DATA=data/train-240  # what continue_on_240 trains on; the shaped-320 stage switches it
-LR_SCHEDULE=exponential  # continue_on_240's grasp-train --lr-schedule; the anneal-320 stage switches it
+LR_SCHEDULE=exponential  # continue_on_240's grasp-train --lr-schedule; the anneal-* stages switch it
 
 committed_dir() {  # the folder of budget $1's committed weights
   if [[ $1 == "$SHIPPED" ]]; then echo models/checkpoints; else echo "models/checkpoints/budget-$1"; fi
@@ -329,8 +330,7 @@ stage_shaped_320() {  # the shaped objects' run (s320) and its control on train-
 }
 
 stage_anneal_320() {  # prior-256's pair, 1500 steps more on 320 scenes, the lr annealed to 0; compared
-  local out=reports/anneal-320
-  LR_SCHEDULE=cosine
+  local out=reports/anneal-320 LR_SCHEDULE=cosine  # continue_on_240 sees it (dynamic scope)
   continuation_study a320 p256_weights "$A320_STEPS" "$A320_SCENES" "$out" erf-cpu:prior gsnet-cpu:prior
   python tools/results_tables.py "$out" --against docs/results/prior-256  # the starting weights, same names
   python tools/plot_curves.py runs/erf-cpu-a320-prior runs/gsnet-cpu-a320-prior --val "$out/val" \
@@ -342,8 +342,7 @@ a320_weights() {  # config $1 as anneal-320 shipped it: the committed file
 }
 
 stage_anneal_625() {  # anneal-320's pair, 3000 steps more on all 625 scenes, the lr annealed to 0 again
-  local out=reports/anneal-625
-  LR_SCHEDULE=cosine
+  local out=reports/anneal-625 LR_SCHEDULE=cosine
   continuation_study a625 a320_weights "$A625_STEPS" "$A625_SCENES" "$out" erf-cpu:prior gsnet-cpu:prior
   python tools/results_tables.py "$out" --against docs/results/anneal-320  # the starting weights, same names
   python tools/plot_curves.py runs/erf-cpu-a625-prior runs/gsnet-cpu-a625-prior --val "$out/val" \

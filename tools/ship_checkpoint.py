@@ -14,10 +14,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from pathlib import Path
 
 from graspd.client.files import write_text_atomic
 from graspd.models.checkpoint_io import file_sha256, file_version, load_checkpoint, save_checkpoint
+from graspd.training.loop import COSINE, LR_DECAY
 
 GRASP_COLUMNS = ("AP", "AP0.8", "AP0.4")
 SCALES = ("small", "medium", "large")
@@ -39,6 +41,19 @@ def metrics_table(kind: str, reports: dict[str, dict]) -> list[str]:
         lines.append(f"| {split} | " + " | ".join(f"{r[c]:.3f}" for c in SEGMENTATION_COLUMNS)
                      + f" | {r['frames']} |")
     return lines
+
+
+def schedule(train: dict, steps: int) -> str:
+    """The lr schedule a checkpoint trained with, in words; a snapshot before a cosine's end
+    names the lr it stopped at."""
+    lr = train.get("lr", "?")
+    if train.get("lr_schedule") != COSINE:
+        return f"lr {lr} x {LR_DECAY} per epoch"
+    end = train["max_steps"]
+    if steps >= end:
+        return f"lr {lr} annealed to 0 by a cosine over the run"
+    reached = lr * (1 + math.cos(math.pi * steps / end)) / 2
+    return f"lr {lr} by a cosine to 0 at step {end}; these are the weights of step {steps}, lr {reached:.2g}"
 
 
 def model_card(name: str, state: dict, path: Path, reports: dict[str, dict], command: str, notes: str) -> str:
@@ -70,9 +85,7 @@ def model_card(name: str, state: dict, path: Path, reports: dict[str, dict], com
         *([f"- started from `{meta['init']['path']}` (version `{meta['init']['version']}`, "
            f"{meta['init']['steps']} steps of its own), with a fresh optimizer and schedule"]
           if meta.get("init") else []),
-        f"- Adam, lr {train.get('lr', '?')} "
-        + ("annealed to 0 by a cosine over the run" if train.get("lr_schedule") == "cosine"
-           else "x 0.95 per epoch") + f", seed {train.get('seed', '?')}",
+        f"- Adam, {schedule(train, meta['steps'])}, seed {train.get('seed', '?')}",
         f"- final losses: {losses}",
         f"- command: `{command}`", "",
         "## Metrics", *metrics_table(state["kind"], reports), "",

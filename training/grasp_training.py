@@ -26,9 +26,9 @@ from graspd.models.config import ModelConfig, model_config
 from graspd.models.network import GraspNetwork
 from graspd.training.loop import (
     BATCH_SIZE,
+    EXPONENTIAL,
     LEARNING_RATE,
     LR_DECAY,  # noqa: F401 - part of this module's recipe
-    LR_SCHEDULES,
     distributed,
     finish_distributed,
     run_training,
@@ -49,7 +49,7 @@ class TrainConfig:
     epochs: int = EPOCHS
     batch_size: int = BATCH_SIZE
     lr: float = LEARNING_RATE
-    lr_schedule: str = LR_SCHEDULES[0]  # training/loop.py
+    lr_schedule: str = EXPONENTIAL  # or COSINE, training/loop.py
     seed: int = 0
     loader_workers: int = 0
     max_steps: int | None = None  # stop early (smoke tests, equal-budget runs)

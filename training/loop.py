@@ -38,7 +38,8 @@ from graspd.models.checkpoint_io import load_checkpoint, save_checkpoint
 
 LEARNING_RATE = 1e-3  # GSNet / paper Sec. IV-A
 LR_DECAY = 0.95  # per epoch
-LR_SCHEDULES = ("exponential", "cosine")  # x LR_DECAY per epoch; cosine to 0 at max_steps
+EXPONENTIAL, COSINE = "exponential", "cosine"  # x LR_DECAY per epoch; per step to 0 at max_steps
+LR_SCHEDULES = (EXPONENTIAL, COSINE)
 BATCH_SIZE = 4
 
 LossFn = Callable[[nn.Module, dict[str, torch.Tensor]], dict[str, torch.Tensor]]
@@ -51,9 +52,9 @@ def add_loop_arguments(parser: argparse.ArgumentParser, epochs: int) -> None:
     parser.add_argument("--max-steps", type=int, default=None)
     parser.add_argument("--batch-size", type=int, default=BATCH_SIZE)
     parser.add_argument("--lr", type=float, default=LEARNING_RATE)
-    parser.add_argument("--lr-schedule", choices=LR_SCHEDULES, default=LR_SCHEDULES[0],
+    parser.add_argument("--lr-schedule", choices=LR_SCHEDULES, default=EXPONENTIAL,
                         help=f"exponential: x {LR_DECAY} per epoch (GSNet); cosine: from --lr to 0 "
-                             "at --max-steps, per step")
+                             "at --max-steps, per step (--epochs must not end the run first)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--loader-workers", type=int, default=0)
     parser.add_argument("--checkpoint-every", type=int, default=100, help="rewrite OUT/last.pt every N steps")
@@ -79,7 +80,7 @@ def validate_loop_config(cfg: Any) -> None:
         raise ValueError(f"lr must be > 0, got {cfg.lr}")
     if cfg.lr_schedule not in LR_SCHEDULES:
         raise ValueError(f"lr_schedule must be one of {', '.join(LR_SCHEDULES)}, got {cfg.lr_schedule!r}")
-    if cfg.lr_schedule == "cosine" and cfg.max_steps is None:
+    if cfg.lr_schedule == COSINE and cfg.max_steps is None:
         raise ValueError("lr_schedule 'cosine' anneals to zero at max_steps: give max_steps")
     if cfg.max_steps is not None and cfg.max_steps < 1:
         raise ValueError(f"max_steps must be >= 1 or None, got {cfg.max_steps}")
@@ -138,7 +139,7 @@ def _save_resume(path: Path, kind: str, model_config: dict, model: nn.Module, op
 def _scheduler(optimizer: torch.optim.Optimizer, schedule: str,
                max_steps: int | None) -> torch.optim.lr_scheduler.LRScheduler:
     """The lr schedule: stepped per epoch (exponential) or per optimizer step (cosine)."""
-    if schedule == "cosine":
+    if schedule == COSINE:
         return torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=max_steps, eta_min=0.0)
     return torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=LR_DECAY)
 
@@ -168,7 +169,7 @@ def describe_run(what: str, result: dict[str, Any], weights: Path) -> str:
 # epoch's step count, the loss, the schedule), so it is refused. Budgets and logging may change.
 RESUME_FIXED = ("batch_size", "lr", "lr_schedule", "seed", "init", "scenes", "scale_balanced", "scale_counts")
 # settings added later: what a last.pt without one trained with
-RESUME_DEFAULTS = {"scale_counts": "batch", "lr_schedule": "exponential"}
+RESUME_DEFAULTS = {"scale_counts": "batch", "lr_schedule": EXPONENTIAL}
 
 
 def check_resume_matches(stored_metadata: dict[str, Any], cfg: Any, last: Path,
@@ -178,7 +179,7 @@ def check_resume_matches(stored_metadata: dict[str, Any], cfg: Any, last: Path,
     (metadata["init"]["version"]): a committed file may move between a run's start and its resume."""
     stored = {**RESUME_DEFAULTS, **stored_metadata.get("train_config", {})}
     now = jsonable(cfg)
-    fixed = RESUME_FIXED + (("max_steps",) if now.get("lr_schedule") == "cosine" else ())  # where it ends
+    fixed = RESUME_FIXED + (("max_steps",) if now.get("lr_schedule") == COSINE else ())  # where it ends
     stored_init, now_init = (m.get("init", {}).get("version") for m in (stored_metadata, metadata))
     if stored_init is not None and now_init is not None:
         stored, now = {**stored, "init": stored_init}, {**now, "init": now_init}
@@ -220,7 +221,7 @@ def run_training(cfg: Any, *, dataset: Dataset, collate_fn: Callable, model: nn.
                         generator=torch.Generator().manual_seed(cfg.seed))
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     scheduler = _scheduler(optimizer, cfg.lr_schedule, cfg.max_steps)
-    per_step = cfg.lr_schedule == "cosine"
+    per_step = cfg.lr_schedule == COSINE
     cfg.out.mkdir(parents=True, exist_ok=True)
     last = cfg.out / "last.pt"
     epoch, step, wall = 0, 0, 0.0

@@ -42,9 +42,9 @@ from graspd.models.segmentation import (
 )
 from graspd.training.loop import (  # the grasp network's recipe (GSNet), as grasp_training.py uses it
     BATCH_SIZE,
+    EXPONENTIAL,
     LEARNING_RATE,
     LR_DECAY,  # noqa: F401 - part of this module's recipe
-    LR_SCHEDULES,
     run_training,
     validate_loop_config,
 )
@@ -62,7 +62,7 @@ class SegTrainConfig:
     epochs: int = EPOCHS
     batch_size: int = BATCH_SIZE
     lr: float = LEARNING_RATE
-    lr_schedule: str = LR_SCHEDULES[0]  # training/loop.py
+    lr_schedule: str = EXPONENTIAL  # or COSINE, training/loop.py
     seed: int = 0
     loader_workers: int = 0
     max_steps: int | None = None  # stop early (smoke tests)
