@@ -25,10 +25,9 @@ import numpy as np
 import open3d as o3d
 import torch
 
-from graspd.client.camera import depth_to_points
 from graspd.client.grasp_set import ROTATION, TRANSLATION, GraspSet
 from graspd.datasets.dataset_format import default_ycb_dir
-from graspd.datasets.samples import crop_to_objects
+from graspd.datasets.samples import cropped_cloud
 from graspd.evaluation.benchmark import RANDOM_GRASPS, LabelledFrame, SplitReader, evaluate_split
 from graspd.models.collision_detector import ModelFreeCollisionDetector
 from graspd.models.decode import decode_grasps
@@ -109,10 +108,7 @@ def main() -> None:
     def decoded(frame: LabelledFrame) -> tuple[np.ndarray, GraspSet, np.ndarray]:
         key = (frame.scene, frame.frame)
         if key not in cache:
-            record = frame.record  # the cloud grasp-eval gives the detector
-            cloud, pixels = depth_to_points(record.depth_m, record.intrinsics)
-            cloud, _ = crop_to_objects(cloud, pixels, record.instance.astype(np.int64),
-                                       np.asarray(record.T_world_cam))
+            cloud, _ = cropped_cloud(frame.record)  # the cloud grasp-eval gives the detector
             sample = np.random.default_rng(0).choice(  # the detector's sampling (DetectOptions.seed 0)
                 len(cloud), detector.config.num_points, replace=len(cloud) < detector.config.num_points)
             with torch.no_grad():

@@ -22,9 +22,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from graspd.client.camera import depth_to_points
 from graspd.client.grasp_set import SCALE_SMALL_MAX
-from graspd.datasets.samples import crop_to_objects
+from graspd.datasets.samples import cropped_cloud
 from graspd.evaluation.benchmark import SplitReader
 from graspd.models.decode import decode_grasps
 from graspd.models.detector import GraspDetector
@@ -72,11 +71,7 @@ def main() -> None:
         reader = SplitReader(root, args.ycb)
         frames = []
         for frame in reader.frames(args.max_frames):
-            record = frame.record
-            points, pixels = depth_to_points(record.depth_m, record.intrinsics)
-            true = record.instance.astype(np.int64)
-            points, pixels = crop_to_objects(points, pixels, true, np.asarray(record.T_world_cam))
-            frames.append(frame_stats(detector, points, true.reshape(-1)[pixels]))
+            frames.append(frame_stats(detector, *cropped_cloud(frame.record)))
         stats = {k: np.concatenate([f[k] for f in frames]) for k in frames[0]}
         third = np.quantile(stats["visible"], [1 / 3, 2 / 3])
         size = np.digitize(stats["visible"], third)  # 0 = the third with the fewest visible points

@@ -427,6 +427,15 @@ def crop_to_objects(points: np.ndarray, pixels: np.ndarray, instance: np.ndarray
     return points[keep], pixels[keep]
 
 
+def cropped_cloud(record: FrameRecord) -> tuple[np.ndarray, np.ndarray]:
+    """A frame as the detector gets it in evaluation: its depth back-projected and cropped to
+    the objects' box (crop_to_objects), and each point's true instance id (0 = background)."""
+    instance = record.instance.astype(np.int64)
+    points, pixels = depth_to_points(record.depth_m, record.intrinsics)
+    points, pixels = crop_to_objects(points, pixels, instance, np.asarray(record.T_world_cam))
+    return points, instance.reshape(-1)[pixels]
+
+
 def width_code_from_metres(width: np.ndarray, max_width: float) -> np.ndarray:
     return np.clip(np.rint(width / (max_width / WIDTH_CODES)), 0, 255).astype(np.uint8)
 

@@ -27,7 +27,7 @@ from graspd.datasets.dataset_format import (
     resolve_mesh_uri,
     scene_dir,
 )
-from graspd.datasets.samples import crop_to_objects
+from graspd.datasets.samples import cropped_cloud
 from graspd.evaluation.protocol import (
     EVAL_CONFIG,
     SCALE_EVAL,
@@ -178,16 +178,12 @@ def detector_source(checkpoint: Path, collision_check: bool = True, balanced: bo
                             num_seeds=num_seeds)
 
     def detect(frame: LabelledFrame) -> GraspSet:
-        record = frame.record
-        intrinsics = record.intrinsics
-        points, pixels = depth_to_points(record.depth_m, intrinsics)
-        true_instance = record.instance.astype(np.int64)
-        points, pixels = crop_to_objects(points, pixels, true_instance, np.asarray(record.T_world_cam))
+        points, true_instance = cropped_cloud(frame.record)
         instance = None
         if segmenter is not None:
             instance = segmenter.segment(points)
         elif balanced:
-            instance = true_instance.reshape(-1)[pixels]
+            instance = true_instance
         return detector.detect(points, options, instance).grasps
 
     return detect

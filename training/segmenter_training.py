@@ -24,12 +24,11 @@ import numpy as np
 import torch
 from torch.nn import functional as F  # noqa: N812 - the torch convention
 
-from graspd.client.camera import depth_to_points
 from graspd.datasets.dataset_format import DatasetInfo, FrameRecord, frame_path, scene_dir
 from graspd.datasets.samples import (
     SampleConfig,
     SceneDataset,
-    crop_to_objects,
+    cropped_cloud,
 )
 from graspd.models.segmentation import (
     CHECKPOINT_KIND,
@@ -141,7 +140,7 @@ METRIC_KEYS = ("overlap_precision", "overlap_recall", "overlap_f", "mean_iou", "
 def evaluate_segmenter(segmenter: Segmenter, dataset_root: str | Path, max_frames: int | None = None) -> dict:
     """Average ``instance_metrics`` over the frames of a graspd dataset (complete scenes in
     order, at most max_frames). Each frame's cloud is its depth back-projected and cropped
-    to the objects' box + 2 cm (crop_to_objects, the detector's test-time workspace); the
+    to the objects' box + 2 cm (cropped_cloud, the detector's test-time workspace); the
     ground truth is the frame's instance image. Returns the mean of each metric, "frames"
     and "seconds_per_frame_median" (segment alone)."""
     root = Path(dataset_root)
@@ -155,13 +154,11 @@ def evaluate_segmenter(segmenter: Segmenter, dataset_root: str | Path, max_frame
             if max_frames is not None and len(per_frame) >= max_frames:
                 break
             record = FrameRecord.load(frame_path(root, s, f))
-            instance = record.instance.astype(np.int64)
-            points, pixels = depth_to_points(record.depth_m, record.intrinsics)
-            points, pixels = crop_to_objects(points, pixels, instance, np.asarray(record.T_world_cam))
+            points, instance = cropped_cloud(record)
             start = time.perf_counter()
             pred = segmenter.segment(points)
             seconds.append(time.perf_counter() - start)
-            per_frame.append(instance_metrics(pred, instance.reshape(-1)[pixels]))
+            per_frame.append(instance_metrics(pred, instance))
     if not per_frame:
         raise ValueError(f"{root} has no complete scene to evaluate")
     report: dict = {k: float(np.mean([m[k] for m in per_frame])) for k in METRIC_KEYS}
