@@ -28,7 +28,7 @@ import torch
 from graspd.client.grasp_set import ROTATION, TRANSLATION, GraspSet
 from graspd.datasets.dataset_format import default_ycb_dir
 from graspd.datasets.samples import cropped_cloud
-from graspd.evaluation.benchmark import RANDOM_GRASPS, LabelledFrame, SplitReader, evaluate_split
+from graspd.evaluation.benchmark import DETECTOR_KEEP, LabelledFrame, SplitReader, evaluate_split
 from graspd.models.collision_detector import ModelFreeCollisionDetector
 from graspd.models.decode import decode_grasps
 from graspd.models.detector import GraspDetector
@@ -123,7 +123,7 @@ def main() -> None:
             if trust > 0:
                 grasps = refine(grasps, cloud, normals, trust, args.inplane)
             free = ~ModelFreeCollisionDetector(cloud, detector.collision).detect(grasps).collision
-            return grasps[free].nms().top_k(RANDOM_GRASPS)  # as many as grasp-eval keeps
+            return grasps[free].nms().top_k(DETECTOR_KEEP)  # as many as grasp-eval keeps
 
         report = evaluate_split(SplitReader(args.data, args.ycb), grasps_of)
         label = f"trust {trust:4.0f} deg" + (" (in plane)" if args.inplane and trust else "")

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import torch
 
-from graspd.labels.annotation import AnnotationConfig, annotate_object
+from graspd.labels.annotation import GRASPNESS_MAX_MU, AnnotationConfig, annotate_object
 from graspd.labels.object_mesh import load_object_mesh
 from graspd.labels.processes import spawn_pool
 
@@ -36,7 +36,7 @@ def annotate_one(mesh_path: Path, points: int) -> tuple[str, float, float, float
         annotation.save(path)
         megabytes = path.stat().st_size / 1e6
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    return mesh.name, seconds, megabytes, peak_mb, float(annotation.valid(0.8).mean())
+    return mesh.name, seconds, megabytes, peak_mb, float(annotation.valid(GRASPNESS_MAX_MU).mean())
 
 
 def main() -> int:

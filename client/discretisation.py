@@ -12,6 +12,7 @@ import numpy as np
 NUM_VIEWS = 300  # GSNet / graspnetAPI approach views
 NUM_ANGLES = 12  # in-plane rotations k * pi / 12
 DEPTHS = (0.01, 0.02, 0.03, 0.04)  # metres past the grasp point, GSNet
+NUM_POINTS = 20000  # GSNet's input: the points it samples from the workspace's cloud
 NUM_DEPTHS = len(DEPTHS)
 GOLDEN_PHI = (np.sqrt(5.0) - 1.0) / 2.0  # graspnetAPI generate_views
 

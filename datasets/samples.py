@@ -1,4 +1,5 @@
-"""Training samples from graspd scene datasets or the GraspNet-1Billion layout.
+"""Training samples from graspd scene datasets or the GraspNet-1Billion layout (``training_frames``
+picks by the folder).
 
 A sample is one camera frame, as the network sees it (camera frame, metres):
     points (N, 3) float32      sampled cloud points inside the workspace
@@ -24,6 +25,7 @@ from __future__ import annotations
 import os
 import threading
 from collections import OrderedDict
+from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,7 +35,7 @@ import torch
 from torch.utils.data import Dataset
 
 from graspd.client.camera import CameraIntrinsics, depth_to_points
-from graspd.client.discretisation import DEPTHS, NUM_ANGLES, NUM_VIEWS
+from graspd.client.discretisation import DEPTHS, NUM_ANGLES, NUM_POINTS, NUM_VIEWS
 from graspd.datasets.dataset_format import (
     DatasetInfo,
     FrameRecord,
@@ -44,13 +46,23 @@ from graspd.datasets.dataset_format import (
     load_collisions,
     scene_dir,
 )
+from graspd.datasets.graspnet_layout import (
+    DEFAULT_CAMERA,
+    GRASPNET_SCENES,
+    GraspNetFrame,
+    frame_ids,
+    grasp_label_path,
+    is_graspnet_root,
+    present_scenes,
+    read_frame,
+    scene_collisions,
+)
 from graspd.datasets.label_store import ObjectLabels, ObjectLabelStore
-from graspd.labels.annotation import WIDTH_CODES, ObjectAnnotation
+from graspd.labels.annotation import GRASPNESS_MAX_MU, WIDTH_CODES, ObjectAnnotation
 from graspd.labels.force_closure import MU_LABEL, quantise_friction
 from graspd.labels.grasp_labels import bin_remap, remap_labels
-from graspd.labels.scene_labels import GRASPNESS_MAX_MU, nearest_indices
+from graspd.labels.scene_labels import nearest_indices
 
-NUM_POINTS = 20000  # GSNet samples 15k-20k points
 WORKSPACE_MARGIN = 0.02  # metres around the objects' box kept in the cloud (GSNet's outlier)
 # Collision masks kept in memory: ~0.46 GB for the 625 scenes of data/train-240 (docs/RESULTS.md)
 SCENE_CACHE_BYTES = 1 << 30
@@ -313,35 +325,22 @@ class SceneCollisions:
 
 
 class GraspNetDataset(_FrameDataset):
-    """Frames of GraspNet-1Billion (Fang et al.) in its published layout:
+    """Frames of GraspNet-1Billion (Fang et al.) in its published layout (datasets.graspnet_layout).
+    Friction is rounded up onto graspd's label list and widths onto its width codes."""
 
-        root/scenes/scene_XXXX/{camera}/{depth,label}/XXXX.png, meta/XXXX.mat,
-            camera_poses.npy, cam0_wrt_table.npy; scene_XXXX/object_id_list.txt
-        root/grasp_label/XXX_labels.npz   points, offsets (P,V,A,D,3: angle, depth, width),
-                                          scores (P,V,A,D friction, <= 0 invalid), collision
-        root/collision_label/scene_XXXX/collision_labels.npz   arr_i per object of the list
-    Friction is rounded up onto graspd's label list and widths onto its width codes.
-    """
-
-    def __init__(self, root: str | Path, scenes: list[int], camera: str = "realsense",
+    def __init__(self, root: str | Path, scenes: Sequence[int], camera: str = DEFAULT_CAMERA,
                  config: SampleConfig = SampleConfig(), seed: int = 0, max_width: float = 0.1,
                  label_cache: Path | None = None) -> None:
         super().__init__(config, seed)
         self.root, self.camera, self.max_width = Path(root), camera, max_width
-        self.frames = []
-        for scene in scenes:
-            depth_dir = self._scene(scene) / camera / "depth"
-            if not depth_dir.is_dir():
-                raise FileNotFoundError(f"GraspNet scene not found: {depth_dir}")
-            self.frames += [(scene, int(p.stem)) for p in sorted(depth_dir.glob("*.png"))]
+        self.frames = [(scene, ann) for scene in scenes for ann in frame_ids(self.root, scene, camera)]
+        if not self.frames:
+            raise ValueError(f"{self.root} holds no {camera} frame in scenes {list(scenes)}")
         self._labels = ObjectLabelStore(self._decode_graspnet_labels, f"graspnet|max_width={max_width}",
                                         label_cache)
 
     def __len__(self) -> int:
         return len(self.frames)
-
-    def _scene(self, scene: int) -> Path:
-        return self.root / "scenes" / f"scene_{scene:04d}"
 
     def _decode_graspnet_labels(self, path: Path) -> ObjectLabels:
         with np.load(path) as f:
@@ -353,33 +352,35 @@ class GraspNetDataset(_FrameDataset):
             return ObjectLabels(points, mu, width)
 
     def load_frame(self, index: int):
-        from PIL import Image
-        from scipy.io import loadmat
-
         scene, ann = self.frames[index]
-        cam_dir = self._scene(scene) / self.camera
-        meta = loadmat(cam_dir / "meta" / f"{ann:04d}.mat")
-        depth = np.asarray(Image.open(cam_dir / "depth" / f"{ann:04d}.png"), dtype=np.float32)
-        depth /= float(np.asarray(meta["factor_depth"]).reshape(-1)[0])
-        label = np.asarray(Image.open(cam_dir / "label" / f"{ann:04d}.png"))
-        object_ids = [int(line) for line in (self._scene(scene) / "object_id_list.txt").read_text().split()]
-        cls_indexes = np.asarray(meta["cls_indexes"]).reshape(-1).astype(int)
-        poses = np.asarray(meta["poses"]).reshape(3, 4, -1)
-        with np.load(self.root / "collision_label" / f"scene_{scene:04d}" / "collision_labels.npz") as f:
-            scene_collision = [f[f"arr_{i}"] for i in range(len(object_ids))]
-        objects, instance = [], np.zeros(label.shape, dtype=np.int64)
-        for row, cls in enumerate(cls_indexes):
-            object_id = cls - 1  # cls_indexes and label pixels count from 1
-            points, mu, width = self._labels(self.root / "grasp_label" / f"{object_id:03d}_labels.npz")
-            T_cam_obj = np.eye(4)
-            T_cam_obj[:3] = poses[:, :, row]
-            blocked = scene_collision[object_ids.index(object_id)].astype(bool)
-            objects.append(FrameObject(points, mu, width, T_cam_obj, blocked))
-            instance[label == cls] = row + 1
-        camera_poses = np.load(cam_dir / "camera_poses.npy")
-        T_table_cam = np.load(cam_dir / "cam0_wrt_table.npy") @ camera_poses[ann]
-        intrinsics = CameraIntrinsics.from_matrix(meta["intrinsic_matrix"], depth.shape)
-        return depth, instance, intrinsics, T_table_cam, objects, None, None
+        frame = read_frame(self.root, scene, ann, self.camera)
+        blocked = scene_collisions(self.root, scene) if self.config.grasp_labels else {}
+        objects, instance = [], np.zeros(frame.instance.shape, dtype=np.int64)
+        for row, (object_id, T_cam_obj) in enumerate(zip(frame.object_ids, frame.T_cam_objs, strict=True)):
+            instance[frame.instance == object_id + 1] = row + 1
+            if not self.config.grasp_labels:
+                continue
+            points, mu, width = self._labels(grasp_label_path(self.root, object_id))
+            objects.append(FrameObject(points, mu, width, T_cam_obj, blocked[object_id]))
+        return frame.depth_m, instance, frame.intrinsics, frame.T_world_cam, objects, None, None
+
+
+def training_frames(root: Path, config: SampleConfig, seed: int, scenes: int | None = None,
+                    camera: str = DEFAULT_CAMERA) -> SceneDataset | GraspNetDataset:
+    """The training frames of a data folder: a graspd dataset's (its complete scenes, or its
+    first ``scenes``), or, when the folder is in that layout, those of GraspNet-1Billion's
+    train split that the camera has (the split comes in parts), or its first ``scenes``, each
+    of which must be there."""
+    if not is_graspnet_root(root):
+        return SceneDataset(root, config, seed=seed, scenes=scenes)
+    if scenes is None:
+        return GraspNetDataset(root, present_scenes(root, "train", camera), camera=camera, config=config,
+                               seed=seed)
+    train = GRASPNET_SCENES["train"]
+    if not 1 <= scenes <= len(train):
+        raise ValueError(f"scenes must be in [1, {len(train)}] for GraspNet-1Billion's train split, "
+                         f"got {scenes}")
+    return GraspNetDataset(root, list(train)[:scenes], camera=camera, config=config, seed=seed)
 
 
 def _decode_annotation(path: Path) -> ObjectLabels:
@@ -427,7 +428,7 @@ def crop_to_objects(points: np.ndarray, pixels: np.ndarray, instance: np.ndarray
     return points[keep], pixels[keep]
 
 
-def cropped_cloud(record: FrameRecord) -> tuple[np.ndarray, np.ndarray]:
+def cropped_cloud(record: FrameRecord | GraspNetFrame) -> tuple[np.ndarray, np.ndarray]:
     """A frame as the detector gets it in evaluation: its depth back-projected and cropped to
     the objects' box (crop_to_objects), and each point's true instance id (0 = background)."""
     instance = record.instance.astype(np.int64)

@@ -1,5 +1,6 @@
-"""The GraspNet-protocol benchmark of a graspd dataset split: its frames, the grasp sources
-(a detector, saved predictions, the label oracle, random grasps) and the per-split report.
+"""The GraspNet-protocol benchmark of a split: its frames (a graspd dataset's, or a test split
+of GraspNet-1Billion read from its layout), the grasp sources (a detector, saved predictions,
+the label oracle, random grasps) and the per-split report.
 
 A grasp source is a plain callable, LabelledFrame -> GraspSet (camera frame).
 """
@@ -7,10 +8,12 @@ A grasp source is a plain callable, LabelledFrame -> GraspSet (camera frame).
 from __future__ import annotations
 
 import functools
+import json
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from tqdm import tqdm
@@ -18,6 +21,7 @@ from tqdm import tqdm
 from graspd.client.camera import depth_to_points
 from graspd.client.discretisation import DEPTHS, NUM_ANGLES, NUM_VIEWS, bin_rotations
 from graspd.client.grasp_set import GraspSet
+from graspd.client.gripper import GRASPNET_GRIPPER
 from graspd.datasets.dataset_format import (
     DatasetInfo,
     FrameRecord,
@@ -27,7 +31,19 @@ from graspd.datasets.dataset_format import (
     resolve_mesh_uri,
     scene_dir,
 )
-from graspd.datasets.samples import cropped_cloud
+from graspd.datasets.graspnet_layout import (
+    DEFAULT_CAMERA,
+    GRASPNET_SCENES,
+    GraspNetFrame,
+    frame_ids,
+    grasp_label_path,
+    is_graspnet_root,
+    mesh_path,
+    present_scenes,
+    read_frame,
+    scene_collisions,
+)
+from graspd.datasets.samples import cropped_cloud, width_code_from_metres
 from graspd.evaluation.protocol import (
     EVAL_CONFIG,
     SCALE_EVAL,
@@ -39,32 +55,37 @@ from graspd.evaluation.protocol import (
     scale_filter,
     summarize,
 )
-from graspd.labels.annotation import ObjectAnnotation
+from graspd.labels.annotation import WIDTH_CODES, ObjectAnnotation
+from graspd.labels.force_closure import MU_LABEL, quantise_friction
 from graspd.labels.object_mesh import ObjectMesh, load_object_mesh
 from graspd.models.collision_detector import COLLISION_THRESH, CollisionConfig
+from graspd.models.sampling import NUM_SEEDS
 from graspd.models.segmentation import PLANE_DBSCAN, load_segmenter
 
 SCALES = ("small", "medium", "large")
 ORACLE_CANDIDATES = 2000  # label grasps drawn per object before NMS: NMS is O(n^2)
-RANDOM_GRASPS = 1024  # as many as GSNet's seeds
+RANDOM_GRASPS = NUM_SEEDS  # as many as GSNet's seeds
+DETECTOR_KEEP = NUM_SEEDS  # the detector's grasps kept for the protocol, which takes its own top 50
 
 
 @dataclass(frozen=True)
 class LabelledFrame:
     scene: int
     frame: int
-    record: FrameRecord
+    record: FrameRecord | GraspNetFrame
     eval_frame: EvalFrame
-    annotations: dict[int, ObjectAnnotation]  # instance id -> labels (object frame)
-    scene_collision: dict[int, np.ndarray]
+    annotations: Mapping[int, ObjectAnnotation]  # instance id -> labels (object frame)
+    scene_collision: Mapping[int, np.ndarray]  # instance id -> grasps the other objects block
 
 
 class SplitReader:
-    """The frames of a dataset with what the evaluator needs, meshes loaded once."""
+    """The frames of a graspd dataset with what the evaluator needs, meshes loaded once."""
 
     def __init__(self, root: Path, ycb_dir: Path | None = None) -> None:
         self.root, self.ycb_dir = root, ycb_dir
         self.info = DatasetInfo.load(root)
+        self.split = self.info.split
+        self.num_frames = self.info.num_scenes * self.info.views_per_scene
         self._mesh = functools.lru_cache(maxsize=None)(self._load_mesh)
         self._model_points = functools.lru_cache(maxsize=None)(
             lambda name: model_points(self._mesh(name), EVAL_CONFIG.model_voxel))
@@ -94,6 +115,90 @@ class SplitReader:
                 collision = {o.instance_id: packed[o.instance_id][:] for o in scene.objects}
                 yield LabelledFrame(s, f, record, EvalFrame(objects, T_cam_world), annotations, collision)
                 count += 1
+
+
+class GraspNetSplitReader:
+    """The frames of one of GraspNet-1Billion's test splits (datasets.graspnet_layout), one
+    camera's, of the split's scenes that the folder has, as the graspd benchmark reads them:
+    meshes from root/models, the friction and collision labels of grasp_label/ and
+    collision_label/ (for the oracle, read when asked)."""
+
+    def __init__(self, root: Path, split: str, camera: str = DEFAULT_CAMERA) -> None:
+        if split not in GRASPNET_SCENES or split == "train":
+            raise ValueError(f"GraspNet-1Billion's test splits are seen, similar and novel, got {split!r}")
+        self.root, self.split, self.camera = root, split, camera
+        self.scenes = present_scenes(root, split, camera)
+        self._frames = {scene: frame_ids(root, scene, camera) for scene in self.scenes}
+        self.num_frames = sum(len(ids) for ids in self._frames.values())
+        self._mesh = functools.lru_cache(maxsize=None)(
+            lambda object_id: load_object_mesh(mesh_path(root, object_id)))
+        self._model_points = functools.lru_cache(maxsize=None)(
+            lambda object_id: model_points(self._mesh(object_id), EVAL_CONFIG.model_voxel))
+        self._annotation = functools.lru_cache(maxsize=16)(self._load_annotation)
+        self._collisions = functools.lru_cache(maxsize=1)(lambda scene: scene_collisions(root, scene))
+
+    def _load_annotation(self, object_id: int) -> ObjectAnnotation:
+        with np.load(grasp_label_path(self.root, object_id)) as f:
+            friction = f["scores"].astype(np.float32)
+            mu_code = np.where(friction > 0, quantise_friction(friction, MU_LABEL), 0).astype(np.uint8)
+            width_code = width_code_from_metres(f["offsets"][..., 2], GRASPNET_GRIPPER.max_width)
+            return ObjectAnnotation(f["points"].astype(np.float32), mu_code, width_code,
+                                    f["collision"].astype(bool), MU_LABEL,
+                                    GRASPNET_GRIPPER.max_width / WIDTH_CODES, GRASPNET_GRIPPER,
+                                    mesh_sha256="", config_json=json.dumps({"source": "graspnet"}))
+
+    def _collision(self, scene: int, object_id: int) -> np.ndarray:
+        return self._collisions(scene)[object_id]
+
+    def frames(self, max_frames: int | None = None) -> Iterator[LabelledFrame]:
+        count = 0
+        for scene, anns in self._frames.items():
+            for ann in anns:
+                if max_frames is not None and count >= max_frames:
+                    return
+                frame = read_frame(self.root, scene, ann, self.camera)
+                # instance ids are GraspNet's label values, object id + 1
+                objects = [EvalObject(object_id + 1, self._mesh(object_id), T_cam_obj,
+                                      self._model_points(object_id))
+                           for object_id, T_cam_obj in zip(frame.object_ids, frame.T_cam_objs, strict=True)]
+                ids = frame.object_ids
+                annotations = _LazyMapping({i + 1: functools.partial(self._annotation, i) for i in ids})
+                collision = _LazyMapping({i + 1: functools.partial(self._collision, scene, i) for i in ids})
+                eval_frame = EvalFrame(objects, np.linalg.inv(frame.T_world_cam))
+                yield LabelledFrame(scene, ann, frame, eval_frame, annotations, collision)
+                count += 1
+
+
+class _LazyMapping(Mapping):
+    """A mapping whose values are computed when read: GraspNet's labels are 10-100 MB an object
+    and only the oracle reads them."""
+
+    def __init__(self, loaders: dict[int, Callable[[], Any]]) -> None:
+        self._loaders = loaders
+
+    def __getitem__(self, key: int) -> Any:
+        return self._loaders[key]()
+
+    def __iter__(self) -> Iterator[int]:
+        return iter(self._loaders)
+
+    def __len__(self) -> int:
+        return len(self._loaders)
+
+
+def open_split(root: Path, ycb_dir: Path | None = None, split: str | None = None,
+               camera: str = DEFAULT_CAMERA) -> SplitReader | GraspNetSplitReader:
+    """The reader for a data folder: a graspd dataset (whose split must be ``split`` if given)
+    or a GraspNet-1Billion root, whose ``split`` it reads."""
+    if is_graspnet_root(root):
+        if split is None:
+            raise ValueError(f"{root} is a GraspNet-1Billion root: name its test split with --split "
+                             "(seen, similar or novel)")
+        return GraspNetSplitReader(root, split, camera)
+    reader = SplitReader(root, ycb_dir)
+    if split is not None and split != reader.split:
+        raise ValueError(f"{root} holds split {reader.split!r}, not {split!r}")
+    return reader
 
 
 def oracle_grasps(frame: LabelledFrame, per_object: int = EVAL_CONFIG.max_per_object,
@@ -174,7 +279,7 @@ def detector_source(checkpoint: Path, collision_check: bool = True, balanced: bo
     segmenter = None
     if balanced and segmentation != GROUND_TRUTH:
         segmenter = load_segmenter(segmentation)
-    options = DetectOptions(max_grasps=RANDOM_GRASPS, collision_check=collision_check, balanced=balanced,
+    options = DetectOptions(max_grasps=DETECTOR_KEEP, collision_check=collision_check, balanced=balanced,
                             num_seeds=num_seeds)
 
     def detect(frame: LabelledFrame) -> GraspSet:
@@ -189,16 +294,16 @@ def detector_source(checkpoint: Path, collision_check: bool = True, balanced: bo
     return detect
 
 
-def evaluate_split(reader: SplitReader, grasps_of: Callable[[LabelledFrame], GraspSet],
+def evaluate_split(reader: SplitReader | GraspNetSplitReader, grasps_of: Callable[[LabelledFrame], GraspSet],
                    max_frames: int | None = None) -> dict:
     """Run the protocol (and its scale-balanced variant) over the split; returns the report."""
     results: list[FrameResult] = []
     scale_results: dict[str, list[FrameResult]] = {s: [] for s in SCALES}
     scale_share: dict[str, list[float]] = {s: [] for s in SCALES}  # of each frame's grasps
     seconds = []
-    total = reader.info.num_scenes * reader.info.views_per_scene
+    total = reader.num_frames
     for frame in tqdm(reader.frames(max_frames), total=min(total, max_frames or total), unit="frame",
-                      desc=f"eval {reader.info.split}"):
+                      desc=f"eval {reader.split}"):
         grasps = grasps_of(frame)
         start = time.perf_counter()
         results.append(evaluate_frame(grasps, frame.eval_frame, EVAL_CONFIG))
@@ -213,6 +318,6 @@ def evaluate_split(reader: SplitReader, grasps_of: Callable[[LabelledFrame], Gra
     report["scale"] = {s: summarize(r, SCALE_EVAL) for s, r in scale_results.items()}
     for s in SCALES:
         report["scale"][s]["grasp_share"] = float(np.mean(scale_share[s]))
-    report["split"] = reader.info.split
+    report["split"] = reader.split
     report["seconds_per_frame_median"] = float(np.median(seconds))
     return report

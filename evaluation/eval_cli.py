@@ -1,10 +1,14 @@
-"""grasp-eval: score grasps on a graspd dataset split with the GraspNet protocol.
+"""grasp-eval: score grasps on a graspd dataset split or GraspNet-1Billion with the GraspNet protocol.
 
     grasp-eval --data DIR --split S (--predictions DIR | --checkpoint CKPT | --oracle | --random)
-               --out report.json [--ycb DIR] [--max-frames N] [--seed S]
+               --out report.json [--ycb DIR] [--max-frames N] [--seed S] [--camera C]
                [--no-collision | --collision-thresh T] [--num-seeds M]
                [--balanced [--segmentation SEG_CKPT | plane-dbscan | ground-truth]]
 
+--data is a graspd dataset (its split is checked against --split) or a GraspNet-1Billion root
+(scenes/, grasp_label/, collision_label/, models/), whose --split scenes it scores (seen
+100-129, similar 130-159, novel 160-189) from --camera's frames by graspd's implementation of
+the protocol (evaluation/protocol.py: force closure on the object meshes, as graspnetAPI).
 --predictions DIR reads DIR/scene_XXXX/XXXX.npy or graspnet-baseline's and GSNet's
 DIR/scene_XXXX/<camera>/XXXX.npy (--camera picks one of several; graspnetAPI GraspGroup arrays, camera
 frame), so any detector's output can be scored; --checkpoint runs graspd's detector on each
@@ -32,11 +36,12 @@ import numpy as np
 
 from graspd.client.argtypes import add_version_flag, at_least, reports_os_errors
 from graspd.client.files import ensure_writable, write_text_atomic
+from graspd.datasets.graspnet_layout import CAMERAS, DEFAULT_CAMERA
 from graspd.evaluation.benchmark import (
     GROUND_TRUTH,
-    SplitReader,
     detector_source,
     evaluate_split,
+    open_split,
     oracle_grasps,
     prediction_source,
     random_grasps,
@@ -50,8 +55,10 @@ from graspd.models.segmentation import PLANE_DBSCAN
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="grasp-eval", description=__doc__.split("\n")[0])
     add_version_flag(parser)
-    parser.add_argument("--data", type=Path, required=True, help="graspd dataset folder")
-    parser.add_argument("--split", help="expected split of the dataset (checked)")
+    parser.add_argument("--data", type=Path, required=True,
+                        help="graspd dataset folder or GraspNet-1Billion root")
+    parser.add_argument("--split", help="expected split of a graspd dataset (checked); of GraspNet-1Billion, "
+                                        "the test split to score: seen, similar or novel")
     source = parser.add_mutually_exclusive_group(required=True)
     source.add_argument("--predictions", type=Path,
                         help="folder of scene_XXXX/XXXX.npy or scene_XXXX/CAMERA/XXXX.npy grasp files")
@@ -62,7 +69,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--ycb", type=Path, default=None, help="YCB folder for novel-split meshes")
     parser.add_argument("--max-frames", type=int, default=None)
     parser.add_argument("--seed", type=int, default=0, help="seed of --random")
-    parser.add_argument("--camera", help="--predictions: the camera folder (graspnet-baseline layout)")
+    parser.add_argument("--camera", choices=CAMERAS,
+                        help="GraspNet-1Billion: whose frames (default realsense); --predictions: the camera "
+                             "folder (graspnet-baseline layout)")
     collision = parser.add_mutually_exclusive_group()
     collision.add_argument("--no-collision", action="store_true", help="--checkpoint without collision check")
     collision.add_argument("--collision-thresh", type=at_least(float, 0), default=COLLISION_THRESH,
@@ -89,13 +98,9 @@ def main(argv: list[str] | None = None) -> int:
     configure_process()
     try:
         ensure_writable(args.out, "--out", directory=False)
-        reader = SplitReader(args.data, args.ycb)
+        reader = open_split(args.data, args.ycb, args.split, args.camera or DEFAULT_CAMERA)
     except (FileNotFoundError, ValueError) as err:
         print(f"grasp-eval: {err}", file=sys.stderr)
-        return 2
-    if args.split and args.split != reader.info.split:
-        print(f"grasp-eval: {args.data} holds split {reader.info.split!r}, not {args.split!r}",
-              file=sys.stderr)
         return 2
     if args.oracle:
         source, grasps_of = "oracle", oracle_grasps
@@ -123,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     write_text_atomic(args.out, json.dumps(report, indent=1))
     s = report["scale"]
-    print(f"{source} on {reader.info.split}: AP {report['AP']:.2f}  AP0.8 {report['AP0.8']:.2f}  "
+    print(f"{source} on {reader.split}: AP {report['AP']:.2f}  AP0.8 {report['AP0.8']:.2f}  "
           f"AP0.4 {report['AP0.4']:.2f}  AP_S {s['small']['AP']:.2f}  AP_M {s['medium']['AP']:.2f}  "
           f"AP_L {s['large']['AP']:.2f}  ({report['frames']} frames, "
           f"{report['seconds_per_frame_median']:.2f} s/frame) -> {args.out}")

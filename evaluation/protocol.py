@@ -42,6 +42,7 @@ from graspd.client.grasp_set import (
 from graspd.client.gripper import GRASPNET_GRIPPER, GripperSpec
 from graspd.labels.force_closure import MU_EVAL, grasp_friction
 from graspd.labels.object_mesh import ObjectMesh
+from graspd.labels.scene_labels import TABLE_SIZE
 
 TOP_K = 50  # graspnetAPI eval_scene TOP_K
 MAX_PER_OBJECT = 10  # graspnetAPI eval_grasp: grasp_i[:10]
@@ -51,8 +52,6 @@ EMPTY_THRESHOLD = 10  # graspnetAPI collision_detection empty_thresh
 COLLISION_OUTLIER = 0.05  # metres, graspnetAPI collision_detection outlier
 # graspnetAPI create_table_points(1.0, 1.0, 0.05, dx=-0.5, dy=-0.5, dz=-0.05, grid_size=0.008):
 # a solid grid centred under the scene whose top face is the plane z = 0 of the table frame.
-TABLE_SIZE = 1.0  # metres along x and y
-TABLE_THICKNESS = 0.05  # metres
 TABLE_GRID = 0.008  # metres
 REPORTED_MU = (0.8, 0.4)  # the per-mu APs the GraspNet papers report (AP0.8, AP0.4)
 
@@ -205,9 +204,11 @@ def make_table_points(T_cam_table: np.ndarray) -> np.ndarray:
     T_cam_table: (4, 4) camera <- table. Returns: (P, 3) float64, P = 125 * 125 * 6.
     """
     # linspace with int(l / grid) samples, exactly as create_table_points spaces them.
-    xs = np.linspace(0.0, TABLE_SIZE, int(TABLE_SIZE / TABLE_GRID)) - TABLE_SIZE / 2
-    zs = np.linspace(0.0, TABLE_THICKNESS, int(TABLE_THICKNESS / TABLE_GRID)) - TABLE_THICKNESS
-    grid = np.stack(np.meshgrid(xs, xs, zs, indexing="xy"), axis=-1).reshape(-1, 3)
+    sx, sy, sz = TABLE_SIZE
+    xs = np.linspace(0.0, sx, int(sx / TABLE_GRID)) - sx / 2
+    ys = np.linspace(0.0, sy, int(sy / TABLE_GRID)) - sy / 2
+    zs = np.linspace(0.0, sz, int(sz / TABLE_GRID)) - sz
+    grid = np.stack(np.meshgrid(xs, ys, zs, indexing="xy"), axis=-1).reshape(-1, 3)
     T = np.asarray(T_cam_table, dtype=np.float64)
     return grid @ T[:3, :3].T + T[:3, 3]
 

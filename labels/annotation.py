@@ -39,6 +39,7 @@ from graspd.labels.swept_collision import SweptVolumeMaps
 ANNOTATION_FORMAT_VERSION = 1
 WIDTH_CLEARANCE = 0.01  # metres in total: 5 mm between each finger and its contact
 WIDTH_CODES = 250  # width is stored as uint8 code * max_width / WIDTH_CODES
+GRASPNESS_MAX_MU = 0.8  # docs/CONVENTIONS.md "Training": valid = 0 < mu <= 0.8, collision-free
 
 
 @dataclass(frozen=True)
@@ -107,7 +108,7 @@ class ObjectAnnotation:
         mu = self.mu
         return (mu > 0) & (mu <= max_mu + 1e-6) & ~self.collision
 
-    def grasps(self, max_mu: float = 0.8) -> GraspSet:
+    def grasps(self, max_mu: float = GRASPNESS_MAX_MU) -> GraspSet:
         """The valid grasps as a grasp set in the object frame, scored 1.1 - mu as
         graspnetAPI's loadGrasp does (lower friction needed = better)."""
         p, v, a, d = np.nonzero(self.valid(max_mu))

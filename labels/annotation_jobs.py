@@ -13,7 +13,7 @@ from tqdm import tqdm
 
 from graspd.client.discretisation import NUM_VIEWS
 from graspd.client.render import render_grasps
-from graspd.labels.annotation import AnnotationConfig, ObjectAnnotation, annotate_object
+from graspd.labels.annotation import GRASPNESS_MAX_MU, AnnotationConfig, ObjectAnnotation, annotate_object
 from graspd.labels.object_mesh import ObjectMesh, load_object_mesh
 
 
@@ -68,7 +68,7 @@ def run_job(job: AnnotateJob, show_progress: bool = False) -> AnnotateResult:
     annotation.save(path)
     if job.render:
         render_best_grasps(mesh, annotation, path.with_suffix(".png"))
-    valid = float(annotation.valid(max_mu=0.8).mean())
+    valid = float(annotation.valid(max_mu=GRASPNESS_MAX_MU).mean())
     return AnnotateResult(name, path, seconds, False, valid)
 
 

@@ -14,11 +14,10 @@ import torch
 
 from graspd.client.camera import CameraIntrinsics, depth_to_points
 from graspd.client.gripper import GripperSpec
-from graspd.labels.annotation import ObjectAnnotation
+from graspd.labels.annotation import GRASPNESS_MAX_MU, ObjectAnnotation
 from graspd.labels.object_mesh import ObjectMesh
 from graspd.labels.swept_collision import SweptVolumeMaps, half_space_collisions, swept_collisions
 
-GRASPNESS_MAX_MU = 0.8  # docs/CONVENTIONS.md "Training": valid = 0 < mu <= 0.8, collision-free
 TABLE_SIZE = (1.0, 1.0, 0.05)  # metres, graspnetAPI's table slab (top face at z = 0)
 _NN_CHUNK = 8192
 

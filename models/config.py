@@ -16,12 +16,12 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from graspd.client.discretisation import NUM_POINTS
 from graspd.models.backbone import RESUNET_CPU, RESUNET_PAPER, ResUNetConfig
 from graspd.models.grouping import GROUPING_CONFIGS, GroupingConfig
 from graspd.models.sampling import GRASPNESS_THRESHOLD, NUM_SEEDS
 
 VOXEL_SIZE = 0.005  # metres, GSNet
-NUM_POINTS = 20000  # GSNet's input cloud size
 CPU_NUM_POINTS = 15000  # docs/CONVENTIONS.md "Network": 15,000-20,000 points
 CPU_NUM_SEEDS = 512
 

@@ -31,11 +31,10 @@ from torch import nn
 from graspd.client.plane import fit_plane
 from graspd.models.backbone import ResUNet, ResUNetConfig
 from graspd.models.checkpoint_io import load_model, save_checkpoint
-from graspd.models.config import VOXEL_SIZE  # the grasp network's voxel: the same geometry
+from graspd.models.config import CPU_NUM_POINTS, VOXEL_SIZE  # the grasp network's cloud and voxel
 from graspd.models.sparse_conv import devoxelize, sparse_quantize
 
 CHECKPOINT_KIND = "segmentation"  # models/checkpoint_io.py
-NUM_POINTS = 15000  # docs/CONVENTIONS.md "Network": 15,000-20,000 points; the CPU grasp configs sample 15,000
 # The tiny ResUNet of tests/training/test_train.py: a segmenter only needs coarse geometry,
 # and it runs before the grasp network on a 2-core CPU. Features are ones (one channel).
 SEGMENTER_RESUNET = ResUNetConfig(in_channels=1, out_channels=32, planes=(16, 16, 32, 32, 32, 32, 16, 16),
@@ -73,7 +72,7 @@ class SegmenterConfig:
 
     backbone: ResUNetConfig = field(default_factory=lambda: SEGMENTER_RESUNET)
     voxel_size: float = VOXEL_SIZE
-    num_points: int = NUM_POINTS
+    num_points: int = CPU_NUM_POINTS  # as the CPU grasp configs sample
     cluster_voxel: float = CLUSTER_VOXEL
     cluster_eps: float = CLUSTER_EPS
     cluster_min_points: int = CLUSTER_MIN_POINTS

@@ -20,7 +20,8 @@ from pathlib import Path
 import torch
 
 from graspd.client.grasp_set import WIDTH_CLASSES
-from graspd.datasets.samples import SampleConfig, SceneDataset, collate
+from graspd.datasets.graspnet_layout import DEFAULT_CAMERA
+from graspd.datasets.samples import SampleConfig, collate, training_frames
 from graspd.models.checkpoint_io import file_version, load_checkpoint
 from graspd.models.config import ModelConfig, model_config
 from graspd.models.network import GraspNetwork
@@ -61,6 +62,7 @@ class TrainConfig:
     scenes: int | None = None  # train on the data's first N scenes (each complete), else on all complete ones
     scale_balanced: bool = False  # Ma et al.'s scale-balanced score and width terms (training/losses.py)
     scale_counts: str = "batch"  # one of SCALE_COUNTS
+    camera: str = DEFAULT_CAMERA  # GraspNet-1Billion data: whose frames
 
     def __post_init__(self) -> None:
         validate_loop_config(self)
@@ -83,7 +85,7 @@ def train(cfg: TrainConfig) -> dict:
     torch.manual_seed(cfg.seed + rank)
     model_cfg = model_config(cfg.config_name)
     sample = SampleConfig(num_points=model_cfg.num_points, augment=True)
-    dataset = SceneDataset(cfg.data, sample, seed=cfg.seed, scenes=cfg.scenes)
+    dataset = training_frames(cfg.data, sample, cfg.seed, scenes=cfg.scenes, camera=cfg.camera)
     model = GraspNetwork(model_cfg).to(torch.device(cfg.device))
     metadata = {"world_size": world}
     if cfg.init is not None:  # named in the metadata of every run that started from it, resumed or not

@@ -34,6 +34,7 @@ from torch.utils.data import DataLoader, Dataset, DistributedSampler, Sampler
 from tqdm import tqdm
 
 from graspd.client.files import atomic_output
+from graspd.datasets.graspnet_layout import CAMERAS, DEFAULT_CAMERA
 from graspd.models.checkpoint_io import load_checkpoint, save_checkpoint
 
 LEARNING_RATE = 1e-3  # GSNet / paper Sec. IV-A
@@ -62,6 +63,11 @@ def add_loop_arguments(parser: argparse.ArgumentParser, epochs: int) -> None:
                         help="also keep the float16 weights every N steps in OUT/snapshots/ "
                              "(to choose a step on a validation split)")
     parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+
+
+def add_camera_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--camera", choices=CAMERAS, default=DEFAULT_CAMERA,
+                        help="GraspNet-1Billion data: train on this camera's frames")
 
 
 def loop_arguments(args: argparse.Namespace) -> dict[str, Any]:
@@ -167,9 +173,10 @@ def describe_run(what: str, result: dict[str, Any], weights: Path) -> str:
 
 # What a run trains on and with: a resume that changes one of them would mix two runs (an
 # epoch's step count, the loss, the schedule), so it is refused. Budgets and logging may change.
-RESUME_FIXED = ("batch_size", "lr", "lr_schedule", "seed", "init", "scenes", "scale_balanced", "scale_counts")
+RESUME_FIXED = ("batch_size", "lr", "lr_schedule", "seed", "init", "scenes", "scale_balanced", "scale_counts",
+                "camera")
 # settings added later: what a last.pt without one trained with
-RESUME_DEFAULTS = {"scale_counts": "batch", "lr_schedule": EXPONENTIAL}
+RESUME_DEFAULTS = {"scale_counts": "batch", "lr_schedule": EXPONENTIAL, "camera": DEFAULT_CAMERA}
 
 
 def check_resume_matches(stored_metadata: dict[str, Any], cfg: Any, last: Path,

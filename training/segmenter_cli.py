@@ -21,7 +21,13 @@ from graspd.models.segmentation import (
     SegmenterConfig,
     load_segmenter,
 )
-from graspd.training.loop import add_loop_arguments, check_new_or_resumed, describe_run, loop_arguments
+from graspd.training.loop import (
+    add_camera_argument,
+    add_loop_arguments,
+    check_new_or_resumed,
+    describe_run,
+    loop_arguments,
+)
 from graspd.training.segmenter_training import (
     EPOCHS,
     FINAL_WEIGHTS,
@@ -35,13 +41,15 @@ from graspd.training.segmenter_training import (
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="grasp-segtrain", description=__doc__.split("\n")[0])
     add_version_flag(parser)
-    parser.add_argument("--data", type=Path, required=True, help="graspd dataset folder")
+    parser.add_argument("--data", type=Path, required=True,
+                        help="graspd dataset folder or GraspNet-1Billion root (its train split)")
     parser.add_argument("--out", type=Path, required=True)
     add_loop_arguments(parser, epochs=EPOCHS)
     parser.add_argument("--config", type=Path, default=None, help="a SegmenterConfig .json (to_dict)")
     parser.add_argument("--eval-data", type=Path, default=None,
                         help="after training, score the segmenter on this dataset (OUT/eval.json)")
     parser.add_argument("--eval-frames", type=int, default=None)
+    add_camera_argument(parser)
     return parser.parse_args(argv)
 
 
@@ -55,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
         ensure_writable(args.out, "--out", directory=True)
         seg = SegmenterConfig() if args.config is None else \
             SegmenterConfig.from_dict(json.loads(args.config.read_text()))
-        cfg = SegTrainConfig(args.data, args.out, seg, **loop_arguments(args))
+        cfg = SegTrainConfig(args.data, args.out, seg, camera=args.camera, **loop_arguments(args))
         result = train_segmenter(cfg)
         if args.eval_data is not None:
             report = evaluate_segmenter(result["model"], args.eval_data, args.eval_frames)

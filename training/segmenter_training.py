@@ -6,7 +6,7 @@
     grasp-segeval --data DIR --segmentation (SEG_CKPT | plane-dbscan) --out report.json [--max-frames N]
 
 The grasp network's recipe and conventions (training/grasp_training.py), single process: Adam at
-lr 0.001 x 0.95 per epoch, batch 4, SceneDataset's samples (points and instances only) with
+lr 0.001 x 0.95 per epoch, batch 4, the training frames' samples (points and instances only) with
 GSNet's flip and tilt.
 Losses (UOIS-style): foreground cross-entropy + SmoothL1 of the centre offsets on object
 points, the target being the centroid of the object's sampled points minus the point.
@@ -25,10 +25,11 @@ import torch
 from torch.nn import functional as F  # noqa: N812 - the torch convention
 
 from graspd.datasets.dataset_format import DatasetInfo, FrameRecord, frame_path, scene_dir
+from graspd.datasets.graspnet_layout import DEFAULT_CAMERA
 from graspd.datasets.samples import (
     SampleConfig,
-    SceneDataset,
     cropped_cloud,
+    training_frames,
 )
 from graspd.models.segmentation import (
     CHECKPOINT_KIND,
@@ -69,6 +70,7 @@ class SegTrainConfig:
     snapshot_every: int | None = None  # also keep the weights every N steps (out/snapshots/)
     log_every: int = 1
     device: str = "cpu"
+    camera: str = DEFAULT_CAMERA  # GraspNet-1Billion data: whose frames
 
     def __post_init__(self) -> None:
         validate_loop_config(self)
@@ -117,7 +119,7 @@ def train_segmenter(cfg: SegTrainConfig) -> dict:
     torch.manual_seed(cfg.seed)
     seg = cfg.segmenter
     sample = SampleConfig(num_points=seg.num_points, augment=True, grasp_labels=False)
-    dataset = SceneDataset(cfg.data, sample, seed=cfg.seed)
+    dataset = training_frames(cfg.data, sample, cfg.seed, camera=cfg.camera)
     model = PointSegmenter(seg).to(torch.device(cfg.device))
 
     def loss(net, batch):

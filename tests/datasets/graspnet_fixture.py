@@ -11,12 +11,14 @@ from pathlib import Path
 
 import numpy as np
 import open3d as o3d
+import trimesh
 from PIL import Image
 from scipy.io import savemat
 
-from graspd.client.camera import CameraIntrinsics
+from graspd.client.camera import REALSENSE_D435, CameraIntrinsics
 from graspd.client.discretisation import DEPTHS, NUM_ANGLES, inplane_angles
-from graspd.labels.annotation import ObjectAnnotation
+from graspd.datasets.graspnet_layout import mesh_path
+from graspd.labels.annotation import AnnotationConfig, ObjectAnnotation, annotate_object
 from graspd.labels.object_mesh import ObjectMesh
 from graspd.labels.scene_labels import table_mesh
 
@@ -50,10 +52,34 @@ def render_depth_and_label(meshes: list[ObjectMesh], T_cam_objs: list[np.ndarray
     return depth, label
 
 
+def make_graspnet_root(root: Path, scenes: tuple[int, ...] = (0,), cameras: tuple[str, ...] = ("realsense",)
+                       ) -> tuple[Path, list[ObjectAnnotation], list[np.ndarray], np.ndarray]:
+    """A box and a cylinder (object ids 7 and 42) on the table, seen from 0.6 m above, as the
+    one frame of each of ``scenes`` and ``cameras`` -> (root, annotations, T_table_objs, T_table_cam)."""
+    box = o3d.geometry.TriangleMesh.create_box(0.05, 0.04, 0.08)
+    box.translate((-0.025, -0.02, 0.0))
+    cyl = o3d.geometry.TriangleMesh.create_cylinder(0.025, 0.1, resolution=64)
+    cyl.translate((0, 0, 0.05))
+    meshes = [ObjectMesh.from_legacy("box", box), ObjectMesh.from_legacy("cyl", cyl)]
+    anns = [annotate_object(m, AnnotationConfig(num_points=25, seed=i)) for i, m in enumerate(meshes)]
+    T_objs = [np.eye(4), np.eye(4)]
+    T_objs[0][:3, 3] = [0.06, 0.0, 0.0]
+    T_objs[1][:3, 3] = [-0.06, 0.02, 0.0]
+    # Camera 0.6 m above the table, looking down (OpenCV: z forward = table's -z).
+    T_table_cam = np.eye(4)
+    T_table_cam[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    T_table_cam[:3, 3] = [0.0, 0.0, 0.6]
+    for scene in scenes:
+        for camera in cameras:
+            write_graspnet_fixture(root, meshes, anns, [7, 42], T_objs, T_table_cam, REALSENSE_D435, scene,
+                                   camera)
+    return root, anns, T_objs, T_table_cam
+
+
 def write_graspnet_fixture(root: Path, meshes: list[ObjectMesh], annotations: list[ObjectAnnotation],
                            object_ids: list[int], T_table_objs: list[np.ndarray], T_table_cam: np.ndarray,
                            intrinsics: CameraIntrinsics, scene: int = 0, camera: str = "realsense") -> None:
-    """One scene, one annotation frame (0000)."""
+    """One scene, one annotation frame (0000), and the objects' meshes in root/models."""
     cam_dir = root / "scenes" / f"scene_{scene:04d}" / camera
     for sub in ("depth", "label", "meta"):
         (cam_dir / sub).mkdir(parents=True, exist_ok=True)
@@ -71,6 +97,10 @@ def write_graspnet_fixture(root: Path, meshes: list[ObjectMesh], annotations: li
     np.save(cam_dir / "camera_poses.npy", np.eye(4)[None].repeat(1, axis=0))
     np.save(cam_dir / "cam0_wrt_table.npy", T_table_cam)
     (cam_dir.parent / "object_id_list.txt").write_text("\n".join(str(i) for i in object_ids) + "\n")
+    for mesh, oid in zip(meshes, object_ids, strict=True):
+        path = mesh_path(root, oid)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        trimesh.Trimesh(mesh.vertices, mesh.triangles, process=False).export(path)
     (root / "grasp_label").mkdir(exist_ok=True)
     coll_dir = root / "collision_label" / f"scene_{scene:04d}"
     coll_dir.mkdir(parents=True, exist_ok=True)

@@ -9,10 +9,8 @@ import shutil
 from pathlib import Path
 
 import numpy as np
-import open3d as o3d
 import pytest
 
-from graspd.client.camera import REALSENSE_D435
 from graspd.client.discretisation import bin_rotations
 from graspd.client.grasp_set import quaternion_xyzw_to_rotation
 from graspd.datasets.dataset_format import FreeCells, load_collisions, save_collision
@@ -24,12 +22,10 @@ from graspd.datasets.samples import (
     collate,
     good_grasp_counts,
 )
-from graspd.labels.annotation import AnnotationConfig, annotate_object
 from graspd.labels.force_closure import MU_LABEL
 from graspd.labels.grasp_labels import bin_remap, remap_labels
-from graspd.labels.object_mesh import ObjectMesh
 
-from .graspnet_fixture import write_graspnet_fixture
+from .graspnet_fixture import make_graspnet_root
 
 
 def test_bin_remap_identity() -> None:
@@ -57,22 +53,7 @@ def test_bin_remap_matches_rotated_grasps(mirror: bool) -> None:
 
 @pytest.fixture(scope="module")
 def graspnet_root(tmp_path_factory):
-    root = tmp_path_factory.mktemp("graspnet")
-    box = o3d.geometry.TriangleMesh.create_box(0.05, 0.04, 0.08)
-    box.translate((-0.025, -0.02, 0.0))
-    cyl = o3d.geometry.TriangleMesh.create_cylinder(0.025, 0.1, resolution=64)
-    cyl.translate((0, 0, 0.05))
-    meshes = [ObjectMesh.from_legacy("box", box), ObjectMesh.from_legacy("cyl", cyl)]
-    anns = [annotate_object(m, AnnotationConfig(num_points=25, seed=i)) for i, m in enumerate(meshes)]
-    T_objs = [np.eye(4), np.eye(4)]
-    T_objs[0][:3, 3] = [0.06, 0.0, 0.0]
-    T_objs[1][:3, 3] = [-0.06, 0.02, 0.0]
-    # Camera 0.6 m above the table, looking down (OpenCV: z forward = table's -z).
-    T_table_cam = np.eye(4)
-    T_table_cam[:3, :3] = np.diag([1.0, -1.0, -1.0])
-    T_table_cam[:3, 3] = [0.0, 0.0, 0.6]
-    write_graspnet_fixture(root, meshes, anns, [7, 42], T_objs, T_table_cam, REALSENSE_D435)
-    return root, anns, T_objs, T_table_cam
+    return make_graspnet_root(tmp_path_factory.mktemp("graspnet"))
 
 
 def test_graspnet_layout_loader_reads_its_fixture(graspnet_root) -> None:
