@@ -29,9 +29,7 @@ from graspd.client.grasp_set import ROTATION, TRANSLATION, GraspSet
 from graspd.datasets.dataset_format import default_ycb_dir
 from graspd.datasets.samples import cropped_cloud
 from graspd.evaluation.benchmark import DETECTOR_KEEP, LabelledFrame, SplitReader, evaluate_split
-from graspd.models.collision_detector import ModelFreeCollisionDetector
-from graspd.models.decode import decode_grasps
-from graspd.models.detector import GraspDetector
+from graspd.models.detector import DetectOptions, GraspDetector
 from graspd.models.shipped import SHIPPED_GRASP_CHECKPOINT
 
 NORMAL_RADIUS, NORMAL_NEIGHBOURS = 0.015, 30
@@ -103,18 +101,15 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)  # as the evaluations of docs/RESULTS.md
     detector = GraspDetector.from_checkpoint(args.checkpoint)
+    options = DetectOptions(max_grasps=DETECTOR_KEEP)  # grasp-eval's
     cache: dict[tuple[int, int], tuple[np.ndarray, GraspSet, np.ndarray]] = {}
 
     def decoded(frame: LabelledFrame) -> tuple[np.ndarray, GraspSet, np.ndarray]:
         key = (frame.scene, frame.frame)
         if key not in cache:
             cloud, _ = cropped_cloud(frame.record)  # the cloud grasp-eval gives the detector
-            sample = np.random.default_rng(0).choice(  # the detector's sampling (DetectOptions.seed 0)
-                len(cloud), detector.config.num_points, replace=len(cloud) < detector.config.num_points)
-            with torch.no_grad():
-                net = detector.network(torch.from_numpy(cloud[sample])[None])
-            grasps = decode_grasps(net.seed_xyz, net.view_index, net.score, net.width)[0]
-            cache[key] = cloud, grasps[grasps.scores > 0], cloud_normals(cloud)  # min_score 0
+            cloud, grasps = detector.decode(cloud, options)
+            cache[key] = cloud, grasps, cloud_normals(cloud)
         return cache[key]
 
     for trust in [0.0, *args.trust]:
@@ -122,8 +117,7 @@ def main() -> None:
             cloud, grasps, normals = decoded(frame)
             if trust > 0:
                 grasps = refine(grasps, cloud, normals, trust, args.inplane)
-            free = ~ModelFreeCollisionDetector(cloud, detector.collision).detect(grasps).collision
-            return grasps[free].nms().top_k(DETECTOR_KEEP)  # as many as grasp-eval keeps
+            return detector.finish(cloud, grasps, options)  # collision check, NMS, top k
 
         report = evaluate_split(SplitReader(args.data, args.ycb), grasps_of)
         label = f"trust {trust:4.0f} deg" + (" (in plane)" if args.inplane and trust else "")

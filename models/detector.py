@@ -1,8 +1,8 @@
 """The grasp detector: a cloud in, ranked collision-free 6-DoF grasps out, timed per stage.
 
 Stages: preprocess (workspace crop, sampling) -> the network (backbone, seeding, approach,
-grouping, swadnet) -> decode
--> model-free collision check against the full cloud -> grasp NMS -> top k. With
+grouping, swadnet) -> decode (``decode``) -> model-free collision check against the full
+cloud -> grasp NMS -> top k (``finish``; a caller may change the grasps in between). With
 ``balanced=True`` and an instance segmentation, seeds come from graspable balance sampling
 (paper Algorithm 1) instead of FPS.
 """
@@ -81,7 +81,18 @@ class GraspDetector:
         samples seeds over it. ``between_stages`` runs after every stage; an exception it
         raises (a cancelled request) stops the detection there. Returns grasps ranked by score."""
         timer = StageTimer(between_stages)
-        lap = timer.lap
+        cloud, grasps = self.decode(points, options, instance, timer)
+        if not len(cloud):
+            return DetectorResult(grasps, timer.ms)
+        return DetectorResult(self.finish(cloud, grasps, options, timer), timer.ms)
+
+    @torch.no_grad()
+    def decode(self, points: np.ndarray, options: DetectOptions = DetectOptions(),
+               instance: np.ndarray | None = None,
+               timer: StageTimer | None = None) -> tuple[np.ndarray, GraspSet]:
+        """detect's first stages: the cloud (cropped to the workspace) and the network's decoded
+        grasps that pass min_score and max_width, before the collision check (``finish``)."""
+        lap = (timer or StageTimer()).lap
         if options.balanced and instance is None:
             raise ValueError("balanced sampling needs an instance segmentation of the cloud")
         cloud = np.asarray(points, dtype=np.float32)
@@ -92,7 +103,7 @@ class GraspDetector:
             cloud = cloud[keep]
             instance = None if instance is None else instance[keep]
         if not len(cloud):
-            return DetectorResult(GraspSet(), timer.ms)
+            return cloud, GraspSet()
         rng = np.random.default_rng(options.seed)
         n = self.config.num_points
         sample = rng.choice(len(cloud), n, replace=len(cloud) < n)
@@ -112,10 +123,17 @@ class GraspDetector:
             passing &= grasps.widths <= options.max_width
         grasps = grasps[passing]
         lap("decode")
+        return cloud, grasps
+
+    def finish(self, cloud: np.ndarray, grasps: GraspSet, options: DetectOptions = DetectOptions(),
+               timer: StageTimer | None = None) -> GraspSet:
+        """detect's last stages on decoded grasps: the model-free collision check against the
+        cloud, grasp NMS, the top max_grasps."""
+        lap = (timer or StageTimer()).lap
         if options.collision_check and len(grasps):
             result = ModelFreeCollisionDetector(cloud, self.collision, self.device).detect(grasps)
             grasps = grasps[~result.collision]
         lap("collision")
         grasps = grasps.nms()
         lap("nms")
-        return DetectorResult(grasps.top_k(options.max_grasps), timer.ms)
+        return grasps.top_k(options.max_grasps)
