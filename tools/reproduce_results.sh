@@ -31,7 +31,7 @@
 # default (0, chosen on data/val). COLLISION_THRESH=T overrides it, into $REPORTS/collision-T/;
 # NUM_SEEDS=M scores with M seed points instead of the model's, into $REPORTS/seeds-M/.
 # A grasp config without trained weights in runs/ is scored from its committed ones
-# (models/checkpoints/budget-480/NAME.pt for the study; at the shipped budget, a320-prior,
+# (models/checkpoints/budget-480/NAME.pt for the study; at the shipped budget, a625-prior,
 # models/checkpoints/NAME.pt, else models/checkpoints/budget-BUDGET/NAME.pt).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -43,7 +43,7 @@ GRASP_CONFIGS=(erf-cpu gsnet-cpu erf-no-pa-cpu erf-no-mrcg-cpu)
 SPLITS=(seen similar novel)
 # One budget for every network of a comparison (paper ablations compare at equal training).
 STUDY_STEPS=480 PAPER_STEPS=4160 BATCH=4 EPOCHS=13 SEED=0
-SHIPPED=a320-prior  # the budget whose weights models/checkpoints/ holds (the server's); each other one's are in budget-B/
+SHIPPED=a625-prior  # the budget whose weights models/checkpoints/ holds (the server's); each other one's are in budget-B/
 BUDGET=${BUDGET:-$STUDY_STEPS}
 SEG_STEPS=640
 # The 240-object continuation: 1.4 passes over data/train-240 (5000 frames) from the lr where

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The pybullet clutter-removal benchmark of docs/RESULTS.md (the paper's Table VI analogue):
 #   bash tools/reproduce_sim.sh run      # every planner on every scene kind -> reports/sim/PLANNER-SCENES/
-#   bash tools/reproduce_sim.sh tables   # the RESULTS tables from those reports
+#   bash tools/reproduce_sim.sh tables   # the RESULTS tables from those reports (AGAINST=DIR: paired
+#                                        # with the reports of other weights, e.g. docs/results/sim/budget-B/)
 # ROUNDS (default 20) scenes per kind, seeds 0..ROUNDS-1, the same for every planner; JOBS
 # (default 2) runs at a time, each with its own grasp-server on one torch thread. A run whose
 # report exists is skipped, so the stage resumes.
@@ -43,6 +44,6 @@ case ${1:-} in
       { one_run "$run" || echo "failed: $run (see $OUT/${run%%:*}-${run#*:}/log.txt)" >&2; } &
     done
     wait ;;
-  tables) python tools/sim_tables.py "$OUT" ;;
+  tables) python tools/sim_tables.py "$OUT" ${AGAINST:+--against "$AGAINST"} ;;
   *) echo "usage: bash tools/reproduce_sim.sh run|tables" >&2; exit 2 ;;
 esac

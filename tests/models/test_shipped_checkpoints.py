@@ -22,13 +22,13 @@ from graspd.models.shipped import SHIPPED_DIR, SHIPPED_GRASP_CHECKPOINT, SHIPPED
 SHIPPED_TOTAL_LIMIT = 60 * 1024 * 1024  # bytes: an install stays small
 YCB_PILE = ("011_banana", "025_mug", "006_mustard_bottle", "037_scissors")  # small to large
 TOP = 10
-# Measured for the shipped erf-cpu (12410 steps: docs/RESULTS.md "The lr annealed to zero, on
-# 320 scenes") on packed piles of these objects, scene seeds 0-3: 10 of the top 10 pass on each;
-# 10, 9, 9, 9 for the 10910-step weights (budget-p256-prior); 10 on each for the 8910-step
-# weights (budget-l240-balanced), the 1750-step continuation
-# (budget-t240) and the 4160-step weights
-# (at threshold 0 and at GSNet's 0.01 alike; 2240 steps: 9, 8, 10, 10; 480 at 0.01: 7, 9, 7, 5); the
-# network's model-free check sees only the visible cloud. The test renders seed 0.
+# Measured for the shipped erf-cpu (15160 steps: docs/RESULTS.md "The lr annealed again, on all
+# 625 scenes") on packed piles of these objects, scene seeds 0-3: 10 of the top 10 pass on each,
+# as for the 12410-step weights (budget-a320-prior); 10, 9, 9, 9 for the 10910-step weights
+# (budget-p256-prior); 10 on each for the 8910-step weights (budget-l240-balanced), the
+# 1750-step continuation (budget-t240) and the 4160-step weights (at threshold 0 and at GSNet's
+# 0.01 alike; 2240 steps: 9, 8, 10, 10; 480 at 0.01: 7, 9, 7, 5); the network's model-free
+# check sees only the visible cloud. The test renders seed 0.
 MIN_PASSING = 8
 
 
