@@ -18,6 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from graspd.client.camera import CameraIntrinsics
+from graspd.labels.annotation import WIDTH_CODES
+from graspd.labels.force_closure import MU_LABEL, quantise_friction
 
 # The published splits: train on scenes 0-99, test seen / similar / novel objects (Fang et al.).
 GRASPNET_SCENES = {"train": range(0, 100), "seen": range(100, 130), "similar": range(130, 160),
@@ -70,6 +72,29 @@ def scene_collisions(root: Path, scene: int) -> dict[int, np.ndarray]:
 
 def grasp_label_path(root: Path, object_id: int) -> Path:
     return root / "grasp_label" / f"{object_id:03d}_labels.npz"
+
+
+@dataclass(frozen=True)
+class GraspLabels:
+    """One object's grasp_label file in graspd's codes, bins [point, view, angle, depth]."""
+
+    points: np.ndarray  # (P, 3) float32, object frame
+    mu_code: np.ndarray  # (P, V, A, D) uint8: friction rounded up onto MU_LABEL, 0 where invalid
+    width_code: np.ndarray  # (P, V, A, D) uint8: width / (max_width / WIDTH_CODES)
+    collision: np.ndarray  # (P, V, A, D) bool: the gripper hits the object itself
+
+
+def read_grasp_labels(path: Path, max_width: float) -> GraspLabels:
+    """A grasp_label file (``grasp_label_path``) decoded."""
+    with np.load(path) as f:
+        friction = f["scores"].astype(np.float32)
+        mu_code = np.where(friction > 0, quantise_friction(friction, MU_LABEL), 0).astype(np.uint8)
+        width_code = width_code_from_metres(f["offsets"][..., 2], max_width)
+        return GraspLabels(f["points"].astype(np.float32), mu_code, width_code, f["collision"].astype(bool))
+
+
+def width_code_from_metres(width: np.ndarray, max_width: float) -> np.ndarray:
+    return np.clip(np.rint(width / (max_width / WIDTH_CODES)), 0, 255).astype(np.uint8)
 
 
 def mesh_path(root: Path, object_id: int) -> Path:

@@ -55,10 +55,11 @@ from graspd.datasets.graspnet_layout import (
     is_graspnet_root,
     present_scenes,
     read_frame,
+    read_grasp_labels,
     scene_collisions,
 )
 from graspd.datasets.label_store import ObjectLabels, ObjectLabelStore
-from graspd.labels.annotation import GRASPNESS_MAX_MU, WIDTH_CODES, ObjectAnnotation
+from graspd.labels.annotation import GRASPNESS_MAX_MU, ObjectAnnotation
 from graspd.labels.force_closure import MU_LABEL, quantise_friction
 from graspd.labels.grasp_labels import bin_remap, remap_labels
 from graspd.labels.scene_labels import nearest_indices
@@ -343,13 +344,9 @@ class GraspNetDataset(_FrameDataset):
         return len(self.frames)
 
     def _decode_graspnet_labels(self, path: Path) -> ObjectLabels:
-        with np.load(path) as f:
-            points = f["points"].astype(np.float32)
-            friction = f["scores"].astype(np.float32)
-            valid = (friction > 0) & ~f["collision"].astype(bool)
-            mu = np.where(valid, quantise_friction(friction, MU_LABEL), 0).astype(np.uint8)
-            width = width_code_from_metres(f["offsets"][..., 2], self.max_width)
-            return ObjectLabels(points, mu, width)
+        labels = read_grasp_labels(path, self.max_width)
+        return ObjectLabels(labels.points, np.where(labels.collision, np.uint8(0), labels.mu_code),
+                            labels.width_code)
 
     def load_frame(self, index: int):
         scene, ann = self.frames[index]
@@ -435,10 +432,6 @@ def cropped_cloud(record: FrameRecord | GraspNetFrame) -> tuple[np.ndarray, np.n
     points, pixels = depth_to_points(record.depth_m, record.intrinsics)
     points, pixels = crop_to_objects(points, pixels, instance, np.asarray(record.T_world_cam))
     return points, instance.reshape(-1)[pixels]
-
-
-def width_code_from_metres(width: np.ndarray, max_width: float) -> np.ndarray:
-    return np.clip(np.rint(width / (max_width / WIDTH_CODES)), 0, 255).astype(np.uint8)
 
 
 def collate(samples: list[dict[str, np.ndarray]]) -> dict[str, torch.Tensor]:

@@ -41,9 +41,10 @@ from graspd.datasets.graspnet_layout import (
     mesh_path,
     present_scenes,
     read_frame,
+    read_grasp_labels,
     scene_collisions,
 )
-from graspd.datasets.samples import cropped_cloud, width_code_from_metres
+from graspd.datasets.samples import cropped_cloud
 from graspd.evaluation.protocol import (
     EVAL_CONFIG,
     SCALE_EVAL,
@@ -56,7 +57,7 @@ from graspd.evaluation.protocol import (
     summarize,
 )
 from graspd.labels.annotation import WIDTH_CODES, ObjectAnnotation
-from graspd.labels.force_closure import MU_LABEL, quantise_friction
+from graspd.labels.force_closure import MU_LABEL
 from graspd.labels.object_mesh import ObjectMesh, load_object_mesh
 from graspd.models.collision_detector import COLLISION_THRESH, CollisionConfig
 from graspd.models.sampling import NUM_SEEDS
@@ -138,14 +139,11 @@ class GraspNetSplitReader:
         self._collisions = functools.lru_cache(maxsize=1)(lambda scene: scene_collisions(root, scene))
 
     def _load_annotation(self, object_id: int) -> ObjectAnnotation:
-        with np.load(grasp_label_path(self.root, object_id)) as f:
-            friction = f["scores"].astype(np.float32)
-            mu_code = np.where(friction > 0, quantise_friction(friction, MU_LABEL), 0).astype(np.uint8)
-            width_code = width_code_from_metres(f["offsets"][..., 2], GRASPNET_GRIPPER.max_width)
-            return ObjectAnnotation(f["points"].astype(np.float32), mu_code, width_code,
-                                    f["collision"].astype(bool), MU_LABEL,
-                                    GRASPNET_GRIPPER.max_width / WIDTH_CODES, GRASPNET_GRIPPER,
-                                    mesh_sha256="", config_json=json.dumps({"source": "graspnet"}))
+        max_width = GRASPNET_GRIPPER.max_width
+        labels = read_grasp_labels(grasp_label_path(self.root, object_id), max_width)
+        return ObjectAnnotation(labels.points, labels.mu_code, labels.width_code, labels.collision, MU_LABEL,
+                                max_width / WIDTH_CODES, GRASPNET_GRIPPER, mesh_sha256="",
+                                config_json=json.dumps({"source": "graspnet"}))
 
     def _collision(self, scene: int, object_id: int) -> np.ndarray:
         return self._collisions(scene)[object_id]
