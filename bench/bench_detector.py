@@ -1,7 +1,8 @@
 """Detection latency per stage on one 640 x 480 frame, FLOPs and achieved FLOP/s.
 
     python bench/bench_detector.py (--checkpoint CKPT | --config NAME) [--data DIR] [--runs 20]
-                                   [--threads 2] [--num-seeds M] [--malloc-defaults] [--blas-defaults]
+                                   [--threads 2] [--num-seeds M] [--grasps-per-seed G]
+                                   [--malloc-defaults] [--blas-defaults]
 
 The frame is a rendered cluttered scene from a graspd dataset (default data/seen) or, with no
 dataset, one built here with sim_client. Prints the median of each stage over the runs, its
@@ -30,7 +31,7 @@ from torch.utils.flop_counter import FlopCounterMode
 from graspd.client.argtypes import at_least
 from graspd.client.camera import REALSENSE_D435, depth_to_points
 from graspd.models.config import model_config
-from graspd.models.detector import DetectOptions, GraspDetector
+from graspd.models.detector import GRASPS_PER_SEED, DetectOptions, GraspDetector
 from graspd.models.network import GraspNetwork
 from graspd.models.process_settings import add_default_flags, configure_process
 
@@ -77,6 +78,8 @@ def main() -> int:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--num-seeds", type=at_least(int, 1), default=None,
                         help="seed points (default: the model's)")
+    parser.add_argument("--grasps-per-seed", type=at_least(int, 1), default=GRASPS_PER_SEED,
+                        help=f"in-plane angles decoded per seed (default {GRASPS_PER_SEED}, the detector's)")
     add_default_flags(parser)
     args = parser.parse_args()
     configure_process(malloc=not args.malloc_defaults, blas=not args.blas_defaults)
@@ -84,7 +87,7 @@ def main() -> int:
     detector = (GraspDetector.from_checkpoint(args.checkpoint) if args.checkpoint
                 else GraspDetector(GraspNetwork(model_config(args.config))))
     points = frame_points(args.data)
-    options = DetectOptions(max_grasps=100, num_seeds=args.num_seeds)
+    options = DetectOptions(max_grasps=100, num_seeds=args.num_seeds, grasps_per_seed=args.grasps_per_seed)
     detector.detect(points, options)  # warm-up
     stages: dict[str, list[float]] = {}
     totals = []
@@ -105,7 +108,7 @@ def main() -> int:
     net_ms = statistics.median([sum(v) for v in zip(*(stages[s] for s in network_stages), strict=True)])
     params = sum(p.numel() for p in detector.network.parameters()) / 1e6
     print(f"model {detector.config.name}: {params:.2f} M parameters, {detector.config.num_points} points, "
-          f"{args.num_seeds or detector.config.num_seeds} seeds, "
+          f"{args.num_seeds or detector.config.num_seeds} seeds, {args.grasps_per_seed} grasps a seed, "
           f"{args.threads} threads, {len(points)} cloud points, {args.runs} runs")
     total = statistics.median(totals)
     for k, v in stages.items():

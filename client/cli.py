@@ -106,6 +106,8 @@ def _parser() -> argparse.ArgumentParser:
     detect.add_argument("--balanced", action="store_true", help="graspable balance sampling")
     detect.add_argument("--seeds", type=at_least(int, 0), default=0,
                         help="seed points the network samples (0 = the model's; more: better, slower)")
+    detect.add_argument("--grasps-per-seed", type=at_least(int, 0), default=0,
+                        help="in-plane angles per seed, 45 degrees apart (0 = the server's default)")
     detect.add_argument("--intrinsics", type=Path, metavar="JSON",
                         help="camera intrinsics of a depth .png: width, height, fx, fy, cx, cy")
     detect.add_argument("--depth-scale", type=float, default=1000.0, help="depth .png units per metre")
@@ -132,7 +134,7 @@ def _detect(args: argparse.Namespace) -> int:
     scene = load_scene(args.file, args.intrinsics)
     options = {"top_k": args.top_k, "min_score": args.min_score, "max_width": args.max_width,
                "collision": not args.no_collision, "balanced": args.balanced, "request_id": args.file.name,
-               "num_seeds": args.seeds}
+               "num_seeds": args.seeds, "grasps_per_seed": args.grasps_per_seed}
     with _client(args) as client:
         try:
             if scene.points is not None:

@@ -10,7 +10,7 @@ Every operation returns a new set; none changes its input.
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -24,7 +24,7 @@ OBJECT_ID = 16
 
 NMS_TRANSLATION_THRESH = 0.03  # metres, graspnetAPI eval
 NMS_ROTATION_THRESH = np.deg2rad(30.0)  # radians, graspnetAPI eval
-_NMS_BLOCK = 512
+_NMS_BLOCK = 256  # with a collision check to ask (nms accept), 256 beat 128 and 512 (docs/RESULTS.md)
 SCALE_SMALL_MAX = 0.04  # metres, Ma et al. (Scale-Balanced-Grasp): small < 0.04
 SCALE_LARGE_MIN = 0.07  # metres, Ma et al.: medium [0.04, 0.07), large >= 0.07
 WIDTH_CLASSES = ("small", "medium", "large")
@@ -173,11 +173,14 @@ class GraspSet:
         self,
         translation_thresh: float = NMS_TRANSLATION_THRESH,
         rotation_thresh: float = NMS_ROTATION_THRESH,
+        accept: Callable[[np.ndarray], np.ndarray] | None = None,
     ) -> GraspSet:
         """Greedy grasp NMS (graspnetAPI): best first, drop a grasp within both thresholds
-        (translation distance < t and rotation angle < r, radians) of a kept one."""
+        (translation distance < t and rotation angle < r, radians) of a kept one. With
+        ``accept`` (rows of this set -> bool per row), the NMS of the accepted grasps alone,
+        asking ``accept`` only about grasps no kept one suppresses (``nms_keep_indices``)."""
         return self[nms_keep_indices(self.translations, self.rotations, self.scores,
-                                     translation_thresh, rotation_thresh)]
+                                     translation_thresh, rotation_thresh, accept)]
 
 
 def nms_keep_indices(
@@ -186,12 +189,17 @@ def nms_keep_indices(
     scores: np.ndarray,
     translation_thresh: float,
     rotation_thresh: float,
+    accept: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> np.ndarray:
     """Indices kept by greedy grasp NMS, in descending score order.
 
     translations: (N, 3); rotations: (N, 3, 3); scores: (N,).
     Blocks of _NMS_BLOCK candidates are first tested against everything kept so far with
     one matrix product, then resolved greedily inside the block, so memory stays O(N * B).
+    accept: indices (K,) -> (K,) bool; the result is then exactly the NMS of the accepted
+    candidates, but ``accept`` is asked only about those that no kept grasp suppresses, a
+    block at a time: the detector's collision check, which most candidates need not pay for
+    once the best grasps are kept (docs/RESULTS.md).
     """
     order = np.argsort(-scores, kind="stable")
     t = translations[order].astype(np.float32)
@@ -208,6 +216,9 @@ def nms_keep_indices(
             near = _squared_distances(kt, t[block]) < t_sq
             near &= (kr @ r[block].T) > trace_min
             alive &= ~near.any(axis=0)
+        if accept is not None and alive.any():
+            asked = np.flatnonzero(alive)
+            alive[asked] = np.asarray(accept(order[block.start + asked]), dtype=bool)
         bt, br = t[block], r[block]
         within = (_squared_distances(bt, bt) < t_sq) & ((br @ br.T) > trace_min)
         for i in np.flatnonzero(alive):

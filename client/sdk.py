@@ -182,7 +182,8 @@ class GraspClient:
                       min_score: float = 0.0, max_width: float = 0.0, collision: bool = True,
                       balanced: bool = False, workspace: np.ndarray | None = None,
                       camera_to_world: np.ndarray | None = None, request_id: str = "",
-                      num_seeds: int = 0, timeout: float | None = None) -> Detection:
+                      num_seeds: int = 0, grasps_per_seed: int = 0,
+                      timeout: float | None = None) -> Detection:
         """Grasps in a point cloud.
 
         points: (N, 3) camera-frame metres, finite; rgb: optional (N, 3) uint8.
@@ -192,10 +193,12 @@ class GraspClient:
         workspace: (2, 3) camera-frame box (rows min, max), metres; points outside are dropped;
         camera_to_world: 4x4 world <- camera; the grasps then come back in the world frame.
         num_seeds: seed points the network samples (0 = the model's); more find better grasps
-        and take longer (at most model_info().limits.max_seeds).
+        and take longer (at most model_info().limits.max_seeds); grasps_per_seed: in-plane
+        angles per seed, 45 degrees apart (0 = the server's default, 1 = one a seed; at most
+        model_info().limits.max_grasps_per_seed).
         """
         request = self._request(top_k, min_score, max_width, collision, balanced, workspace,
-                                camera_to_world, request_id, num_seeds)
+                                camera_to_world, request_id, num_seeds, grasps_per_seed)
         request.point_cloud.CopyFrom(wire.points_to_proto(points, rgb))
         return self.detect(request, timeout=timeout)
 
@@ -204,7 +207,8 @@ class GraspClient:
                      keep_instance_ids: Iterable[int] = (), top_k: int = 0, min_score: float = 0.0,
                      max_width: float = 0.0, collision: bool = True, balanced: bool = False,
                      workspace: np.ndarray | None = None, camera_to_world: np.ndarray | None = None,
-                     request_id: str = "", num_seeds: int = 0, timeout: float | None = None) -> Detection:
+                     request_id: str = "", num_seeds: int = 0, grasps_per_seed: int = 0,
+                     timeout: float | None = None) -> Detection:
         """Grasps in a depth image, back-projected by the server.
 
         depth: (H, W) uint16 raw (``depth_scale`` units per metre) or float32 metres along z,
@@ -212,7 +216,7 @@ class GraspClient:
         keep_instance_ids: only return grasps on these instances. Other options: detect_points.
         """
         request = self._request(top_k, min_score, max_width, collision, balanced, workspace,
-                                camera_to_world, request_id, num_seeds)
+                                camera_to_world, request_id, num_seeds, grasps_per_seed)
         request.depth_image.CopyFrom(wire.depth_to_proto(depth, intrinsics, depth_scale))
         if instance_mask is not None:
             request.instance_mask = wire.mask_to_proto(instance_mask)
@@ -259,11 +263,11 @@ class GraspClient:
     @staticmethod
     def _request(top_k: int, min_score: float, max_width: float, collision: bool, balanced: bool,
                  workspace: np.ndarray | None, camera_to_world: np.ndarray | None,
-                 request_id: str, num_seeds: int) -> pb.DetectGraspsRequest:
+                 request_id: str, num_seeds: int, grasps_per_seed: int) -> pb.DetectGraspsRequest:
         request = pb.DetectGraspsRequest(max_grasps=top_k, min_score=min_score, max_gripper_width=max_width,
                                          disable_collision_detection=not collision,
                                          balanced_sampling=balanced, request_id=request_id,
-                                         num_seeds=num_seeds)
+                                         num_seeds=num_seeds, grasps_per_seed=grasps_per_seed)
         if workspace is not None:
             request.workspace.CopyFrom(wire.box_to_proto(workspace))
         if camera_to_world is not None:

@@ -60,6 +60,8 @@ from graspd.labels.annotation import WIDTH_CODES, ObjectAnnotation
 from graspd.labels.force_closure import MU_LABEL
 from graspd.labels.object_mesh import ObjectMesh, load_object_mesh
 from graspd.models.collision_detector import COLLISION_THRESH, CollisionConfig
+from graspd.models.decode import RANK_DISCOUNT
+from graspd.models.detector import GRASPS_PER_SEED
 from graspd.models.sampling import NUM_SEEDS
 from graspd.models.segmentation import PLANE_DBSCAN, load_segmenter
 
@@ -267,7 +269,9 @@ GROUND_TRUTH = "ground-truth"  # the frame's true masks: a diagnostic only
 
 def detector_source(checkpoint: Path, collision_check: bool = True, balanced: bool = False,
                     segmentation: str = PLANE_DBSCAN, collision_thresh: float = COLLISION_THRESH,
-                    num_seeds: int | None = None) -> Callable[[LabelledFrame], GraspSet]:
+                    num_seeds: int | None = None,
+                    grasps_per_seed: int = GRASPS_PER_SEED,
+                    rank_discount: float = RANK_DISCOUNT) -> Callable[[LabelledFrame], GraspSet]:
     """graspd's detector on each frame; with ``balanced``, GBS seeds over the instances of
     ``segmentation``: a segmentation checkpoint's path, PLANE_DBSCAN or GROUND_TRUTH."""
     from graspd.models.detector import DetectOptions, GraspDetector
@@ -278,7 +282,7 @@ def detector_source(checkpoint: Path, collision_check: bool = True, balanced: bo
     if balanced and segmentation != GROUND_TRUTH:
         segmenter = load_segmenter(segmentation)
     options = DetectOptions(max_grasps=DETECTOR_KEEP, collision_check=collision_check, balanced=balanced,
-                            num_seeds=num_seeds)
+                            num_seeds=num_seeds, grasps_per_seed=grasps_per_seed, rank_discount=rank_discount)
 
     def detect(frame: LabelledFrame) -> GraspSet:
         points, true_instance = cropped_cloud(frame.record)

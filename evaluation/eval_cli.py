@@ -48,8 +48,18 @@ from graspd.evaluation.benchmark import (
 )
 from graspd.models.checkpoint_io import file_version
 from graspd.models.collision_detector import COLLISION_THRESH, GSNET_COLLISION_THRESH
+from graspd.models.decode import RANK_DISCOUNT
+from graspd.models.detector import GRASPS_PER_SEED
 from graspd.models.process_settings import configure_process
 from graspd.models.segmentation import PLANE_DBSCAN
+
+
+def unit_interval(text: str) -> float:
+    """argparse type: a number in (0, 1]."""
+    value = float(text)
+    if not 0 < value <= 1:
+        raise argparse.ArgumentTypeError(f"must be in (0, 1], got {text}")
+    return value
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -79,6 +89,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                                 f"(default {COLLISION_THRESH:g}; GSNet's is {GSNET_COLLISION_THRESH:g})")
     parser.add_argument("--num-seeds", type=at_least(int, 1), default=None,
                         help="--checkpoint: seed points the network samples (default: the model's)")
+    parser.add_argument("--grasps-per-seed", type=at_least(int, 1), default=GRASPS_PER_SEED,
+                        help=f"--checkpoint: in-plane angles decoded per seed (default {GRASPS_PER_SEED}, "
+                             "the detector's; 1 = GSNet's decode)")
+    parser.add_argument("--rank-discount", type=unit_interval, default=RANK_DISCOUNT,
+                        help=f"--checkpoint: score factor per rank among a seed's grasps (default "
+                             f"{RANK_DISCOUNT:g}; 1 = their own scores)")
     parser.add_argument("--balanced", action="store_true",
                         help="--checkpoint with graspable balance sampling (GBS)")
     parser.add_argument("--segmentation", default=PLANE_DBSCAN,
@@ -86,9 +102,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                              f"(default) or {GROUND_TRUTH!r} (diagnostic)")
     args = parser.parse_args(argv)
     detector_flags = args.no_collision or args.balanced or args.num_seeds is not None \
-        or args.collision_thresh != COLLISION_THRESH
+        or args.collision_thresh != COLLISION_THRESH or args.grasps_per_seed != GRASPS_PER_SEED \
+        or args.rank_discount != RANK_DISCOUNT
     if detector_flags and not args.checkpoint:
-        parser.error("--no-collision, --collision-thresh, --num-seeds and --balanced need --checkpoint")
+        parser.error("--no-collision, --collision-thresh, --num-seeds, --grasps-per-seed, "
+                     "--rank-discount and --balanced need --checkpoint")
     return args
 
 
@@ -111,7 +129,8 @@ def main(argv: list[str] | None = None) -> int:
         source = f"checkpoint:{args.checkpoint}" + (f" +GBS({args.segmentation})" if args.balanced else "")
         grasps_of = detector_source(args.checkpoint, collision_check=not args.no_collision,
                                     balanced=args.balanced, segmentation=args.segmentation,
-                                    collision_thresh=args.collision_thresh, num_seeds=args.num_seeds)
+                                    collision_thresh=args.collision_thresh, num_seeds=args.num_seeds,
+                                    grasps_per_seed=args.grasps_per_seed, rank_discount=args.rank_discount)
     else:
         source = f"predictions:{args.predictions}"
         grasps_of = prediction_source(args.predictions, args.camera)
@@ -125,6 +144,8 @@ def main(argv: list[str] | None = None) -> int:
         report["checkpoint_version"] = file_version(args.checkpoint)
         report["collision_thresh"] = None if args.no_collision else args.collision_thresh
         report["num_seeds"] = args.num_seeds  # None: the model's
+        report["grasps_per_seed"] = args.grasps_per_seed
+        report["rank_discount"] = args.rank_discount
     args.out.parent.mkdir(parents=True, exist_ok=True)
     write_text_atomic(args.out, json.dumps(report, indent=1))
     s = report["scale"]

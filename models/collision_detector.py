@@ -11,10 +11,11 @@ when it moves in). A grasp collides when (points in the boxes) / (box volume / v
 collision_thresh: the fraction of the gripper volume the scene occupies. It is empty when
 (points between the fingers: d - L < x < d, |y| <= w/2) / (h L w / voxel^3) < empty_thresh.
 
-Speed: grasps go in chunks; per chunk only points within the sphere around each grasp's
-outer box (a conservative crop, one matrix product) are transformed and tested, and counts
-are bincounts over the (grasp, point) pairs, so memory stays O(chunk x points) and no loop
-runs per grasp.
+Speed: only voxels inside the box around every grasp's crop sphere take part (a table top
+is mostly far from the grasps); grasps go in chunks; per chunk only points within the sphere
+around each grasp's outer box (a conservative crop, one matrix product) are transformed and
+tested, and counts are bincounts over the (grasp, point) pairs, so memory stays O(chunk x
+points) and no loop runs per grasp.
 """
 
 from __future__ import annotations
@@ -139,16 +140,44 @@ class ModelFreeCollisionDetector:
         K = len(arr)
         iou = torch.zeros(K, device=self.device)
         inner_fraction = torch.zeros(K, device=self.device)
-        chunk = max(1, self.config.chunk_pairs // max(len(self.points), 1))
+        centre, reach = self._crop_spheres(arr)
+        points, sq_norms = self._near(centre, reach)
+        chunk = max(1, self.config.chunk_pairs // max(len(points), 1))
         for start in range(0, K, chunk):
-            rows = arr[start:start + chunk]
-            iou[start:start + len(rows)], inner_fraction[start:start + len(rows)] = self._chunk(rows)
+            rows = slice(start, start + chunk)
+            iou[rows], inner_fraction[rows] = self._chunk(arr[rows], centre[rows], reach[rows], points,
+                                                          sq_norms)
         collision = iou > self.config.collision_thresh
         empty = inner_fraction < self.config.empty_thresh
         return CollisionResult(collision.cpu().numpy(), empty.cpu().numpy(), iou.cpu().numpy())
 
-    def _chunk(self, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """rows: (C, 17) grasp arrays -> (gripper occupancy fraction, closing-region fraction), (C,) each."""
+    def _crop_spheres(self, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """rows (K, 17) -> centre (K, 3), reach (K,): a point outside the sphere around the
+        gripper's outer box cannot be in any of its boxes. Centred on the box, it holds a third
+        of the pairs a sphere around the grasp point does."""
+        g = self.config.gripper
+        t, approach = rows[:, TRANSLATION], rows[:, ROTATION].reshape(-1, 9)[:, 0::3]
+        d = rows[:, DEPTH]
+        back = d - g.finger_length - g.finger_width - self.config.approach_distance
+        centre = t + ((back + d) / 2)[:, None] * approach
+        reach = torch.sqrt(((d - back) / 2) ** 2 + (rows[:, WIDTH] / 2 + g.finger_width) ** 2
+                           + (rows[:, HEIGHT] / 2) ** 2) + _CROP_SLACK
+        return centre, reach
+
+    def _near(self, centre: torch.Tensor, reach: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The voxels (and their squared norms) inside the box around every crop sphere: the
+        others meet no grasp, and on a table top they are most of the cloud."""
+        if not len(centre):
+            return self.points[:0], self._sq_norms[:0]
+        lo = (centre - reach[:, None]).amin(0)
+        hi = (centre + reach[:, None]).amax(0)
+        keep = ((self.points >= lo) & (self.points <= hi)).all(1)
+        return self.points[keep], self._sq_norms[keep]
+
+    def _chunk(self, rows: torch.Tensor, centre: torch.Tensor, reach: torch.Tensor, points: torch.Tensor,
+               sq_norms: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """rows: (C, 17) grasp arrays with their crop spheres, points (V, 3) -> (gripper
+        occupancy fraction, closing-region fraction), (C,) each."""
         cfg, g = self.config, self.config.gripper
         L, fw, a, v3 = g.finger_length, g.finger_width, cfg.approach_distance, cfg.voxel_size**3
         C = len(rows)
@@ -156,15 +185,11 @@ class ModelFreeCollisionDetector:
         w, h, d = rows[:, WIDTH], rows[:, HEIGHT], rows[:, DEPTH]
         half_w, half_h, back = w / 2, h / 2, d - L - fw - a
 
-        # Crop: a point outside the sphere around the gripper's outer box cannot be in any of
-        # its boxes. Centred on the box, it holds a third of the pairs a sphere around t does.
-        centre = t + ((back + d) / 2)[:, None] * R[:, 0::3]
-        reach = torch.sqrt(((d - back) / 2) ** 2 + (half_w + fw) ** 2 + half_h**2) + _CROP_SLACK
-        sq_dist = torch.addmm(self._sq_norms[None, :], centre, self.points.T, alpha=-2.0)
+        sq_dist = torch.addmm(sq_norms[None, :], centre, points.T, alpha=-2.0)
         sq_dist += (centre * centre).sum(1)[:, None]
         gi, pi = torch.nonzero(sq_dist <= reach[:, None] ** 2, as_tuple=True)
 
-        rel = self.points.index_select(0, pi) - t.index_select(0, gi)  # (P, 3)
+        rel = points.index_select(0, pi) - t.index_select(0, gi)  # (P, 3)
         Rg = R.index_select(0, gi)  # rows of R flattened: column j is Rg[:, j::3]
         x = (rel * Rg[:, 0::3]).sum(1)
         ay = (rel * Rg[:, 1::3]).sum(1).abs()

@@ -1,10 +1,20 @@
-"""Network outputs -> GraspSet: the best (angle, depth) bin per seed, as GSNet's pred_decode.
+"""Network outputs -> GraspSet: the best (angle, depth) bins per seed, as GSNet's pred_decode.
 
 Per seed: bin = argmax over the A x D scores (ties: the lowest angle, then depth),
 score = that bin's score, width = WIDTH_MARGIN * predicted / WIDTH_LABEL_SCALE clamped to
 [0, gripper.max_width], depth = DEPTHS[depth bin], height = gripper.height,
 rotation = discretisation.bin_rotations()[view, angle] (approach = -view), translation = the
 seed point. All seeds decode at once; only the final per-item split is a Python loop.
+
+With ``grasps_per_seed`` G > 1 a seed also gives its next best in-plane angles (each at its
+best depth), each at least ``angle_separation`` bins (circularly: a parallel gripper turned
+by pi is the same grasp) from the angles already taken, so that grasp NMS (30 degrees) keeps
+them all: GSNet decodes one grasp per seed, and grasp NMS then leaves fewer distinct grasps
+per object than the 10 the protocol scores (docs/RESULTS.md). The r-th grasp of a seed
+(r = 0, 1, ...) scores ``rank_discount ** r`` times its bin's score, so that a seed's
+further angles rank after the seeds' best grasps of like score (chosen on the validation
+split). Rows: every seed's first grasp in seed order (the G = 1 output), then every seed's
+second, and so on; a seed whose angles run out gives fewer.
 """
 
 from __future__ import annotations
@@ -14,7 +24,14 @@ from functools import lru_cache
 import numpy as np
 import torch
 
-from graspd.client.discretisation import DEPTHS, NUM_VIEWS, bin_rotations, fibonacci_views, inplane_angles
+from graspd.client.discretisation import (
+    DEPTHS,
+    NUM_ANGLES,
+    NUM_VIEWS,
+    bin_rotations,
+    fibonacci_views,
+    inplane_angles,
+)
 from graspd.client.grasp_set import GraspSet
 from graspd.client.gripper import GRASPNET_GRIPPER, GripperSpec
 
@@ -22,6 +39,11 @@ from graspd.client.gripper import GRASPNET_GRIPPER, GripperSpec
 # depth camera does not put a finger into the object at execution.
 WIDTH_MARGIN = 1.2
 WIDTH_LABEL_SCALE = 10.0  # widths are regressed in metres x 10, docs/CONVENTIONS.md "Training" (loss)
+# 3 bins of pi / 12: 45 degrees, clear of graspnetAPI's 30-degree NMS threshold (2 bins sit
+# on it, and float rounding then suppresses some).
+ANGLE_SEPARATION_BINS = 3
+MAX_GRASPS_PER_SEED = NUM_ANGLES // ANGLE_SEPARATION_BINS  # more never fit 45 degrees apart
+RANK_DISCOUNT = 0.5  # chosen on data/val among 1, 0.5 and 0.01 (docs/RESULTS.md)
 
 
 @lru_cache(maxsize=4)
@@ -42,8 +64,11 @@ def decode_grasps(
     num_views: int = NUM_VIEWS,
     depths: tuple[float, ...] = DEPTHS,
     width_margin: float = WIDTH_MARGIN,
+    grasps_per_seed: int = 1,
+    angle_separation: int = ANGLE_SEPARATION_BINS,
+    rank_discount: float = RANK_DISCOUNT,
 ) -> list[GraspSet]:
-    """One GraspSet of M grasps per batch item (module docstring for the rules).
+    """One GraspSet of up to G x M grasps per batch item (module docstring for the rules).
 
     seed_xyz: (B, M, 3) float, the frame of the grasps; view_index: (B, M) int64 in [0, num_views);
     score, width: (B, M, A, D) float, SWADNet outputs (width in label units);
@@ -63,24 +88,64 @@ def decode_grasps(
         raise ValueError(f"score has {D} depth bins but {len(depths)} depths were given")
     if object_ids is not None and object_ids.shape != (B, M):
         raise ValueError(f"object_ids must be (B, M) = {(B, M)}, got {tuple(object_ids.shape)}")
+    if grasps_per_seed < 1 or angle_separation < 1:
+        raise ValueError(f"grasps_per_seed and angle_separation must be >= 1, got {grasps_per_seed} "
+                         f"and {angle_separation}")
 
     with torch.no_grad():
-        best_score, best_bin = score.reshape(B, M, A * D).max(dim=-1)  # ties: the first bin
-        best_width = width.reshape(B, M, A * D).gather(-1, best_bin[..., None])[..., 0]
+        bins, taken = _best_bins(score.reshape(B, M, A, D), grasps_per_seed, angle_separation)
+        best_score = score.reshape(B, M, A * D).gather(-1, bins)  # (B, M, G)
+        if grasps_per_seed > 1:
+            ranks = torch.arange(bins.shape[-1], device=score.device, dtype=score.dtype)
+            best_score = best_score * rank_discount ** ranks
+        best_width = width.reshape(B, M, A * D).gather(-1, bins)
         best_width = (best_width * (width_margin / WIDTH_LABEL_SCALE)).clamp(0.0, gripper.max_width)
-        columns = [best_score, best_width, best_bin, view_index, seed_xyz]
-        best_score, best_width, best_bin, views, xyz = (c.detach().cpu().numpy() for c in columns)
+        columns = [best_score, best_width, bins, taken, view_index, seed_xyz]
+        best_score, best_width, bins, taken, views, xyz = (c.detach().cpu().numpy() for c in columns)
 
     if views.size and (views.min() < 0 or views.max() >= num_views):
         raise ValueError(f"view_index must lie in [0, {num_views}), got [{views.min()}, {views.max()}]")
-    angle_bin, depth_bin = np.divmod(best_bin, D)
-    rotations = _bin_rotation_table(num_views, A)[views, angle_bin]  # (B, M, 3, 3)
+    angle_bin, depth_bin = np.divmod(bins, D)
+    rotations = _bin_rotation_table(num_views, A)[views[..., None], angle_bin]  # (B, M, G, 3, 3)
     depth = np.asarray(depths, dtype=np.float32)[depth_bin]
     ids = np.full((B, M), -1, dtype=np.float32) if object_ids is None else object_ids.cpu().numpy()
+
+    def rows(a: np.ndarray, b: int) -> np.ndarray:  # (M, G, ...) -> the taken rows, grasp rank major
+        return a[b].swapaxes(0, 1)[taken[b].T]
+
+    point = np.broadcast_to(xyz[:, :, None], (B, M, bins.shape[2], 3))
+    seed_ids = np.broadcast_to(ids[:, :, None], bins.shape)
     return [
         GraspSet.from_components(
-            translations=xyz[b], rotations=rotations[b], widths=best_width[b], depths=depth[b],
-            scores=best_score[b], heights=gripper.height, object_ids=ids[b],
+            translations=rows(point, b), rotations=rows(rotations, b), widths=rows(best_width, b),
+            depths=rows(depth, b), scores=rows(best_score, b), heights=gripper.height,
+            object_ids=rows(seed_ids, b),
         )
         for b in range(B)
     ]
+
+
+def _best_bins(score: torch.Tensor, count: int, separation: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """score (B, M, A, D) -> flat bins (B, M, G) int64 into A x D and taken (B, M, G) bool.
+
+    The first bin is the argmax of all A x D (ties: the first bin); each next is the best depth
+    of the best angle at circular distance >= separation from every angle taken so far; where
+    none is left the bin repeats the first and is not taken.
+    """
+    B, M, A, D = score.shape
+    first = score.reshape(B, M, A * D).argmax(dim=-1)
+    bins, taken = [first], [torch.ones_like(first, dtype=torch.bool)]
+    if count > 1:
+        angle_score, angle_depth = score.max(dim=-1)  # (B, M, A)
+        angles = torch.arange(A, device=score.device)
+        free = torch.ones_like(angle_score, dtype=torch.bool)
+        angle = first // D
+        for _ in range(count - 1):
+            gap = (angles - angle[..., None]) % A
+            free &= torch.minimum(gap, A - gap) >= separation
+            masked = angle_score.masked_fill(~free, float("-inf"))
+            angle = masked.argmax(dim=-1)
+            ok = free.gather(-1, angle[..., None])[..., 0]
+            bins.append(torch.where(ok, angle * D + angle_depth.gather(-1, angle[..., None])[..., 0], first))
+            taken.append(ok)
+    return torch.stack(bins, dim=-1), torch.stack(taken, dim=-1)

@@ -21,9 +21,13 @@ from graspd.client.workspace import inside_box
 from graspd.models.checkpoint_io import load_model
 from graspd.models.collision_detector import CollisionConfig, ModelFreeCollisionDetector
 from graspd.models.config import ModelConfig
-from graspd.models.decode import decode_grasps
+from graspd.models.decode import RANK_DISCOUNT, decode_grasps
 from graspd.models.network import GraspNetwork
 from graspd.models.timing import StageTimer
+
+# In-plane angles decoded per seed by default: on data/val the shipped erf-cpu gains AP and
+# AP_S with 2-4 (docs/RESULTS.md, "Several grasps per seed"); 1 is GSNet's decode.
+GRASPS_PER_SEED = 3
 
 
 @dataclass(frozen=True)
@@ -31,8 +35,9 @@ class DetectOptions:
     """max_grasps: top k after NMS; min_score: drop weaker grasps; max_width: drop grasps
     wider than this (a narrower gripper); collision_check: the model-free detector; balanced: GBS (needs an
     instance segmentation); workspace: (2, 3) min/max corners in the cloud's frame, or None;
-    num_seeds: seed points the network samples (one decoded grasp each), None = the model's:
-    more find better grasps and cost time."""
+    num_seeds: seed points the network samples, None = the model's: more find better grasps
+    and cost time; grasps_per_seed, rank_discount: in-plane angles decoded per seed and the
+    score factor per rank among them (``decode_grasps``)."""
 
     max_grasps: int = 100
     min_score: float = 0.0
@@ -42,10 +47,16 @@ class DetectOptions:
     workspace: np.ndarray | None = None
     seed: int = 0
     num_seeds: int | None = None
+    grasps_per_seed: int = GRASPS_PER_SEED
+    rank_discount: float = RANK_DISCOUNT
 
     def __post_init__(self) -> None:
         if self.num_seeds is not None and self.num_seeds < 1:
             raise ValueError(f"num_seeds must be >= 1 or None, got {self.num_seeds}")
+        if self.grasps_per_seed < 1:
+            raise ValueError(f"grasps_per_seed must be >= 1, got {self.grasps_per_seed}")
+        if not 0 < self.rank_discount <= 1:
+            raise ValueError(f"rank_discount must be in (0, 1], got {self.rank_discount}")
 
 
 @dataclass
@@ -117,7 +128,9 @@ class GraspDetector:
         object_ids = None
         if inst is not None:
             object_ids = torch.gather(inst, 1, out.seed_index)
-        grasps = decode_grasps(out.seed_xyz, out.view_index, out.score, out.width, object_ids=object_ids)[0]
+        grasps = decode_grasps(out.seed_xyz, out.view_index, out.score, out.width, object_ids=object_ids,
+                               grasps_per_seed=options.grasps_per_seed,
+                               rank_discount=options.rank_discount)[0]
         passing = grasps.scores > options.min_score
         if options.max_width is not None:  # a narrower gripper cannot execute wider grasps
             passing &= grasps.widths <= options.max_width
@@ -127,13 +140,21 @@ class GraspDetector:
 
     def finish(self, cloud: np.ndarray, grasps: GraspSet, options: DetectOptions = DetectOptions(),
                timer: StageTimer | None = None) -> GraspSet:
-        """detect's last stages on decoded grasps: the model-free collision check against the
-        cloud, grasp NMS, the top max_grasps."""
+        """detect's last stages on decoded grasps: grasp NMS of the grasps that pass the
+        model-free collision check against the cloud (checked only where no better grasp
+        already suppresses them: the same grasps as checking all first), the top max_grasps."""
         lap = (timer or StageTimer()).lap
+        accept = None
         if options.collision_check and len(grasps):
-            result = ModelFreeCollisionDetector(cloud, self.collision, self.device).detect(grasps)
-            grasps = grasps[~result.collision]
+            detector = ModelFreeCollisionDetector(cloud, self.collision, self.device)
+
+            def accept(rows: np.ndarray) -> np.ndarray:
+                lap("nms")
+                free = ~detector.detect(grasps[rows]).collision
+                lap("collision")
+                return free
+
         lap("collision")
-        grasps = grasps.nms()
+        grasps = grasps.nms(accept=accept)
         lap("nms")
         return grasps.top_k(options.max_grasps)

@@ -14,6 +14,8 @@ from pathlib import Path
 
 from graspd.client.argtypes import add_version_flag
 from graspd.models.collision_detector import COLLISION_THRESH, GSNET_COLLISION_THRESH
+from graspd.models.decode import MAX_GRASPS_PER_SEED
+from graspd.models.detector import GRASPS_PER_SEED
 from graspd.models.segmentation import PLANE_DBSCAN
 from graspd.models.shipped import SHIPPED_GRASP_CHECKPOINT, SHIPPED_SEGMENTATION_CHECKPOINT
 from graspd.server.requests import InputLimits
@@ -28,7 +30,7 @@ MAX_SEEDS = 2048  # 4x the CPU models' 512 seeds; the cost: bench/bench_detector
 # The sparse grid holds |coordinate| < COORD_LIMIT voxels of 5 mm: 81.92 m (models/sparse_conv.py).
 MAX_RANGE_M = 80.0
 SERVER_LIMITS = InputLimits(MAX_POINTS, MAX_DEPTH_PIXELS, MAX_GRASPS, DEFAULT_MAX_GRASPS, MAX_SEEDS,
-                            MAX_RANGE_M)
+                            MAX_RANGE_M, MAX_GRASPS_PER_SEED, GRASPS_PER_SEED)
 
 
 def _setting(default, env: str, kind: type, help: str = ""):  # noqa: A002 - argparse's name

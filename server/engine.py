@@ -129,7 +129,8 @@ class DetectionEngine:
             check()
         options = DetectOptions(max_grasps=request.max_grasps, min_score=request.min_score,
                                 max_width=request.max_width, collision_check=request.collision_check,
-                                balanced=request.balanced, num_seeds=request.num_seeds)
+                                balanced=request.balanced, num_seeds=request.num_seeds,
+                                grasps_per_seed=request.grasps_per_seed)
         detection = self.detector.detect(request.points, options, instance=instance, between_stages=check)
         grasps = detection.grasps
         if request.keep_ids:

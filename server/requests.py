@@ -24,11 +24,15 @@ class InputLimits:
     default_max_grasps: int
     max_seeds: int
     max_range_m: float  # |x|, |y|, |z| of every point after the workspace crop, camera frame
+    max_grasps_per_seed: int
+    default_grasps_per_seed: int
 
     def to_proto(self) -> pb.InputLimits:
         return pb.InputLimits(max_points=self.max_points, max_depth_pixels=self.max_depth_pixels,
                               max_grasps=self.max_grasps, default_max_grasps=self.default_max_grasps,
-                              max_seeds=self.max_seeds, max_range_m=self.max_range_m)
+                              max_seeds=self.max_seeds, max_range_m=self.max_range_m,
+                              max_grasps_per_seed=self.max_grasps_per_seed,
+                              default_grasps_per_seed=self.default_grasps_per_seed)
 
 
 @dataclass(frozen=True)
@@ -36,7 +40,7 @@ class DetectInput:
     """points: (N, 3) float32 camera frame, inside the workspace; instance: (N,) int64 ids
     from the request's mask (0 = background), or None; keep_ids: instance ids to keep (empty =
     all); camera_to_world: 4x4 or None; max_width: metres, None = the gripper's; num_seeds:
-    None = the model's."""
+    None = the model's; grasps_per_seed: the request's or the limits' default."""
 
     points: np.ndarray
     instance: np.ndarray | None
@@ -50,6 +54,7 @@ class DetectInput:
     request_id: str
     input_points: int  # before the workspace crop, for metrics
     num_seeds: int | None = None
+    grasps_per_seed: int = 1
 
 
 def decode_request(request: pb.DetectGraspsRequest, limits: InputLimits, gripper: GripperSpec) -> DetectInput:
@@ -97,6 +102,9 @@ def _decode(request: pb.DetectGraspsRequest, limits: InputLimits, gripper: Gripp
         raise ValueError(f"max_grasps: {max_grasps} exceeds the limit of {limits.max_grasps}")
     if request.num_seeds > limits.max_seeds:
         raise ValueError(f"num_seeds: {request.num_seeds} exceeds the limit of {limits.max_seeds}")
+    if request.grasps_per_seed > limits.max_grasps_per_seed:
+        raise ValueError(f"grasps_per_seed: {request.grasps_per_seed} exceeds the limit of "
+                         f"{limits.max_grasps_per_seed} (no more angles fit 45 degrees apart)")
     if not (math.isfinite(request.min_score) and request.min_score >= 0):
         raise ValueError(f"min_score: must be a finite number >= 0, got {request.min_score}")
     max_width = None
@@ -115,5 +123,6 @@ def _decode(request: pb.DetectGraspsRequest, limits: InputLimits, gripper: Gripp
                        collision_check=not request.disable_collision_detection,
                        balanced=request.balanced_sampling, keep_ids=tuple(request.keep_instance_ids),
                        camera_to_world=camera_to_world, request_id=request.request_id,
-                       input_points=input_points, num_seeds=request.num_seeds or None)
+                       input_points=input_points, num_seeds=request.num_seeds or None,
+                       grasps_per_seed=request.grasps_per_seed or limits.default_grasps_per_seed)
 

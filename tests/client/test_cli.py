@@ -125,6 +125,8 @@ def test_invalid_argument_from_the_server_exits_2(grasp_server, tmp_path, capsys
     assert err.count("\n") == 1
     assert main(["detect", str(cloud), "--server", grasp_server.target, "--seeds", "100000"]) == 2
     assert "INVALID_ARGUMENT: num_seeds: 100000 exceeds" in capsys.readouterr().err
+    assert main(["detect", str(cloud), "--server", grasp_server.target, "--grasps-per-seed", "9"]) == 2
+    assert "INVALID_ARGUMENT: grasps_per_seed: 9 exceeds" in capsys.readouterr().err
 
 
 def test_health(grasp_server, capsys):

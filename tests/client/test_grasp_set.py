@@ -134,6 +134,25 @@ def test_nms_matches_greedy_reference(n: int, spread: float) -> None:
     assert 0 < len(kept) < n
 
 
+@pytest.mark.parametrize("n", [300, 1500])
+def test_nms_with_accept_is_the_nms_of_the_accepted_and_asks_less(n: int) -> None:
+    rng = np.random.default_rng(7 + n)
+    g = random_grasps(rng, n, 0.05)
+    rejected = rng.random(n) < 0.3  # a stand-in predicate (the detector's is its collision check)
+    asked: list[int] = []
+
+    def accept(rows: np.ndarray) -> np.ndarray:
+        assert len(np.unique(rows)) == len(rows)
+        asked.extend(rows.tolist())
+        return ~rejected[rows]
+
+    kept = g.nms(accept=accept)
+    np.testing.assert_array_equal(kept.array, g[~rejected].nms().array)
+    assert len(set(asked)) == len(asked)  # each grasp asked about at most once
+    if n > 256:  # past the first block, grasps a kept one suppresses are never asked about
+        assert len(asked) < n
+
+
 def test_nms_thresholds_are_strict_and_both_needed() -> None:
     rot = np.tile(np.eye(3, dtype=np.float32), (4, 1, 1))
     turned = rotation_from_approach(np.array([1.0, 0, 0]), np.deg2rad(40))

@@ -82,7 +82,8 @@ def test_detect_points_returns_ranked_grasps_and_echoes_the_request_id(client):
     checked = client.detect_points(table_scene(), top_k=20, request_id="sdk-points-2")
     assert_ranked(checked.grasps, 20, least=0)
     assert checked.request_id == "sdk-points-2" and checked.timings_ms["collision"] >= 0
-    assert len(client.detect_points(table_scene(), top_k=20, collision=False, num_seeds=2).grasps) <= 2
+    assert len(client.detect_points(table_scene(), top_k=20, collision=False, num_seeds=2,
+                                    grasps_per_seed=1).grasps) <= 2
 
 
 def test_camera_to_world_returns_world_frame_grasps(client):

@@ -14,6 +14,7 @@ from graspd.datasets.samples import SampleConfig, SceneDataset
 from graspd.evaluation.eval_cli import main as eval_main
 from graspd.models.checkpoint_io import file_version
 from graspd.models.collision_detector import COLLISION_THRESH
+from graspd.models.decode import RANK_DISCOUNT
 from graspd.sim_client.objects import object_set
 
 from ..conftest import tiny_model_config
@@ -111,11 +112,14 @@ def test_grasp_eval_runs_a_checkpoint_with_and_without_gbs(tiny_dataset, tmp_pat
         assert report["checkpoint_version"] == file_version(ckpt)
     out = tmp_path / "gsnet_thresh.json"
     assert eval_main(["--data", str(tiny_dataset), "--checkpoint", str(ckpt), "--out", str(out),
-                      "--collision-thresh", "0.01", "--num-seeds", "128"]) == 0
+                      "--collision-thresh", "0.01", "--num-seeds", "128", "--grasps-per-seed", "1"]) == 0
     report = json.loads(out.read_text())
     assert report["collision_thresh"] == 0.01 and report["num_seeds"] == 128
+    assert report["grasps_per_seed"] == 1 and report["rank_discount"] == RANK_DISCOUNT
     for bad in (["--checkpoint", str(ckpt), "--collision-thresh", "-1"],
                 ["--checkpoint", str(ckpt), "--num-seeds", "0"],
+                ["--checkpoint", str(ckpt), "--rank-discount", "1.5"],
+                ["--oracle", "--grasps-per-seed", "2"],
                 ["--oracle", "--num-seeds", "128"]):  # a detector setting without the detector
         with pytest.raises(SystemExit) as exit_:
             eval_main(["--data", str(tiny_dataset), "--out", str(out), *bad])

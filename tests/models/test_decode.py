@@ -13,7 +13,7 @@ from graspd.client.discretisation import (
     rotation_from_approach,
 )
 from graspd.client.grasp_set import GraspSet
-from graspd.models.decode import WIDTH_LABEL_SCALE, WIDTH_MARGIN, decode_grasps
+from graspd.models.decode import RANK_DISCOUNT, WIDTH_LABEL_SCALE, WIDTH_MARGIN, decode_grasps
 
 
 def _outputs(B: int, M: int, seed: int = 0):
@@ -65,3 +65,54 @@ def test_decode_rejects_bad_inputs() -> None:
         decode_grasps(xyz, views + 300, score, width)
     with pytest.raises(ValueError, match="score and width"):
         decode_grasps(xyz, views, score, width[..., :2])
+
+
+def _reference_angles(score: torch.Tensor, count: int, separation: int) -> list[tuple[int, int]]:
+    """(angle, depth) bins of one seed by the rule written out: the best bin, then greedily the
+    best angle at circular distance >= separation from all taken, at its best depth."""
+    A = score.shape[0]
+    a, d = divmod(int(score.flatten().argmax()), score.shape[1])
+    picked = [(a, d)]
+    while len(picked) < count:
+        free = [j for j in range(A) if all(min((j - p) % A, (p - j) % A) >= separation for p, _ in picked)]
+        if not free:
+            break
+        j = max(free, key=lambda j: (float(score[j].max()), -j))
+        picked.append((j, int(score[j].argmax())))
+    return picked
+
+
+@pytest.mark.parametrize(("count", "separation"), [(2, 2), (3, 2), (6, 3), (12, 1)])
+def test_several_angles_per_seed_match_the_rule(count: int, separation: int) -> None:
+    xyz, views, score, width = _outputs(2, 30, seed=2)
+    ids = torch.arange(60).view(2, 30)
+    sets = decode_grasps(xyz, views, score, width, object_ids=ids, grasps_per_seed=count,
+                         angle_separation=separation)
+    single = decode_grasps(xyz, views, score, width, object_ids=ids)
+    for b in range(2):
+        # The first 30 rows are the one-per-seed decode, bit for bit.
+        np.testing.assert_array_equal(sets[b].array[:30], single[b].array)
+        expected = [_reference_angles(score[b, m], count, separation) for m in range(30)]
+        rows = [(rank, m) for rank in range(count) for m in range(30) if rank < len(expected[m])]
+        assert len(sets[b]) == len(rows)
+        for row, (rank, m) in zip(sets[b].array, rows, strict=True):
+            a, d = expected[m][rank]
+            assert row[0] == pytest.approx(float(score[b, m, a, d]) * RANK_DISCOUNT**rank)
+            assert row[3] == pytest.approx(DEPTHS[d]) and row[16] == b * 30 + m
+            np.testing.assert_array_equal(row[13:16], xyz[b, m].numpy())
+            R = rotation_from_approach(-fibonacci_views()[views[b, m]], inplane_angles()[a])
+            np.testing.assert_array_equal(row[4:13], R.reshape(9))
+
+
+def test_grasps_of_one_seed_survive_grasp_nms() -> None:
+    xyz, views, score, width = _outputs(1, 1, seed=3)
+    grasps = decode_grasps(xyz, views, score, width, grasps_per_seed=4)[0]
+    # 12 angles taken greedily 3 bins apart: 3 or 4 fit, each 45 degrees or more from the others.
+    assert 3 <= len(grasps) <= 4
+    assert len(grasps.nms()) == len(grasps)
+
+
+def test_grasps_per_seed_is_checked() -> None:
+    xyz, views, score, width = _outputs(1, 2)
+    with pytest.raises(ValueError, match="grasps_per_seed"):
+        decode_grasps(xyz, views, score, width, grasps_per_seed=0)

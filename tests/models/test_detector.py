@@ -76,3 +76,21 @@ def test_num_seeds_overrides_the_models_count(checkpoint, tiny_dataset) -> None:
         assert detector.network(xyz).seed_index.shape == (1, detector.config.num_seeds)
     with pytest.raises(ValueError, match="num_seeds"):
         DetectOptions(num_seeds=0)
+    with pytest.raises(ValueError, match="grasps_per_seed"):
+        DetectOptions(grasps_per_seed=0)
+    with pytest.raises(ValueError, match="rank_discount"):
+        DetectOptions(rank_discount=0.0)
+
+
+@pytest.mark.parametrize("grasps_per_seed", [1, 3])
+def test_lazy_collision_check_keeps_the_same_grasps(grasps_per_seed, tiny_dataset) -> None:
+    from graspd.models.collision_detector import ModelFreeCollisionDetector
+    from graspd.models.shipped import SHIPPED_GRASP_CHECKPOINT
+
+    detector = GraspDetector.from_checkpoint(SHIPPED_GRASP_CHECKPOINT)
+    options = DetectOptions(max_grasps=1000, grasps_per_seed=grasps_per_seed, num_seeds=1024)
+    cloud, grasps = detector.decode(frame_cloud(tiny_dataset), options)
+    assert len(grasps) > 512
+    free = ~ModelFreeCollisionDetector(cloud, detector.collision).detect(grasps).collision
+    expected = grasps[free].nms().top_k(1000)
+    np.testing.assert_array_equal(detector.finish(cloud, grasps, options).array, expected.array)

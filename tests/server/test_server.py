@@ -108,8 +108,15 @@ def test_options_filter_grasps(grasp_server) -> None:
     checked = detector.DetectGrasps(cloud_request(max_grasps=1000))
     assert len(checked.grasps) <= len(everything)
     one_seed = detector.DetectGrasps(cloud_request(disable_collision_detection=True, max_grasps=1000,
-                                                   num_seeds=1))
+                                                   num_seeds=1, grasps_per_seed=1))
     assert len(one_seed.grasps) == 1  # one grasp per seed (its best view, angle and depth)
+    angles = wire.grasps_from_proto(detector.DetectGrasps(cloud_request(
+        disable_collision_detection=True, max_grasps=1000, num_seeds=1, grasps_per_seed=3)).grasps)
+    # The seed's best grasp, then up to two more angles 45 degrees apart, ranked after it.
+    assert 2 <= len(angles) <= 3 and np.allclose(angles.translations, angles.translations[0])
+    assert angles.scores[0] == pytest.approx(one_seed.grasps[0].score)
+    limits = detector.GetModelInfo(pb.GetModelInfoRequest()).limits
+    assert limits.max_grasps_per_seed == 4 and 1 <= limits.default_grasps_per_seed <= 4
 
 
 def test_detect_depth_with_instance_mask_keeps_requested_ids(grasp_server) -> None:
@@ -193,6 +200,7 @@ def _bad_requests() -> dict[str, tuple[pb.DetectGraspsRequest, str]]:
         "mask on a cloud": (cloud_request(instance_mask=b"\1"), "instance_mask"),
         "max grasps": (cloud_request(max_grasps=100_000), "max_grasps"),
         "num seeds": (cloud_request(num_seeds=100_000), "num_seeds"),
+        "grasps per seed": (cloud_request(grasps_per_seed=5), "grasps_per_seed: 5 exceeds the limit of 4"),
         "gripper width": (cloud_request(max_gripper_width=0.5), "max_gripper_width"),
         "min score": (cloud_request(min_score=float("nan")), "min_score"),
         "pose": (cloud_request(camera_to_world=pb.Pose()), "camera_to_world.orientation"),

@@ -90,7 +90,7 @@ class DepthImage(_message.Message):
     def __init__(self, width: _Optional[int] = ..., height: _Optional[int] = ..., encoding: _Optional[_Union[DepthImage.Encoding, str]] = ..., data: _Optional[bytes] = ..., depth_scale: _Optional[float] = ..., intrinsics: _Optional[_Union[Intrinsics, _Mapping]] = ...) -> None: ...
 
 class DetectGraspsRequest(_message.Message):
-    __slots__ = ("point_cloud", "depth_image", "camera_to_world", "workspace", "max_grasps", "min_score", "max_gripper_width", "disable_collision_detection", "balanced_sampling", "keep_instance_ids", "instance_mask", "request_id", "num_seeds")
+    __slots__ = ("point_cloud", "depth_image", "camera_to_world", "workspace", "max_grasps", "min_score", "max_gripper_width", "disable_collision_detection", "balanced_sampling", "keep_instance_ids", "instance_mask", "request_id", "num_seeds", "grasps_per_seed")
     POINT_CLOUD_FIELD_NUMBER: _ClassVar[int]
     DEPTH_IMAGE_FIELD_NUMBER: _ClassVar[int]
     CAMERA_TO_WORLD_FIELD_NUMBER: _ClassVar[int]
@@ -104,6 +104,7 @@ class DetectGraspsRequest(_message.Message):
     INSTANCE_MASK_FIELD_NUMBER: _ClassVar[int]
     REQUEST_ID_FIELD_NUMBER: _ClassVar[int]
     NUM_SEEDS_FIELD_NUMBER: _ClassVar[int]
+    GRASPS_PER_SEED_FIELD_NUMBER: _ClassVar[int]
     point_cloud: PointCloud
     depth_image: DepthImage
     camera_to_world: Pose
@@ -117,7 +118,8 @@ class DetectGraspsRequest(_message.Message):
     instance_mask: bytes
     request_id: str
     num_seeds: int
-    def __init__(self, point_cloud: _Optional[_Union[PointCloud, _Mapping]] = ..., depth_image: _Optional[_Union[DepthImage, _Mapping]] = ..., camera_to_world: _Optional[_Union[Pose, _Mapping]] = ..., workspace: _Optional[_Union[Box, _Mapping]] = ..., max_grasps: _Optional[int] = ..., min_score: _Optional[float] = ..., max_gripper_width: _Optional[float] = ..., disable_collision_detection: _Optional[bool] = ..., balanced_sampling: _Optional[bool] = ..., keep_instance_ids: _Optional[_Iterable[int]] = ..., instance_mask: _Optional[bytes] = ..., request_id: _Optional[str] = ..., num_seeds: _Optional[int] = ...) -> None: ...
+    grasps_per_seed: int
+    def __init__(self, point_cloud: _Optional[_Union[PointCloud, _Mapping]] = ..., depth_image: _Optional[_Union[DepthImage, _Mapping]] = ..., camera_to_world: _Optional[_Union[Pose, _Mapping]] = ..., workspace: _Optional[_Union[Box, _Mapping]] = ..., max_grasps: _Optional[int] = ..., min_score: _Optional[float] = ..., max_gripper_width: _Optional[float] = ..., disable_collision_detection: _Optional[bool] = ..., balanced_sampling: _Optional[bool] = ..., keep_instance_ids: _Optional[_Iterable[int]] = ..., instance_mask: _Optional[bytes] = ..., request_id: _Optional[str] = ..., num_seeds: _Optional[int] = ..., grasps_per_seed: _Optional[int] = ...) -> None: ...
 
 class Grasp(_message.Message):
     __slots__ = ("score", "width", "height", "depth", "position", "orientation", "approach", "closing", "object_id")
@@ -199,20 +201,24 @@ class GripperSpec(_message.Message):
     def __init__(self, name: _Optional[str] = ..., max_width: _Optional[float] = ..., height: _Optional[float] = ..., finger_width: _Optional[float] = ..., depth_base: _Optional[float] = ..., finger_length: _Optional[float] = ..., approach_distance: _Optional[float] = ...) -> None: ...
 
 class InputLimits(_message.Message):
-    __slots__ = ("max_points", "max_depth_pixels", "max_grasps", "default_max_grasps", "max_seeds", "max_range_m")
+    __slots__ = ("max_points", "max_depth_pixels", "max_grasps", "default_max_grasps", "max_seeds", "max_range_m", "max_grasps_per_seed", "default_grasps_per_seed")
     MAX_POINTS_FIELD_NUMBER: _ClassVar[int]
     MAX_DEPTH_PIXELS_FIELD_NUMBER: _ClassVar[int]
     MAX_GRASPS_FIELD_NUMBER: _ClassVar[int]
     DEFAULT_MAX_GRASPS_FIELD_NUMBER: _ClassVar[int]
     MAX_SEEDS_FIELD_NUMBER: _ClassVar[int]
     MAX_RANGE_M_FIELD_NUMBER: _ClassVar[int]
+    MAX_GRASPS_PER_SEED_FIELD_NUMBER: _ClassVar[int]
+    DEFAULT_GRASPS_PER_SEED_FIELD_NUMBER: _ClassVar[int]
     max_points: int
     max_depth_pixels: int
     max_grasps: int
     default_max_grasps: int
     max_seeds: int
     max_range_m: float
-    def __init__(self, max_points: _Optional[int] = ..., max_depth_pixels: _Optional[int] = ..., max_grasps: _Optional[int] = ..., default_max_grasps: _Optional[int] = ..., max_seeds: _Optional[int] = ..., max_range_m: _Optional[float] = ...) -> None: ...
+    max_grasps_per_seed: int
+    default_grasps_per_seed: int
+    def __init__(self, max_points: _Optional[int] = ..., max_depth_pixels: _Optional[int] = ..., max_grasps: _Optional[int] = ..., default_max_grasps: _Optional[int] = ..., max_seeds: _Optional[int] = ..., max_range_m: _Optional[float] = ..., max_grasps_per_seed: _Optional[int] = ..., default_grasps_per_seed: _Optional[int] = ...) -> None: ...
 
 class ModelInfo(_message.Message):
     __slots__ = ("models", "gripper", "limits", "server_version")
