@@ -18,6 +18,7 @@
 #   bash tools/reproduce_results.sh shaped-320     # prior-256's erf-cpu continued on it, against train-240 alone
 #   bash tools/reproduce_results.sh anneal-320     # the shipped pair, 1500 steps more on 320 scenes, lr annealed to 0
 #   bash tools/reproduce_results.sh anneal-625     # that pair, 3000 steps more on all 625 scenes, annealed again
+#   bash tools/reproduce_results.sh grasps-per-seed [val|test]  # the shipped pair decoding 1-4 grasps a seed
 # BUDGET (steps, default 480: the four-network study) picks the runs and reports: 480 uses
 # runs/CONFIG and reports/; another budget uses runs/CONFIG-BUDGET, which starts from the
 # last.pt of the longest shorter run (runs/CONFIG-B, B < BUDGET, else the study's: a longer
@@ -349,6 +350,43 @@ stage_anneal_625() {  # anneal-320's pair, 3000 steps more on all 625 scenes, th
     --out "$out/loss_curves_a625.svg"
 }
 
+stage_grasps_per_seed() {  # the shipped pair decoding 1-4 grasps a seed (grasp-eval --grasps-per-seed,
+  local out=reports/grasps-per-seed setting base seeds g d flags split what=${1:-all}  # --rank-discount): swept
+  local shipped=(erf-cpu-prior:erf-cpu gsnet-cpu-prior:gsnet-cpu) entry  # on data/val, then the test splits
+  if [[ $what != test ]]; then  # at the default; reports named as anneal-625's, the same weights
+    for setting in g1 g2-d1 g2-d0.5 g3-d1 g3-d0.5 g3-d0.01 g4-d1 g4-d0.5 seeds-1024/g1 seeds-1024/g3-d1 \
+        seeds-1024/g3-d0.5; do
+      base=${setting##*/} d=1 flags=()
+      g=${base#g} g=${g%%-*}
+      [[ $base != *-d* ]] || d=${base#*-d}
+      seeds=${setting%%/*}
+      [[ $setting != seeds-* ]] || flags=(--num-seeds "${seeds#seeds-}")
+      for entry in "${shipped[@]}"; do  # gsnet-cpu at G=1 and the default only
+        [[ ${entry%%:*} == erf-cpu-prior || $setting == g1 || $setting == g3-d0.5 ]] || continue
+        grasp-eval --data data/val --split seen --checkpoint "models/checkpoints/${entry#*:}.pt" \
+          --grasps-per-seed "$g" --rank-discount "$d" ${flags[@]+"${flags[@]}"} \
+          --out "$out/val/$setting/seen_${entry%%:*}.json"
+      done
+    done
+    for setting in g2-d1 g2-d0.5 g3-d1 g3-d0.5 g3-d0.01 g4-d1 g4-d0.5; do
+      python tools/results_tables.py "$out/val/$setting" --against "$out/val/g1"
+    done
+    python tools/results_tables.py "$out/val/seeds-1024/g3-d0.5" --against "$out/val/g1"
+  fi
+  [[ $what == val ]] && return
+  for split in "${SPLITS[@]}"; do
+    [[ -f $out/${split}_oracle.json ]] || grasp-eval --data "data/$split" --split "$split" --ycb "$YCB" \
+      --oracle --out "$out/${split}_oracle.json"
+    for entry in "${shipped[@]}"; do
+      grasp-eval --data "data/$split" --split "$split" --ycb "$YCB" \
+        --checkpoint "models/checkpoints/${entry#*:}.pt" --out "$out/${split}_${entry%%:*}.json"
+    done
+    grasp-eval --data "data/$split" --split "$split" --ycb "$YCB" --checkpoint models/checkpoints/erf-cpu.pt \
+      --balanced --segmentation models/checkpoints/segmenter-cpu.pt --out "$out/${split}_erf-cpu-prior-gbs.json"
+  done
+  python tools/results_tables.py "$out" --against docs/results/anneal-625  # one grasp a seed there
+}
+
 stage_train_segmenter() {
   OMP_NUM_THREADS=1 grasp-segtrain --data data/train --out runs/seg --epochs 10 --batch-size $BATCH \
     --checkpoint-every 25 --max-steps $SEG_STEPS --resume
@@ -409,7 +447,7 @@ stage_tables() {
   python tools/results_tables.py "$REPORTS"
 }
 
-stage=${1:?usage: reproduce_results.sh data|data-240|train|train-240|select-240|balance-240|longer-240|prior-256|data-shaped|shaped-320|anneal-320|anneal-625|train-segmenter|eval|val|fit|tables [CONFIG...]}
+stage=${1:?usage: reproduce_results.sh data|data-240|train|train-240|select-240|balance-240|longer-240|prior-256|data-shaped|shaped-320|anneal-320|anneal-625|grasps-per-seed|train-segmenter|eval|val|fit|tables [CONFIG...]}
 shift
 case $stage in
   data) stage_data ;;
@@ -428,6 +466,7 @@ case $stage in
   shaped-320) mkdir -p runs && stage_shaped_320 ;;
   anneal-320) mkdir -p runs && stage_anneal_320 ;;
   anneal-625) mkdir -p runs && stage_anneal_625 ;;
+  grasps-per-seed) stage_grasps_per_seed "$@" ;;
   train) mkdir -p runs && stage_train "$@" ;;
   train-segmenter) stage_train_segmenter ;;
   eval) stage_eval "$@" ;;

@@ -56,10 +56,26 @@ def schedule(train: dict, steps: int) -> str:
     return f"lr {lr} by a cosine to 0 at step {end}; these are the weights of step {steps}, lr {reached:.2g}"
 
 
+def data_line(meta: dict, card: Path) -> str:
+    """The card's data sentence, from the training set's dataset.json; where that set is not on
+    this machine (a card rewritten for new reports), the sentence the card already has."""
+    data = Path(meta["data"])
+    train = meta.get("train_config", {})
+    if not (data / "dataset.json").is_file() and card.is_file():
+        previous = card.read_text().split("## Data\n", 1)
+        if len(previous) == 2 and previous[1].startswith(f"`{data}`"):
+            return previous[1].split("\n", 1)[0]
+    dataset = json.loads((data / "dataset.json").read_text()) if (data / "dataset.json").is_file() else {}
+    return (f"`{data}`: {meta.get('frames', '?')} frames, split {dataset.get('split', '?')!r}, "
+            + (f"its first {train['scenes']} of {dataset.get('num_scenes', '?')} scenes"
+               if train.get("scenes") else f"{dataset.get('num_scenes', '?')} scenes")
+            + f" x {dataset.get('views_per_scene', '?')} views, "
+            f"{len(dataset.get('objects', {}))} objects (graspd synthetic scenes; regenerate with the "
+            "commands in docs/RESULTS.md).")
+
+
 def model_card(name: str, state: dict, path: Path, reports: dict[str, dict], command: str, notes: str) -> str:
     meta = state["metadata"]
-    data = Path(meta["data"])
-    dataset = json.loads((data / "dataset.json").read_text()) if (data / "dataset.json").is_file() else {}
     losses = ", ".join(f"{k} {v:.4f}" for k, v in meta.get("final_losses", {}).items())
     train = meta.get("train_config", {})
     lines = [
@@ -70,13 +86,7 @@ def model_card(name: str, state: dict, path: Path, reports: dict[str, dict], com
         "are the version the server reports). Loads with "
         "`torch.load(weights_only=True)` (`graspd.models.checkpoint_io`).", "",
         "## Config", "```json", json.dumps(state["config"], indent=1, sort_keys=True), "```", "",
-        "## Data",
-        f"`{data}`: {meta.get('frames', '?')} frames, split {dataset.get('split', '?')!r}, "
-        + (f"its first {train['scenes']} of {dataset.get('num_scenes', '?')} scenes"
-           if train.get("scenes") else f"{dataset.get('num_scenes', '?')} scenes")
-        + f" x {dataset.get('views_per_scene', '?')} views, "
-        f"{len(dataset.get('objects', {}))} objects (graspd synthetic scenes; regenerate with the "
-        "commands in docs/RESULTS.md).", "",
+        "## Data", data_line(meta, path.with_suffix(".md")), "",
         "## Training",
         f"- {meta['steps']} steps of batch {train.get('batch_size', '?')} = "
         f"{meta['steps'] * train.get('batch_size', 0) / meta['frames']:.2f} passes over the "

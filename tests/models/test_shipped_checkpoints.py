@@ -3,6 +3,12 @@ rendered YCB pile that pass the evaluator's collision check."""
 
 from __future__ import annotations
 
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -19,6 +25,7 @@ from graspd.models.detector import DetectOptions, GraspDetector
 from graspd.models.segmentation import PointSegmenter, load_segmenter
 from graspd.models.shipped import SHIPPED_DIR, SHIPPED_GRASP_CHECKPOINT, SHIPPED_SEGMENTATION_CHECKPOINT
 
+REPO = Path(__file__).resolve().parents[2]
 SHIPPED_TOTAL_LIMIT = 60 * 1024 * 1024  # bytes: an install stays small
 YCB_PILE = ("011_banana", "025_mug", "006_mustard_bottle", "037_scissors")  # small to large
 TOP = 10
@@ -107,3 +114,26 @@ def test_shipped_grasp_network_detects_collision_free_grasps_on_ycb(ycb_pile) ->
     passing = ~collision & ~empty
     assert passing.sum() >= MIN_PASSING, (f"{passing.sum()} of the top {TOP} pass the collision check "
                                           f"({collision.sum()} collide, {empty.sum()} empty)")
+
+
+def test_card_rewrite_in_place_keeps_the_weights_and_the_data_sentence(tmp_path: Path) -> None:
+    """tools/ship_checkpoint.py CKPT --out CKPT (new reports for a shipped file) where the
+    training data is not on the machine: the bytes, and the card's data sentence, stay."""
+    tool = REPO / "tools" / "ship_checkpoint.py"
+    report = REPO / "docs" / "results" / "grasps-per-seed" / "seen_erf-cpu-prior.json"
+    if not tool.is_file() or not report.is_file():
+        pytest.skip("needs the repository checkout (tools/, docs/results/)")
+    checkpoint = tmp_path / SHIPPED_GRASP_CHECKPOINT.name
+    shutil.copy(SHIPPED_GRASP_CHECKPOINT, checkpoint)
+    shutil.copy(SHIPPED_GRASP_CHECKPOINT.with_suffix(".md"), checkpoint.with_suffix(".md"))
+    digest, card_before = file_sha256(checkpoint), checkpoint.with_suffix(".md").read_text()
+    subprocess.run([sys.executable, str(tool), str(checkpoint), "--out", str(checkpoint),
+                    f"--metrics=seen={report}", "--command", "grasp-train ..."],
+                   check=True, cwd=tmp_path, capture_output=True)  # cwd: no data/ to read
+    card = checkpoint.with_suffix(".md").read_text()
+    assert file_sha256(checkpoint) == digest
+    check_model_card(checkpoint)
+    section = "## Data\n"
+    data_sentence = card_before.split(section)[1].split("\n")[0]
+    assert card.split(section)[1].split("\n")[0] == data_sentence and "?" not in data_sentence
+    assert f"| seen | {json.loads(report.read_text())['AP']:.2f} |" in card
