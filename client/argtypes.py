@@ -24,6 +24,14 @@ def at_least(kind: Callable[[str], Number], least: Number) -> Callable[[str], Nu
     return parse
 
 
+def unit_interval(text: str) -> float:
+    """An argparse ``type=``: a float in (0, 1] (a factor that may shrink, never zero; not NaN)."""
+    value = float(text)
+    if not 0 < value <= 1:
+        raise argparse.ArgumentTypeError(f"must be in (0, 1], got {text}")
+    return value
+
+
 def package_version() -> str:
     """graspd's version from the installed package's metadata (pyproject.toml)."""
     try:

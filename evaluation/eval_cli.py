@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from graspd.client.argtypes import add_version_flag, at_least, reports_os_errors
+from graspd.client.argtypes import add_version_flag, at_least, reports_os_errors, unit_interval
 from graspd.client.files import ensure_writable, write_text_atomic
 from graspd.datasets.graspnet_layout import CAMERAS, DEFAULT_CAMERA
 from graspd.evaluation.benchmark import (
@@ -52,14 +52,6 @@ from graspd.models.decode import RANK_DISCOUNT
 from graspd.models.detector import GRASPS_PER_SEED
 from graspd.models.process_settings import configure_process
 from graspd.models.segmentation import PLANE_DBSCAN
-
-
-def unit_interval(text: str) -> float:
-    """argparse type: a number in (0, 1]."""
-    value = float(text)
-    if not 0 < value <= 1:
-        raise argparse.ArgumentTypeError(f"must be in (0, 1], got {text}")
-    return value
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:

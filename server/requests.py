@@ -13,6 +13,7 @@ from graspd.client.camera import depth_to_points
 from graspd.client.gripper import GripperSpec
 from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
 from graspd.client.workspace import inside_box
+from graspd.models.detector import GRASPS_PER_SEED
 from graspd.server.errors import InvalidInputError
 
 
@@ -40,7 +41,8 @@ class DetectInput:
     """points: (N, 3) float32 camera frame, inside the workspace; instance: (N,) int64 ids
     from the request's mask (0 = background), or None; keep_ids: instance ids to keep (empty =
     all); camera_to_world: 4x4 or None; max_width: metres, None = the gripper's; num_seeds:
-    None = the model's; grasps_per_seed: the request's or the limits' default."""
+    None = the model's; grasps_per_seed: the request's or the limits' default (the
+    detector's where none is given, as for the warm-up)."""
 
     points: np.ndarray
     instance: np.ndarray | None
@@ -54,7 +56,7 @@ class DetectInput:
     request_id: str
     input_points: int  # before the workspace crop, for metrics
     num_seeds: int | None = None
-    grasps_per_seed: int = 1
+    grasps_per_seed: int = GRASPS_PER_SEED
 
 
 def decode_request(request: pb.DetectGraspsRequest, limits: InputLimits, gripper: GripperSpec) -> DetectInput:

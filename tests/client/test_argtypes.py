@@ -2,7 +2,7 @@ import argparse
 
 import pytest
 
-from graspd.client.argtypes import at_least
+from graspd.client.argtypes import at_least, unit_interval
 
 
 def test_at_least_parses_with_its_kind_and_keeps_the_bound():
@@ -22,3 +22,10 @@ def test_argparse_names_the_kind_when_it_cannot_parse(capsys):
     with pytest.raises(SystemExit):
         parser.parse_args(["--top-k", "1.5"])
     assert "--top-k: invalid int value: '1.5'" in capsys.readouterr().err
+
+
+def test_unit_interval_takes_0_to_1_and_refuses_zero_above_one_and_nan():
+    assert unit_interval("1") == 1.0 and unit_interval("0.01") == 0.01
+    for text in ("0", "1.5", "-0.5", "nan"):
+        with pytest.raises(argparse.ArgumentTypeError, match=rf"must be in \(0, 1\], got {text}"):
+            unit_interval(text)
