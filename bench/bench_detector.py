@@ -9,7 +9,9 @@ dataset, one built here with sim_client. Prints the median of each stage over th
 share of the total, the network's FLOPs (torch's FlopCounterMode: the matmuls of the sparse
 convs and MLPs) and the FLOP/s achieved against a plain float32 matmul on this machine,
 the minor page faults per detection and the peak RSS. The process settings are the CLIs'
-(models/process_settings.py) unless ``--malloc-defaults`` / ``--blas-defaults``.
+(models/process_settings.py) unless ``--malloc-defaults`` / ``--blas-defaults``. The sparse
+conv runs on its compiled kernel where it builds; GRASPD_NATIVE_CONV=0 runs the torch ops
+(models/native_conv.py), for before / after in one checkout.
 Target: p50 <= 150 ms for the shipped CPU model on 2 threads (300 ms before the speed work
 of docs/RESULTS.md).
 """
@@ -17,6 +19,7 @@ of docs/RESULTS.md).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import resource
 import statistics
@@ -30,6 +33,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from graspd.client.argtypes import at_least
 from graspd.client.camera import REALSENSE_D435, depth_to_points
+from graspd.models import native_conv
 from graspd.models.config import model_config
 from graspd.models.detector import GRASPS_PER_SEED, DetectOptions, GraspDetector
 from graspd.models.network import GraspNetwork
@@ -57,6 +61,17 @@ def frame_points(data: Path | None) -> np.ndarray:
         intrinsics = REALSENSE_D435
     points, _ = depth_to_points(depth, intrinsics)
     return points[points[:, 2] < 1.2]  # the table region in front of the camera
+
+
+@contextlib.contextmanager
+def torch_ops_only():
+    """The sparse conv on torch ops (models/native_conv.py off) inside the block."""
+    applies = native_conv.applies
+    native_conv.applies = lambda *_: False
+    try:
+        yield
+    finally:
+        native_conv.applies = applies
 
 
 def matmul_gflops(n: int = 1024, repeats: int = 20) -> float:
@@ -101,7 +116,8 @@ def main() -> int:
         totals.append(sum(result.timings_ms.values()))
     pick = np.random.default_rng(0).choice(len(points), detector.config.num_points)
     xyz = torch.from_numpy(points[pick])[None]
-    with FlopCounterMode(display=False) as counter, torch.no_grad():
+    # FlopCounterMode sees torch ops only, so it counts on the torch path: the same multiply-adds.
+    with FlopCounterMode(display=False) as counter, torch.no_grad(), torch_ops_only():
         detector.network(xyz, num_seeds=args.num_seeds)
     flops = counter.get_total_flops()
     network_stages = ("backbone", "seeding", "approach", "grouping", "swadnet")
@@ -109,7 +125,8 @@ def main() -> int:
     params = sum(p.numel() for p in detector.network.parameters()) / 1e6
     print(f"model {detector.config.name}: {params:.2f} M parameters, {detector.config.num_points} points, "
           f"{args.num_seeds or detector.config.num_seeds} seeds, {args.grasps_per_seed} grasps a seed, "
-          f"{args.threads} threads, {len(points)} cloud points, {args.runs} runs")
+          f"{args.threads} threads, {len(points)} cloud points, {args.runs} runs; sparse conv on "
+          f"{'the native kernel' if native_conv.available() else 'torch ops'}")
     total = statistics.median(totals)
     for k, v in stages.items():
         share = 100 * statistics.median(v) / total

@@ -26,20 +26,26 @@ Conventions (MinkowskiEngine's, so that MinkUNet-style networks carry over):
 Kernel maps come from a dense table of the sites' bounding box (or, where that box is
 large, from sorted keys and torch.searchsorted), are built once per (coordinates, kernel,
 stride) and kept in the ``MapCache`` that every tensor derived from one input shares.
-Compute per map: one index_select of all input rows, one matmul per
-offset, one index_add_ (index_select, not fancy indexing: its backward is 5x faster, docs/CONVENTIONS.md).
+Compute per map, on the CPU in float32: the compiled kernel of models/native_conv.py, which
+fuses gather, matmul and scatter (1.7x the torch ops' speed, docs/RESULTS.md "Eighth pass");
+elsewhere, or without a compiler: one index_select of all input rows, one matmul per offset,
+one index_add_ (index_select, not fancy indexing: its backward is 5x faster, docs/CONVENTIONS.md).
+The input gradient takes the same path; the weight gradient is one matmul per offset.
 On CPU the result is deterministic; on CUDA index_add_ accumulates with atomics, so float
 sums may differ in the last bits between runs.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import torch
 from torch import Tensor, nn
+
+from graspd.models import native_conv
 
 COORD_LIMIT = 1 << 14  # |x|, |y|, |z| < COORD_LIMIT base voxels
 MAX_BATCH = 1 << 15  # batch index in [0, MAX_BATCH)
@@ -122,6 +128,15 @@ class KernelMap:
     counts: tuple[int, ...]
     num_out: int
     identity: int | None = None
+
+    @functools.cached_property
+    def segments(self) -> tuple[Tensor, Tensor]:
+        """(S,) weight index and (S + 1,) first pair of each offset's run, int64: the runs as
+        the native kernel takes them."""
+        device = self.in_idx.device
+        starts = torch.zeros(len(self.counts) + 1, dtype=torch.int64, device=device)
+        starts[1:] = torch.tensor(self.counts, dtype=torch.int64, device=device).cumsum(0)
+        return torch.tensor(self.offsets, dtype=torch.int64, device=device), starts
 
 
 @dataclass(frozen=True)
@@ -326,7 +341,9 @@ class _KernelMapConv(torch.autograd.Function):
             out = feats.mm(weight[kmap.identity])
         else:
             out = feats.new_zeros((kmap.num_out, weight.shape[2]))
-        if kmap.offsets:
+        if kmap.offsets and native_conv.applies(feats, weight):
+            native_conv.kernel_map_conv_(out, feats, weight, kmap.in_idx, kmap.out_idx, *kmap.segments)
+        elif kmap.offsets:
             gathered = feats.index_select(0, kmap.in_idx)
             products = feats.new_empty((len(kmap.in_idx), weight.shape[2]))
             for k, rows in _segments(kmap):
@@ -351,16 +368,25 @@ class _KernelMapConv(torch.autograd.Function):
                 torch.mm(feats.t(), grad_out, out=grad_weight[kmap.identity])
         elif need_feats:
             grad_feats = feats.new_zeros(feats.shape)
-        if kmap.offsets:
+        if not kmap.offsets:
+            return grad_feats, grad_weight, None
+        weight_t = weight.transpose(1, 2)
+        # The input gradient is the same sum with the pairs reversed and W[k] transposed.
+        native_feats = need_feats and native_conv.applies(grad_out, weight_t)
+        if native_feats:
+            native_conv.kernel_map_conv_(grad_feats, grad_out, weight_t, kmap.out_idx, kmap.in_idx,
+                                         *kmap.segments)
+        torch_feats = need_feats and not native_feats
+        if torch_feats or need_weight:
             grad_rows = grad_out.index_select(0, kmap.out_idx)  # (P, Cout)
             gathered = feats.index_select(0, kmap.in_idx) if need_weight else None
-            grad_in_rows = feats.new_empty((len(kmap.in_idx), feats.shape[1])) if need_feats else None
+            grad_in_rows = feats.new_empty((len(kmap.in_idx), feats.shape[1])) if torch_feats else None
             for k, rows in _segments(kmap):
-                if need_feats:
-                    torch.mm(grad_rows[rows], weight[k].t(), out=grad_in_rows[rows])
+                if torch_feats:
+                    torch.mm(grad_rows[rows], weight_t[k], out=grad_in_rows[rows])
                 if need_weight:
                     torch.mm(gathered[rows].t(), grad_rows[rows], out=grad_weight[k])
-            if need_feats:
+            if torch_feats:
                 grad_feats.index_add_(0, kmap.in_idx, grad_in_rows)
         return grad_feats, grad_weight, None
 

@@ -288,7 +288,7 @@ def test_runs_as_numeric_non_root_user(name):
 def test_system_deps_come_from_the_shared_script(name):
     text = (DOCKER / name).read_text()
     assert "bash /tmp/system-deps.sh" in text
-    listed = re.findall(r"need\+=\(([\w.-]+)\)", (REPO / "tools" / "system-deps.sh").read_text())
+    listed = re.findall(r"need\+=\(([\w.+-]+)\)", (REPO / "tools" / "system-deps.sh").read_text())
     assert listed
     copied = [pkg for pkg in listed if re.search(rf"\b{re.escape(pkg)}\b", text)]
     assert not copied, f"{name} names packages of tools/system-deps.sh: {copied}"

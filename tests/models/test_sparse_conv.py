@@ -1,4 +1,5 @@
-"""Sparse conv against dense torch conv3d / conv_transpose3d, forward and gradients (float64).
+"""Sparse conv against dense torch conv3d / conv_transpose3d, forward and gradients: the torch
+ops in float64, the native kernel (models/native_conv.py) in float32.
 
 The dense reference scatters the sparse sites into a (B, C, D, D, D) grid whose index is
 coords / tensor_stride - LOW; LOW is even so that stride-2 grid cells line up with the sparse
@@ -11,7 +12,7 @@ import pytest
 import torch
 from torch.nn import functional
 
-from graspd.models import sparse_conv
+from graspd.models import native_conv, sparse_conv
 from graspd.models.sparse_conv import (
     COORD_LIMIT,
     MapCache,
@@ -74,7 +75,7 @@ def run_both(conv: SparseConv3d, x: SparseTensor, size: int, target: torch.Tenso
     gen = torch.Generator().manual_seed(1)
     feats = x.feats.detach().clone().requires_grad_(True)
     out = conv(x.with_feats(feats), target=target)
-    grad_out = torch.randn(out.feats.shape, generator=gen, dtype=torch.float64)
+    grad_out = torch.randn(out.feats.shape, generator=gen, dtype=out.feats.dtype)
     (out.feats * grad_out).sum().backward()
 
     w = dense_weight(conv)
@@ -100,14 +101,37 @@ def run_both(conv: SparseConv3d, x: SparseTensor, size: int, target: torch.Tenso
 
 
 def assert_same(out, ref, g_feats, g_feats_ref, g_w, g_w_ref) -> None:
-    torch.testing.assert_close(out.feats, ref, rtol=1e-10, atol=1e-10)
-    torch.testing.assert_close(g_feats, g_feats_ref, rtol=1e-10, atol=1e-10)
-    torch.testing.assert_close(g_w, g_w_ref, rtol=1e-10, atol=1e-10)
+    tol = 1e-10 if out.feats.dtype == torch.float64 else 2e-5
+    torch.testing.assert_close(out.feats, ref, rtol=tol, atol=tol)
+    torch.testing.assert_close(g_feats, g_feats_ref, rtol=tol, atol=tol)
+    torch.testing.assert_close(g_w, g_w_ref, rtol=tol, atol=tol)
 
 
 # grid size, sites per batch, Cin, Cout; the full 4^3 block puts a site in every cell (every
 # kernel offset of an inner site is taken).
 SIZES = [(8, 60, 3, 4), (12, 400, 5, 6), (4, 64, 2, 3)]
+# The native kernel takes Cout in multiples of 8 (1, 2 and 3 vectors of columns a block, and
+# 24 + 16 + 8); its input gradient takes Cin in multiples of 8 (Cin 5: the torch ops' instead).
+NATIVE_SIZES = [(8, 60, 8, 16), (12, 400, 16, 56), (4, 64, 5, 8), (12, 300, 24, 40)]
+CASES = [("torch", *s) for s in SIZES] + [("native", *s) for s in NATIVE_SIZES]
+
+
+@pytest.fixture
+def native_calls(request, monkeypatch) -> list[int]:
+    """The conv path of a case: "torch" runs float64 (which the native kernel never takes),
+    "native" float32 through the compiled kernel, whose calls are counted."""
+    path = request.node.callspec.params["path"]
+    calls: list[int] = []
+    if path == "native":
+        if not native_conv.available():
+            pytest.skip("the native sparse conv kernel did not build here (no C++ compiler?)")
+        real = native_conv.kernel_map_conv_
+        monkeypatch.setattr(native_conv, "kernel_map_conv_", lambda *a: calls.append(1) or real(*a))
+    return calls
+
+
+def case_dtype(path: str) -> torch.dtype:
+    return torch.float64 if path == "torch" else torch.float32
 
 
 @pytest.fixture(params=["dense-table", "sorted-search"])
@@ -119,28 +143,33 @@ def lookup(request, monkeypatch) -> str:
     return request.param
 
 
-@pytest.mark.parametrize("size,per_batch,cin,cout", SIZES)
+@pytest.mark.parametrize("path,size,per_batch,cin,cout", CASES)
 @pytest.mark.parametrize("kernel", [1, 3, 5])
 @pytest.mark.parametrize("stride", [1, 4])
-def test_submanifold_matches_dense(size, per_batch, cin, cout, kernel, stride, lookup) -> None:
+def test_submanifold_matches_dense(path, size, per_batch, cin, cout, kernel, stride, lookup,
+                                   native_calls) -> None:
+    dtype = case_dtype(path)
     gen = torch.Generator().manual_seed(size * kernel + stride)
     coords = random_coords(gen, size, per_batch, stride)
-    x = SparseTensor(coords, torch.randn(len(coords), cin, generator=gen, dtype=torch.float64), stride)
-    conv = SparseConv3d(cin, cout, kernel, bias=True).double()
+    x = SparseTensor(coords, torch.randn(len(coords), cin, generator=gen, dtype=dtype), stride)
+    conv = SparseConv3d(cin, cout, kernel, bias=True).to(dtype)
     torch.nn.init.normal_(conv.bias)
     out, *rest = run_both(conv, x, size)
     assert out.coords is x.coords and out.tensor_stride == stride
     assert_same(out, *rest)
+    assert bool(native_calls) == (path == "native" and kernel > 1)
 
 
-@pytest.mark.parametrize("size,per_batch,cin,cout", SIZES)
+@pytest.mark.parametrize("path,size,per_batch,cin,cout", CASES)
 @pytest.mark.parametrize("kernel", [2, 3])
 @pytest.mark.parametrize("stride", [1, 2])
-def test_downsample_matches_dense(size, per_batch, cin, cout, kernel, stride, lookup) -> None:
+def test_downsample_matches_dense(path, size, per_batch, cin, cout, kernel, stride, lookup,
+                                  native_calls) -> None:
+    dtype = case_dtype(path)
     gen = torch.Generator().manual_seed(size * kernel + stride)
     coords = random_coords(gen, size, per_batch, stride)
-    x = SparseTensor(coords, torch.randn(len(coords), cin, generator=gen, dtype=torch.float64), stride)
-    conv = SparseConv3d(cin, cout, kernel, stride=2).double()
+    x = SparseTensor(coords, torch.randn(len(coords), cin, generator=gen, dtype=dtype), stride)
+    conv = SparseConv3d(cin, cout, kernel, stride=2).to(dtype)
     out, *rest = run_both(conv, x, size)
     step = 2 * stride
     expected = torch.unique(torch.cat([coords[:, :1], torch.div(coords[:, 1:], step, rounding_mode="floor")
@@ -148,23 +177,26 @@ def test_downsample_matches_dense(size, per_batch, cin, cout, kernel, stride, lo
     assert out.tensor_stride == step
     assert torch.equal(torch.unique(out.coords, dim=0), expected) and len(out.coords) == len(expected)
     assert_same(out, *rest)
+    assert bool(native_calls) == (path == "native")
 
 
-@pytest.mark.parametrize("size,per_batch,cin,cout", SIZES)
+@pytest.mark.parametrize("path,size,per_batch,cin,cout", CASES)
 @pytest.mark.parametrize("kernel", [2, 3])
 @pytest.mark.parametrize("fine_stride", [1, 4])
-def test_transposed_matches_dense(size, per_batch, cin, cout, kernel, fine_stride, lookup) -> None:
+def test_transposed_matches_dense(path, size, per_batch, cin, cout, kernel, fine_stride, lookup,
+                                  native_calls) -> None:
     """Upsampling from the downsampled sites of ``target`` back onto ``target`` (a UNet decoder)."""
+    dtype = case_dtype(path)
     gen = torch.Generator().manual_seed(size * kernel + fine_stride)
     target = random_coords(gen, 2 * size, per_batch, fine_stride)
     coarse = MapCache().coarse_coords(target, fine_stride)
     coarse = coarse[torch.randperm(len(coarse), generator=gen)]
-    x = SparseTensor(coarse, torch.randn(len(coarse), cin, generator=gen, dtype=torch.float64),
-                     2 * fine_stride)
-    conv = SparseConv3d(cin, cout, kernel, stride=2, transposed=True).double()
+    x = SparseTensor(coarse, torch.randn(len(coarse), cin, generator=gen, dtype=dtype), 2 * fine_stride)
+    conv = SparseConv3d(cin, cout, kernel, stride=2, transposed=True).to(dtype)
     out, *rest = run_both(conv, x, size, target=target)
     assert out.coords is target and out.tensor_stride == fine_stride
     assert_same(out, *rest)
+    assert bool(native_calls) == (path == "native")
 
 
 def test_transposed_target_as_sparse_tensor() -> None:

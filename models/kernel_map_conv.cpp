@@ -1,0 +1,110 @@
+// The kernel-map sum of graspd's sparse convolution, out[o] += feats[i] @ weight[k] over the
+// pairs (i, o) of each kernel offset k, with the gather, the product and the scatter fused:
+// the input rows go from memory straight into registers, so the (pairs, Cin) and
+// (pairs, Cout) buffers of the torch path (models/sparse_conv.py) are never written.
+// Built on first use by models/native_conv.py (-O3 -march=native -fopenmp); the vectors are
+// GCC/Clang vector extensions, so the same source builds for AVX2 and for NEON.
+//
+// Threads: each owns a contiguous range of output rows and takes, offset by offset, only the
+// pairs that land in it, so no two threads write one row and no barrier is needed between
+// offsets. Within a thread, pairs run in chunks of CHUNK: a block of weight columns stays in
+// L1 while the chunk's tiles of 4 pairs x 24 columns (12 vector accumulators) pass over it.
+#include <omp.h>
+
+#include <cstdint>
+#include <cstring>
+
+namespace {
+
+constexpr int kLanes = 8;
+constexpr int64_t kChunk = 32;
+typedef float Vec __attribute__((vector_size(kLanes * sizeof(float))));
+
+inline Vec load(const float* p) {
+  Vec v;
+  std::memcpy(&v, p, sizeof v);
+  return v;
+}
+
+inline void store(float* p, Vec v) { std::memcpy(p, &v, sizeof v); }
+
+// R pairs x NB vectors of columns from col: out[outs[r]] += feats[ins[r]] @ w[:, col:col + 8 NB].
+template <int R, int NB>
+inline void tile(const float* feats, int64_t cin, const float* w, int64_t cout, const int64_t* ins,
+                 const int64_t* outs, float* out, int64_t col) {
+  Vec acc[R][NB];
+  const float* x[R];
+  for (int r = 0; r < R; ++r) {
+    x[r] = feats + ins[r] * cin;
+    for (int b = 0; b < NB; ++b) acc[r][b] = Vec{};
+  }
+  const float* wc = w + col;
+  for (int64_t c = 0; c < cin; ++c, wc += cout) {
+    Vec wv[NB];
+    for (int b = 0; b < NB; ++b) wv[b] = load(wc + kLanes * b);
+    for (int r = 0; r < R; ++r) {
+      const float xs = x[r][c];
+      for (int b = 0; b < NB; ++b) acc[r][b] += wv[b] * xs;
+    }
+  }
+  for (int r = 0; r < R; ++r) {
+    float* o = out + outs[r] * cout + col;
+    for (int b = 0; b < NB; ++b) store(o + kLanes * b, load(o + kLanes * b) + acc[r][b]);
+  }
+}
+
+template <int NB>
+inline void column_block(const float* feats, int64_t cin, const float* w, int64_t cout,
+                         const int64_t* ins, const int64_t* outs, int64_t m, float* out, int64_t col) {
+  int64_t t = 0;
+  for (; t + 4 <= m; t += 4) tile<4, NB>(feats, cin, w, cout, ins + t, outs + t, out, col);
+  switch (m - t) {
+    case 3: tile<3, NB>(feats, cin, w, cout, ins + t, outs + t, out, col); break;
+    case 2: tile<2, NB>(feats, cin, w, cout, ins + t, outs + t, out, col); break;
+    case 1: tile<1, NB>(feats, cin, w, cout, ins + t, outs + t, out, col); break;
+    default: break;
+  }
+}
+
+// Every column of m pairs; cout is a multiple of kLanes (models/native_conv.py checks).
+inline void chunk(const float* feats, int64_t cin, const float* w, int64_t cout, const int64_t* ins,
+                  const int64_t* outs, int64_t m, float* out) {
+  int64_t col = 0;
+  for (; col + 3 * kLanes <= cout; col += 3 * kLanes) column_block<3>(feats, cin, w, cout, ins, outs, m, out, col);
+  if (col + 2 * kLanes <= cout) {
+    column_block<2>(feats, cin, w, cout, ins, outs, m, out, col);
+    col += 2 * kLanes;
+  }
+  if (col < cout) column_block<1>(feats, cin, w, cout, ins, outs, m, out, col);
+}
+
+}  // namespace
+
+// feats (num_in, cin), weight (num_offsets, cin, cout), out (num_out, cout): float32, C order.
+// Pairs in_idx[p], out_idx[p] for p in [starts[s], starts[s + 1]) use weight[offsets[s]].
+extern "C" void graspd_kernel_map_conv(const float* feats, int64_t cin, const float* weight, int64_t cout,
+                                       const int64_t* in_idx, const int64_t* out_idx,
+                                       const int64_t* offsets, const int64_t* starts, int64_t num_segments,
+                                       float* out, int64_t num_out, int num_threads) {
+#pragma omp parallel num_threads(num_threads)
+  {
+    const int64_t team = omp_get_num_threads(), me = omp_get_thread_num();
+    const int64_t lo = num_out * me / team, hi = num_out * (me + 1) / team;
+    int64_t ins[kChunk], outs[kChunk];
+    for (int64_t s = 0; s < num_segments; ++s) {
+      const float* w = weight + offsets[s] * cin * cout;
+      int64_t m = 0;
+      for (int64_t p = starts[s]; p < starts[s + 1]; ++p) {
+        const int64_t o = out_idx[p];
+        if (o < lo || o >= hi) continue;
+        ins[m] = in_idx[p];
+        outs[m] = o;
+        if (++m == kChunk) {
+          chunk(feats, cin, w, cout, ins, outs, m, out);
+          m = 0;
+        }
+      }
+      if (m) chunk(feats, cin, w, cout, ins, outs, m, out);
+    }
+  }
+}

@@ -1,0 +1,127 @@
+"""The sparse conv's kernel-map sum as compiled C++, built on first use (models/kernel_map_conv.cpp).
+
+Why by hand: torch ops can only gather the pairs' rows into a buffer, multiply it offset by
+offset and scatter the products back, which leaves the conv at about a third of a plain
+matmul's FLOP/s on the CPU (docs/RESULTS.md "Sixth pass"); the fused loop reads each input
+row straight into registers. No maintained CPU library does this for our kernel maps.
+
+The library is compiled with the machine's C++ compiler (``$CXX``, else ``c++``) for the
+CPU it runs on (-march=native) and cached in ``$GRASPD_KERNEL_CACHE`` (default
+``$XDG_CACHE_HOME/graspd/kernels``, else ``~/.cache/graspd/kernels``), keyed by the source, the flags, the
+compiler and the CPU, so a shared home directory never hands one CPU's build to another.
+Where there is no compiler or the build fails, ``available()`` is False, one warning says
+why, and the torch path runs (same sums up to float order). ``GRASPD_NATIVE_CONV=0``
+turns the library off. It is linked with -fopenmp; torch has loaded its OpenMP runtime
+(same soname) before, so the kernel's threads are torch's own pool, sized by
+``torch.get_num_threads()``.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import hashlib
+import logging
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import torch
+from torch import Tensor
+
+LOG = logging.getLogger(__name__)
+SOURCE = Path(__file__).with_name("kernel_map_conv.cpp")
+DISABLE_ENV = "GRASPD_NATIVE_CONV"  # "0": always the torch path
+CACHE_ENV = "GRASPD_KERNEL_CACHE"
+FLAGS = ("-O3", "-march=native", "-ffp-contract=fast", "-fopenmp", "-shared", "-fPIC", "-std=c++17")
+LANES = 8  # output columns a vector holds (kernel_map_conv.cpp kLanes)
+_BUILD_TIMEOUT_S = 120
+
+
+def cache_dir() -> Path:
+    if os.environ.get(CACHE_ENV):
+        return Path(os.environ[CACHE_ENV])
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "graspd" / "kernels"
+
+
+def _cpu_identity() -> str:
+    """The CPU's model and feature flags (Linux), else what platform knows."""
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+    except OSError:
+        return platform.processor()
+    wanted = ("model name", "flags", "Features", "CPU part")
+    return "\n".join(sorted({line for line in lines if line.split(":")[0].strip() in wanted}))
+
+
+def _build(compiler: str) -> Path:
+    version = subprocess.run([compiler, "--version"], capture_output=True, text=True, check=True,
+                             timeout=_BUILD_TIMEOUT_S).stdout
+    key = hashlib.sha256("\0".join([SOURCE.read_text(), " ".join(FLAGS), version, platform.machine(),
+                                    _cpu_identity()]).encode()).hexdigest()[:16]
+    target = cache_dir() / f"kernel_map_conv-{key}.so"
+    if target.exists():
+        return target
+    target.parent.mkdir(parents=True, exist_ok=True)
+    # Build beside the target and rename: processes that start together never load half a file.
+    with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
+        built = Path(tmp) / target.name
+        run = subprocess.run([compiler, *FLAGS, str(SOURCE), "-o", str(built)], capture_output=True,
+                             text=True, timeout=_BUILD_TIMEOUT_S)
+        if run.returncode:
+            raise RuntimeError(f"{compiler} exited {run.returncode}: {run.stderr.strip()[-2000:]}")
+        os.replace(built, target)
+    LOG.info("built the sparse conv's native kernel: %s", target)
+    return target
+
+
+@functools.cache
+def _function():
+    """The loaded C function, or None (and one warning) where it cannot be had."""
+    if os.environ.get(DISABLE_ENV, "1") == "0":
+        return None
+    compiler = os.environ.get("CXX") or shutil.which("c++") or shutil.which("g++")
+    if compiler is None:
+        LOG.warning("no C++ compiler (set CXX or install g++): the sparse conv runs on torch ops, "
+                    "about 1.7x slower on the CPU")
+        return None
+    try:
+        function = ctypes.CDLL(str(_build(compiler))).graspd_kernel_map_conv
+    except (OSError, RuntimeError, subprocess.SubprocessError) as error:
+        LOG.warning("the sparse conv's native kernel did not build, torch ops run instead: %s", error)
+        return None
+    p, i = ctypes.c_void_p, ctypes.c_int64
+    function.argtypes = [p, i, p, i, p, p, p, p, i, p, i, ctypes.c_int]
+    function.restype = None
+    return function
+
+
+def available() -> bool:
+    """Whether the compiled kernel is loaded (building it on the first call)."""
+    return _function() is not None
+
+
+def applies(feats: Tensor, weight: Tensor) -> bool:
+    """Whether these operands take the native kernel: CPU float32, output columns a multiple
+    of LANES, and the library loaded. Everything else (CUDA, float64) takes torch ops."""
+    return (feats.device.type == "cpu" and feats.dtype == torch.float32 and weight.dtype == torch.float32
+            and weight.shape[2] % LANES == 0 and available())
+
+
+def kernel_map_conv_(out: Tensor, feats: Tensor, weight: Tensor, in_idx: Tensor, out_idx: Tensor,
+                     offsets: Tensor, starts: Tensor) -> Tensor:
+    """out[out_idx[p]] += feats[in_idx[p]] @ weight[offsets[s]] for p in [starts[s], starts[s + 1]).
+
+    out (M, Cout), feats (N, Cin), weight (K, Cin, Cout): CPU float32 (``applies``); the
+    index tensors int64. Indices are trusted (they come from a kernel map). In place; no grad.
+    """
+    feats, weight = feats.contiguous(), weight.contiguous()
+    if not out.is_contiguous():
+        raise ValueError("out must be contiguous")
+    _function()(feats.data_ptr(), feats.shape[1], weight.data_ptr(), weight.shape[2], in_idx.data_ptr(),
+                out_idx.data_ptr(), offsets.data_ptr(), starts.data_ptr(), len(offsets), out.data_ptr(),
+                len(out), torch.get_num_threads())
+    return out

@@ -1,0 +1,92 @@
+"""The compiled kernel-map sum (models/native_conv.py): built where a compiler is, the same sums
+as the torch ops, the same bits run after run, and a clean fallback where it cannot build."""
+
+from __future__ import annotations
+
+import logging
+import shutil
+
+import pytest
+import torch
+
+from graspd.models import native_conv
+from graspd.models.sparse_conv import SparseConv3d, SparseTensor, sparse_quantize
+
+
+@pytest.fixture
+def fresh_build(monkeypatch, tmp_path):
+    """A cache of its own and no library loaded yet; the process's library is back afterwards."""
+    monkeypatch.setenv(native_conv.CACHE_ENV, str(tmp_path))
+    native_conv._function.cache_clear()
+    yield tmp_path
+    native_conv._function.cache_clear()
+
+
+def surface_tensor(channels: int) -> SparseTensor:
+    """A few thousand sites on two bent surfaces, as a depth frame's voxels lie."""
+    gen = torch.Generator().manual_seed(5)
+    u, v = torch.rand(2, 6000, generator=gen) * 0.3
+    clouds = [torch.stack([u, v, 0.05 * torch.sin(20 * u) + 0.02 * v], 1),
+              torch.stack([u, 0.02 * torch.cos(15 * v), v], 1)]
+    coords, _ = sparse_quantize(clouds, 0.005)
+    return SparseTensor(coords, torch.randn(len(coords), channels, generator=gen))
+
+
+def test_builds_where_a_compiler_is() -> None:
+    if not (shutil.which("c++") or shutil.which("g++")):
+        pytest.skip("no C++ compiler on this machine: the torch ops serve")
+    assert native_conv.available()
+
+
+@pytest.mark.skipif(not native_conv.available(), reason="the native kernel did not build here")
+def test_same_sums_as_the_torch_ops_and_deterministic(monkeypatch) -> None:
+    torch.manual_seed(0)
+    x = surface_tensor(32)
+    layers = [SparseConv3d(32, 48, 3), SparseConv3d(48, 64, 3, stride=2), SparseConv3d(64, 40, 2, stride=2,
+                                                                                        transposed=True)]
+
+    def run() -> tuple[torch.Tensor, torch.Tensor, list[torch.Tensor]]:
+        feats = x.feats.clone().requires_grad_(True)
+        a = layers[0](x.with_feats(feats))
+        out = layers[2](layers[1](a), target=a).feats
+        out.square().sum().backward()
+        grads = [layer.weight.grad.clone() for layer in layers]
+        for layer in layers:
+            layer.weight.grad = None
+        return out.detach(), feats.grad, grads
+
+    one, two = run(), run()
+    for a, b in zip(one[:2] + tuple(one[2]), two[:2] + tuple(two[2]), strict=True):
+        assert torch.equal(a, b)
+    monkeypatch.setattr(native_conv, "applies", lambda *_: False)
+    reference = run()
+    for a, b in zip(one[:2] + tuple(one[2]), reference[:2] + tuple(reference[2]), strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5 * float(b.abs().max()))
+
+
+def test_switched_off_by_the_environment(monkeypatch, fresh_build) -> None:
+    monkeypatch.setenv(native_conv.DISABLE_ENV, "0")
+    assert not native_conv.available()
+    assert not list(fresh_build.iterdir())
+
+
+def test_a_failed_build_falls_back_with_a_warning(monkeypatch, fresh_build, caplog) -> None:
+    monkeypatch.setenv("CXX", "false")  # exits 1 to everything
+    with caplog.at_level(logging.WARNING, logger=native_conv.__name__):
+        assert not native_conv.available()
+    assert "did not build" in caplog.text
+    x = surface_tensor(8)
+    conv = SparseConv3d(8, 16, 3)
+    assert not native_conv.applies(x.feats, conv.weight)
+    out = conv(x).feats  # the torch ops
+    assert out.shape == (len(x.coords), 16) and torch.isfinite(out).all()
+
+
+@pytest.mark.skipif(not (shutil.which("c++") or shutil.which("g++")), reason="no C++ compiler")
+def test_built_once_into_the_cache(fresh_build) -> None:
+    assert native_conv.available()
+    (built,) = fresh_build.iterdir()
+    stamp = built.stat().st_mtime_ns
+    native_conv._function.cache_clear()
+    assert native_conv.available()
+    assert list(fresh_build.iterdir()) == [built] and built.stat().st_mtime_ns == stamp
