@@ -108,3 +108,48 @@ extern "C" void graspd_kernel_map_conv(const float* feats, int64_t cin, const fl
     }
   }
 }
+
+// Kernel-map queries against a dense table of a box of cells (models/sparse_conv.py
+// _dense_table): the site at cell base_cells[m] + deltas[k] is table[...] (-1 where none);
+// every such cell lies inside the table by construction.
+
+// Pairs (m, site) grouped by offset k, m ascending inside a group, written compacted to the
+// front of rows and other (each holds num_offsets * num_base); counts[k] pairs per offset.
+extern "C" void graspd_match_pairs(const int32_t* table, const int64_t* base_cells, int64_t num_base,
+                                   const int64_t* deltas, int64_t num_offsets, int64_t* rows,
+                                   int64_t* other, int64_t* counts, int num_threads) {
+#pragma omp parallel for schedule(dynamic, 1) num_threads(num_threads)
+  for (int64_t k = 0; k < num_offsets; ++k) {
+    const int32_t* shifted = table + deltas[k];
+    int64_t* r = rows + k * num_base;
+    int64_t* o = other + k * num_base;
+    int64_t n = 0;
+    for (int64_t m = 0; m < num_base; ++m) {
+      const int32_t site = shifted[base_cells[m]];
+      if (site >= 0) {
+        r[n] = m;
+        o[n] = site;
+        ++n;
+      }
+    }
+    counts[k] = n;
+  }
+  int64_t at = 0;  // offset k's run moves to at <= k * num_base: memmove handles the overlap
+  for (int64_t k = 0; k < num_offsets; ++k) {
+    std::memmove(rows + at, rows + k * num_base, counts[k] * sizeof(int64_t));
+    std::memmove(other + at, other + k * num_base, counts[k] * sizeof(int64_t));
+    at += counts[k];
+  }
+}
+
+// occupied (num_base, num_offsets), row-major: whether the cell of (m, k) holds a site.
+extern "C" void graspd_occupancy(const int32_t* table, const int64_t* base_cells, int64_t num_base,
+                                 const int64_t* deltas, int64_t num_offsets, bool* occupied,
+                                 int num_threads) {
+#pragma omp parallel for schedule(static) num_threads(num_threads)
+  for (int64_t m = 0; m < num_base; ++m) {
+    const int32_t* at = table + base_cells[m];
+    bool* row = occupied + m * num_offsets;
+    for (int64_t k = 0; k < num_offsets; ++k) row[k] = at[deltas[k]] >= 0;
+  }
+}

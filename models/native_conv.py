@@ -1,9 +1,12 @@
-"""The sparse conv's kernel-map sum as compiled C++, built on first use (models/kernel_map_conv.cpp).
+"""The sparse conv's inner loops as compiled C++, built on first use (models/kernel_map_conv.cpp):
+the kernel-map sum and the kernel-map queries against a dense table.
 
 Why by hand: torch ops can only gather the pairs' rows into a buffer, multiply it offset by
 offset and scatter the products back, which leaves the conv at about a third of a plain
 matmul's FLOP/s on the CPU (docs/RESULTS.md "Sixth pass"); the fused loop reads each input
-row straight into registers. No maintained CPU library does this for our kernel maps.
+row straight into registers. The queries, as torch ops, materialise (offsets, sites) index,
+hit and nonzero tensors; the loop writes the pairs. No maintained CPU library does either for
+these kernel maps.
 
 The library is compiled with the machine's C++ compiler (``$CXX``, else ``c++``) for the
 CPU it runs on (-march=native) and cached in ``$GRASPD_KERNEL_CACHE`` (default
@@ -27,6 +30,7 @@ import platform
 import shutil
 import subprocess
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
@@ -78,37 +82,53 @@ def _build(compiler: str) -> Path:
     return target
 
 
+@dataclass(frozen=True)
+class _Library:
+    kernel_map_conv: ctypes._CFuncPtr
+    match_pairs: ctypes._CFuncPtr
+    occupancy: ctypes._CFuncPtr
+
+
 @functools.cache
-def _function():
-    """The loaded C function, or None (and one warning) where it cannot be had."""
+def _library() -> _Library | None:
+    """The loaded library, or None (and one warning) where it cannot be had."""
     if os.environ.get(DISABLE_ENV, "1") == "0":
         return None
     compiler = os.environ.get("CXX") or shutil.which("c++") or shutil.which("g++")
     if compiler is None:
         LOG.warning("no C++ compiler (set CXX or install g++): the sparse conv runs on torch ops, "
-                    "about 1.7x slower on the CPU")
+                    "about 1.4x slower on the CPU")
         return None
     try:
-        function = ctypes.CDLL(str(_build(compiler))).graspd_kernel_map_conv
+        cdll = ctypes.CDLL(str(_build(compiler)))
     except (OSError, RuntimeError, subprocess.SubprocessError) as error:
         LOG.warning("the sparse conv's native kernel did not build, torch ops run instead: %s", error)
         return None
-    p, i = ctypes.c_void_p, ctypes.c_int64
-    function.argtypes = [p, i, p, i, p, p, p, p, i, p, i, ctypes.c_int]
-    function.restype = None
-    return function
+    p, i, threads = ctypes.c_void_p, ctypes.c_int64, ctypes.c_int
+    signatures = {"graspd_kernel_map_conv": [p, i, p, i, p, p, p, p, i, p, i, threads],
+                  "graspd_match_pairs": [p, p, i, p, i, p, p, p, threads],
+                  "graspd_occupancy": [p, p, i, p, i, p, threads]}
+    for name, argtypes in signatures.items():
+        getattr(cdll, name).argtypes = argtypes
+        getattr(cdll, name).restype = None
+    return _Library(cdll.graspd_kernel_map_conv, cdll.graspd_match_pairs, cdll.graspd_occupancy)
 
 
 def available() -> bool:
-    """Whether the compiled kernel is loaded (building it on the first call)."""
-    return _function() is not None
+    """Whether the compiled library is loaded (building it on the first call)."""
+    return _library() is not None
 
 
 def applies(feats: Tensor, weight: Tensor) -> bool:
-    """Whether these operands take the native kernel: CPU float32, output columns a multiple
-    of LANES, and the library loaded. Everything else (CUDA, float64) takes torch ops."""
+    """Whether these operands take the native kernel-map sum: CPU float32, output columns a
+    multiple of LANES, and the library loaded. Everything else (CUDA, float64) takes torch ops."""
     return (feats.device.type == "cpu" and feats.dtype == torch.float32 and weight.dtype == torch.float32
             and weight.shape[2] % LANES == 0 and available())
+
+
+def builds_maps(coords: Tensor) -> bool:
+    """Whether kernel-map queries on these coordinates take the native loops (CPU)."""
+    return coords.device.type == "cpu" and available()
 
 
 def kernel_map_conv_(out: Tensor, feats: Tensor, weight: Tensor, in_idx: Tensor, out_idx: Tensor,
@@ -121,7 +141,32 @@ def kernel_map_conv_(out: Tensor, feats: Tensor, weight: Tensor, in_idx: Tensor,
     feats, weight = feats.contiguous(), weight.contiguous()
     if not out.is_contiguous():
         raise ValueError("out must be contiguous")
-    _function()(feats.data_ptr(), feats.shape[1], weight.data_ptr(), weight.shape[2], in_idx.data_ptr(),
-                out_idx.data_ptr(), offsets.data_ptr(), starts.data_ptr(), len(offsets), out.data_ptr(),
-                len(out), torch.get_num_threads())
+    _library().kernel_map_conv(feats.data_ptr(), feats.shape[1], weight.data_ptr(), weight.shape[2],
+                               in_idx.data_ptr(), out_idx.data_ptr(), offsets.data_ptr(), starts.data_ptr(),
+                               len(offsets), out.data_ptr(), len(out), torch.get_num_threads())
     return out
+
+
+def match_pairs(table: Tensor, base_cells: Tensor, deltas: Tensor) -> tuple[Tensor, Tensor, list[int]]:
+    """The pairs of a dense-table lookup (models/sparse_conv.py ``_DenseTable``): rows (P,) into
+    the base sites, other (P,) into the table's sites, grouped by offset, rows ascending
+    inside a group, and the K counts, as ``MapCache._match`` returns them."""
+    table, base_cells, deltas = table.contiguous(), base_cells.contiguous(), deltas.contiguous()
+    rows = torch.empty(len(deltas) * len(base_cells), dtype=torch.int64)
+    other = torch.empty_like(rows)
+    counts = torch.empty(len(deltas), dtype=torch.int64)
+    _library().match_pairs(table.data_ptr(), base_cells.data_ptr(), len(base_cells), deltas.data_ptr(),
+                           len(deltas), rows.data_ptr(), other.data_ptr(), counts.data_ptr(),
+                           torch.get_num_threads())
+    pairs = int(counts.sum())
+    # Copies of the front, so that the map cache does not keep the (K * M) buffers alive.
+    return rows[:pairs].clone(), other[:pairs].clone(), counts.tolist()
+
+
+def occupancy(table: Tensor, base_cells: Tensor, deltas: Tensor) -> Tensor:
+    """(M, K) bool: whether base site m's cell plus offset k holds a site."""
+    table, base_cells, deltas = table.contiguous(), base_cells.contiguous(), deltas.contiguous()
+    occupied = torch.empty((len(base_cells), len(deltas)), dtype=torch.bool)
+    _library().occupancy(table.data_ptr(), base_cells.data_ptr(), len(base_cells), deltas.data_ptr(),
+                         len(deltas), occupied.data_ptr(), torch.get_num_threads())
+    return occupied

@@ -23,13 +23,14 @@ Conventions (MinkowskiEngine's, so that MinkUNet-style networks carry over):
   given target sites (MinkowskiEngine's generative=False); equals dense conv_transpose3d with
   padding c, read at the targets.
 
-Kernel maps come from a dense table of the sites' bounding box (or, where that box is
-large, from sorted keys and torch.searchsorted), are built once per (coordinates, kernel,
-stride) and kept in the ``MapCache`` that every tensor derived from one input shares.
-Compute per map, on the CPU in float32: the compiled kernel of models/native_conv.py, which
-fuses gather, matmul and scatter (1.7x the torch ops' speed, docs/RESULTS.md "Eighth pass");
-elsewhere, or without a compiler: one index_select of all input rows, one matmul per offset,
-one index_add_ (index_select, not fancy indexing: its backward is 5x faster, docs/CONVENTIONS.md).
+Kernel maps come from a dense table of the sites' bounding box (queried on the CPU by the
+compiled loops of models/native_conv.py) or, where that box is large, from sorted keys and
+torch.searchsorted; they are built once per (coordinates, kernel, stride) and kept in the
+``MapCache`` that every tensor derived from one input shares. Compute per map, on the CPU in
+float32: the compiled kernel, which fuses gather, matmul and scatter (docs/RESULTS.md
+"Eighth pass"); elsewhere, or without a compiler: one index_select of all input rows, one
+matmul per offset, one index_add_ (index_select, not fancy indexing: its backward is 5x
+faster, docs/CONVENTIONS.md).
 The input gradient takes the same path; the weight gradient is one matmul per offset.
 On CPU the result is deterministic; on CUDA index_add_ accumulates with atomics, so float
 sums may differ in the last bits between runs.
@@ -241,15 +242,17 @@ class MapCache:
         """(N, K**3) bool: which of each site's submanifold kernel offsets hold a site."""
         def build() -> Tensor:
             offsets = kernel_offsets(kernel_size, coords.device) * tensor_stride
-            return (self._find(coords, offsets, coords, tensor_stride) >= 0).t()
+            dense = _dense_table(coords, offsets, coords, tensor_stride)
+            if dense is not None and native_conv.builds_maps(coords):
+                return native_conv.occupancy(dense.table, dense.base_cells, dense.deltas)
+            found = dense.find() if dense is not None else self._search(coords, offsets, coords)
+            return (found >= 0).t()
 
         return self.get("occupancy", (coords,), (kernel_size, tensor_stride), build)
 
-    def _find(self, base: Tensor, offsets: Tensor, sites: Tensor, step: int) -> Tensor:
-        """(K, M) index of the site at base + offset, -1 where none (see ``_match``)."""
-        found = _dense_lookup(base, offsets, sites, step)
-        if found is not None:
-            return found
+    def _search(self, base: Tensor, offsets: Tensor, sites: Tensor) -> Tensor:
+        """(K, M) index of the site at base + offset, -1 where none, by binary search in the
+        sites' sorted keys (for boxes too large for a dense table)."""
         sorted_sites = self.sorted_keys(sites)
         query = _offset_keys(offsets)[:, None] + pack_keys(base)[None, :]  # (K, M)
         pos = torch.searchsorted(sorted_sites.sorted_keys, query)
@@ -267,9 +270,13 @@ class MapCache:
         multiples of step, as base is. Returns rows (P,) int64 into base, other (P,) int64 into
         the sites, both grouped by offset (row-ascending inside a group), and counts: K ints,
         the pairs per offset. A dense table of the sites' box when it is small (most layers):
-        one lookup per query instead of a binary search; same pairs either way.
+        one lookup per query instead of a binary search, on the CPU in the native kernel's
+        loop; the same pairs every way.
         """
-        found = self._find(base, offsets, sites, step)
+        dense = _dense_table(base, offsets, sites, step)
+        if dense is not None and native_conv.builds_maps(base):
+            return native_conv.match_pairs(dense.table, dense.base_cells, dense.deltas)
+        found = dense.find() if dense is not None else self._search(base, offsets, sites)
         # (K, M) offset-major: one flat nonzero lists the pairs grouped by offset, 2x faster
         # than a 2-D nonzero on the transpose.
         hit = found >= 0
@@ -278,9 +285,22 @@ class MapCache:
         return flat % len(base), other, hit.sum(1).tolist()
 
 
-def _dense_lookup(base: Tensor, offsets: Tensor, sites: Tensor, step: int) -> Tensor | None:
-    """(K, M) site index at base + offset, -1 where none; None when the table of the box
-    around sites and queries would exceed DENSE_CELLS_PER_SITE cells a site."""
+@dataclass(frozen=True)
+class _DenseTable:
+    """A box of cells around the sites and their queries: the site of each cell."""
+
+    table: Tensor  # (cells,) int32 site index, -1 where none
+    base_cells: Tensor  # (M,) int64 cell of each query base site
+    deltas: Tensor  # (K,) int64 cell step of each offset
+
+    def find(self) -> Tensor:
+        """(K, M) index of the site at base + offset, -1 where none."""
+        return self.table[self.deltas[:, None] + self.base_cells[None, :]]
+
+
+def _dense_table(base: Tensor, offsets: Tensor, sites: Tensor, step: int) -> _DenseTable | None:
+    """The table of the box around sites and queries (base + offsets); None where it would
+    exceed DENSE_CELLS_PER_SITE cells a site."""
     lo = torch.minimum(sites[:, 1:].amin(0), base[:, 1:].amin(0) + offsets.amin(0))
     hi = torch.maximum(sites[:, 1:].amax(0), base[:, 1:].amax(0) + offsets.amax(0))
     extent = (hi - lo) // step + 1
@@ -295,7 +315,7 @@ def _dense_lookup(base: Tensor, offsets: Tensor, sites: Tensor, step: int) -> Te
 
     table = torch.full((cells,), -1, dtype=torch.int32, device=sites.device)
     table[cell(sites)] = torch.arange(len(sites), dtype=torch.int32, device=sites.device)
-    return table[(offsets // step * strides).sum(1)[:, None] + cell(base)[None, :]]
+    return _DenseTable(table, cell(base), (offsets // step * strides).sum(1))
 
 
 def ones_input_conv(x: SparseTensor, conv: SparseConv3d) -> Tensor:

@@ -10,16 +10,16 @@ import pytest
 import torch
 
 from graspd.models import native_conv
-from graspd.models.sparse_conv import SparseConv3d, SparseTensor, sparse_quantize
+from graspd.models.sparse_conv import MapCache, SparseConv3d, SparseTensor, sparse_quantize
 
 
 @pytest.fixture
 def fresh_build(monkeypatch, tmp_path):
     """A cache of its own and no library loaded yet; the process's library is back afterwards."""
     monkeypatch.setenv(native_conv.CACHE_ENV, str(tmp_path))
-    native_conv._function.cache_clear()
+    native_conv._library.cache_clear()
     yield tmp_path
-    native_conv._function.cache_clear()
+    native_conv._library.cache_clear()
 
 
 def surface_tensor(channels: int) -> SparseTensor:
@@ -64,6 +64,31 @@ def test_same_sums_as_the_torch_ops_and_deterministic(monkeypatch) -> None:
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5 * float(b.abs().max()))
 
 
+@pytest.mark.skipif(not native_conv.available(), reason="the native kernel did not build here")
+def test_kernel_maps_equal_the_torch_ops(monkeypatch) -> None:
+    """The native queries list the same pairs in the same order, and the same occupancy."""
+    coords = surface_tensor(1).coords
+    coords = coords[torch.randperm(len(coords), generator=torch.Generator().manual_seed(0))]  # any order
+
+    def maps() -> list:
+        cache = MapCache()
+        coarse = cache.coarse_coords(coords, 1)
+        return [cache.submanifold_map(coords, 3, 1), cache.submanifold_map(coarse, 5, 2),
+                cache.downsample_map(coords, 3, 1), cache.downsample_map(coords, 2, 1),
+                cache.upsample_map(coarse, coords, 2, 2), cache.upsample_map(coarse, coords, 3, 2),
+                cache.occupancy(coords, 5, 1)]
+
+    native = maps()
+    monkeypatch.setattr(native_conv, "builds_maps", lambda *_: False)
+    for a, b in zip(native, maps(), strict=True):
+        if isinstance(a, torch.Tensor):
+            assert a.dtype == b.dtype and torch.equal(a, b)
+        else:
+            for field in ("offsets", "counts", "num_out", "identity"):
+                assert getattr(a, field) == getattr(b, field)
+            assert torch.equal(a.in_idx, b.in_idx) and torch.equal(a.out_idx, b.out_idx)
+
+
 def test_switched_off_by_the_environment(monkeypatch, fresh_build) -> None:
     monkeypatch.setenv(native_conv.DISABLE_ENV, "0")
     assert not native_conv.available()
@@ -87,6 +112,6 @@ def test_built_once_into_the_cache(fresh_build) -> None:
     assert native_conv.available()
     (built,) = fresh_build.iterdir()
     stamp = built.stat().st_mtime_ns
-    native_conv._function.cache_clear()
+    native_conv._library.cache_clear()
     assert native_conv.available()
     assert list(fresh_build.iterdir()) == [built] and built.stat().st_mtime_ns == stamp
