@@ -12,8 +12,9 @@ The library is compiled with the machine's C++ compiler (``$CXX``, else ``c++``)
 CPU it runs on (-march=native) and cached in ``$GRASPD_KERNEL_CACHE`` (default
 ``$XDG_CACHE_HOME/graspd/kernels``, else ``~/.cache/graspd/kernels``), keyed by the source, the flags, the
 compiler and the CPU, so a shared home directory never hands one CPU's build to another.
-Where there is no compiler or the build fails, ``available()`` is False, one warning says
-why, and the torch path runs (same sums up to float order). ``GRASPD_NATIVE_CONV=0``
+The cache folder and the library must be this user's and writable by no one else, or the
+library is not loaded. Where there is no compiler or the build fails, ``available()`` is
+False, one warning says why, and the torch path runs (same sums up to float order). ``GRASPD_NATIVE_CONV=0``
 turns the library off. It is linked with -fopenmp; torch has loaded its OpenMP runtime
 (same soname) before, so the kernel's threads are torch's own pool, sized by
 ``torch.get_num_threads()``.
@@ -61,15 +62,27 @@ def _cpu_identity() -> str:
     return "\n".join(sorted({line for line in lines if line.split(":")[0].strip() in wanted}))
 
 
+def _check_private(path: Path) -> None:
+    """Loading a library runs its code: only files and folders of this user that no one else
+    may write (a shared, world-writable cache folder would let anyone plant one)."""
+    info = path.stat()
+    if hasattr(os, "getuid") and info.st_uid != os.getuid():
+        raise RuntimeError(f"{path} belongs to another user")
+    if info.st_mode & 0o022:
+        raise RuntimeError(f"{path} is writable by other users (mode {info.st_mode & 0o777:o})")
+
+
 def _build(compiler: str) -> Path:
     version = subprocess.run([compiler, "--version"], capture_output=True, text=True, check=True,
                              timeout=_BUILD_TIMEOUT_S).stdout
     key = hashlib.sha256("\0".join([SOURCE.read_text(), " ".join(FLAGS), version, platform.machine(),
                                     _cpu_identity()]).encode()).hexdigest()[:16]
     target = cache_dir() / f"kernel_map_conv-{key}.so"
+    target.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
+    _check_private(target.parent)
     if target.exists():
+        _check_private(target)
         return target
-    target.parent.mkdir(parents=True, exist_ok=True)
     # Build beside the target and rename: processes that start together never load half a file.
     with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
         built = Path(tmp) / target.name
@@ -102,7 +115,7 @@ def _library() -> _Library | None:
     try:
         cdll = ctypes.CDLL(str(_build(compiler)))
     except (OSError, RuntimeError, subprocess.SubprocessError) as error:
-        LOG.warning("the sparse conv's native kernel did not build, torch ops run instead: %s", error)
+        LOG.warning("the sparse conv's native kernel is not used, torch ops run instead: %s", error)
         return None
     p, i, threads = ctypes.c_void_p, ctypes.c_int64, ctypes.c_int
     signatures = {"graspd_kernel_map_conv": [p, i, p, i, p, p, p, p, i, p, i, threads],

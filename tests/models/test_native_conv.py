@@ -16,9 +16,10 @@ from graspd.models.sparse_conv import MapCache, SparseConv3d, SparseTensor, spar
 @pytest.fixture
 def fresh_build(monkeypatch, tmp_path):
     """A cache of its own and no library loaded yet; the process's library is back afterwards."""
-    monkeypatch.setenv(native_conv.CACHE_ENV, str(tmp_path))
+    cache = tmp_path / "kernels"
+    monkeypatch.setenv(native_conv.CACHE_ENV, str(cache))
     native_conv._library.cache_clear()
-    yield tmp_path
+    yield cache
     native_conv._library.cache_clear()
 
 
@@ -92,14 +93,14 @@ def test_kernel_maps_equal_the_torch_ops(monkeypatch) -> None:
 def test_switched_off_by_the_environment(monkeypatch, fresh_build) -> None:
     monkeypatch.setenv(native_conv.DISABLE_ENV, "0")
     assert not native_conv.available()
-    assert not list(fresh_build.iterdir())
+    assert not fresh_build.exists()
 
 
 def test_a_failed_build_falls_back_with_a_warning(monkeypatch, fresh_build, caplog) -> None:
     monkeypatch.setenv("CXX", "false")  # exits 1 to everything
     with caplog.at_level(logging.WARNING, logger=native_conv.__name__):
         assert not native_conv.available()
-    assert "did not build" in caplog.text
+    assert "is not used" in caplog.text
     x = surface_tensor(8)
     conv = SparseConv3d(8, 16, 3)
     assert not native_conv.applies(x.feats, conv.weight)
@@ -108,8 +109,18 @@ def test_a_failed_build_falls_back_with_a_warning(monkeypatch, fresh_build, capl
 
 
 @pytest.mark.skipif(not (shutil.which("c++") or shutil.which("g++")), reason="no C++ compiler")
+def test_a_cache_others_may_write_is_not_loaded(fresh_build, caplog) -> None:
+    fresh_build.mkdir()
+    fresh_build.chmod(0o777)  # e.g. GRASPD_KERNEL_CACHE pointed at a shared folder
+    with caplog.at_level(logging.WARNING, logger=native_conv.__name__):
+        assert not native_conv.available()
+    assert "writable by other users" in caplog.text and not list(fresh_build.iterdir())
+
+
+@pytest.mark.skipif(not (shutil.which("c++") or shutil.which("g++")), reason="no C++ compiler")
 def test_built_once_into_the_cache(fresh_build) -> None:
     assert native_conv.available()
+    assert fresh_build.stat().st_mode & 0o777 == 0o700
     (built,) = fresh_build.iterdir()
     stamp = built.stat().st_mtime_ns
     native_conv._library.cache_clear()
