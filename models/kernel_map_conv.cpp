@@ -78,6 +78,43 @@ inline void chunk(const float* feats, int64_t cin, const float* w, int64_t cout,
   if (col < cout) column_block<1>(feats, cin, w, cout, ins, outs, m, out, col);
 }
 
+
+// The weight gradient of R rows of W (input channels c0..c0 + R) x NB vectors of columns from
+// col, over m pairs: grad[c][col..] += sum_p feats[ins[p]][c] * grad_out[outs[p]][col..].
+template <int R, int NB>
+inline void weight_tile(const float* feats, int64_t cin, const float* grad_out, int64_t cout,
+                        const int64_t* ins, const int64_t* outs, int64_t m, float* grad,
+                        int64_t c0, int64_t col) {
+  Vec acc[R][NB];
+  for (int r = 0; r < R; ++r)
+    for (int b = 0; b < NB; ++b) acc[r][b] = load(grad + (c0 + r) * cout + col + kLanes * b);
+  for (int64_t p = 0; p < m; ++p) {
+    const float* g = grad_out + outs[p] * cout + col;
+    const float* x = feats + ins[p] * cin + c0;
+    Vec gv[NB];
+    for (int b = 0; b < NB; ++b) gv[b] = load(g + kLanes * b);
+    for (int r = 0; r < R; ++r) {
+      const float xs = x[r];
+      for (int b = 0; b < NB; ++b) acc[r][b] += gv[b] * xs;
+    }
+  }
+  for (int r = 0; r < R; ++r)
+    for (int b = 0; b < NB; ++b) store(grad + (c0 + r) * cout + col + kLanes * b, acc[r][b]);
+}
+
+template <int NB>
+inline void weight_columns(const float* feats, int64_t cin, const float* grad_out, int64_t cout,
+                           const int64_t* ins, const int64_t* outs, int64_t m, float* grad, int64_t col) {
+  int64_t c0 = 0;
+  for (; c0 + 4 <= cin; c0 += 4) weight_tile<4, NB>(feats, cin, grad_out, cout, ins, outs, m, grad, c0, col);
+  switch (cin - c0) {
+    case 3: weight_tile<3, NB>(feats, cin, grad_out, cout, ins, outs, m, grad, c0, col); break;
+    case 2: weight_tile<2, NB>(feats, cin, grad_out, cout, ins, outs, m, grad, c0, col); break;
+    case 1: weight_tile<1, NB>(feats, cin, grad_out, cout, ins, outs, m, grad, c0, col); break;
+    default: break;
+  }
+}
+
 }  // namespace
 
 // feats (num_in, cin), weight (num_offsets, cin, cout), out (num_out, cout): float32, C order.
@@ -151,5 +188,32 @@ extern "C" void graspd_occupancy(const int32_t* table, const int64_t* base_cells
     const int32_t* at = table + base_cells[m];
     bool* row = occupied + m * num_offsets;
     for (int64_t k = 0; k < num_offsets; ++k) row[k] = at[deltas[k]] >= 0;
+  }
+}
+
+// grad_weight (num_offsets, cin, cout) += for each run s, the sum over its pairs p of
+// feats[in_idx[p]]^T grad_out[out_idx[p]], into grad_weight[offsets[s]]. Runs are spread
+// over the threads (each W[k] has one writer); inside a run, chunks of kChunk pairs pass
+// every tile of W while their rows stay in L1.
+extern "C" void graspd_kernel_map_weight_grad(const float* feats, int64_t cin, const float* grad_out,
+                                              int64_t cout, const int64_t* in_idx, const int64_t* out_idx,
+                                              const int64_t* offsets, const int64_t* starts,
+                                              int64_t num_segments, float* grad_weight, int num_threads) {
+#pragma omp parallel for schedule(dynamic, 1) num_threads(num_threads)
+  for (int64_t s = 0; s < num_segments; ++s) {
+    float* grad = grad_weight + offsets[s] * cin * cout;
+    for (int64_t a = starts[s]; a < starts[s + 1]; a += kChunk) {
+      const int64_t m = starts[s + 1] - a < kChunk ? starts[s + 1] - a : kChunk;
+      const int64_t* ins = in_idx + a;
+      const int64_t* outs = out_idx + a;
+      int64_t col = 0;
+      for (; col + 3 * kLanes <= cout; col += 3 * kLanes)
+        weight_columns<3>(feats, cin, grad_out, cout, ins, outs, m, grad, col);
+      if (col + 2 * kLanes <= cout) {
+        weight_columns<2>(feats, cin, grad_out, cout, ins, outs, m, grad, col);
+        col += 2 * kLanes;
+      }
+      if (col < cout) weight_columns<1>(feats, cin, grad_out, cout, ins, outs, m, grad, col);
+    }
   }
 }

@@ -98,6 +98,7 @@ def _build(compiler: str) -> Path:
 @dataclass(frozen=True)
 class _Library:
     kernel_map_conv: ctypes._CFuncPtr
+    kernel_map_weight_grad: ctypes._CFuncPtr
     match_pairs: ctypes._CFuncPtr
     occupancy: ctypes._CFuncPtr
 
@@ -119,12 +120,14 @@ def _library() -> _Library | None:
         return None
     p, i, threads = ctypes.c_void_p, ctypes.c_int64, ctypes.c_int
     signatures = {"graspd_kernel_map_conv": [p, i, p, i, p, p, p, p, i, p, i, threads],
+                  "graspd_kernel_map_weight_grad": [p, i, p, i, p, p, p, p, i, p, threads],
                   "graspd_match_pairs": [p, p, i, p, i, p, p, p, threads],
                   "graspd_occupancy": [p, p, i, p, i, p, threads]}
     for name, argtypes in signatures.items():
         getattr(cdll, name).argtypes = argtypes
         getattr(cdll, name).restype = None
-    return _Library(cdll.graspd_kernel_map_conv, cdll.graspd_match_pairs, cdll.graspd_occupancy)
+    return _Library(cdll.graspd_kernel_map_conv, cdll.graspd_kernel_map_weight_grad, cdll.graspd_match_pairs,
+                    cdll.graspd_occupancy)
 
 
 def available() -> bool:
@@ -158,6 +161,21 @@ def kernel_map_conv_(out: Tensor, feats: Tensor, weight: Tensor, in_idx: Tensor,
                                in_idx.data_ptr(), out_idx.data_ptr(), offsets.data_ptr(), starts.data_ptr(),
                                len(offsets), out.data_ptr(), len(out), torch.get_num_threads())
     return out
+
+
+def kernel_map_weight_grad_(grad_weight: Tensor, feats: Tensor, grad_out: Tensor, in_idx: Tensor,
+                            out_idx: Tensor, offsets: Tensor, starts: Tensor) -> Tensor:
+    """grad_weight[offsets[s]] += feats[in_idx[p]]^T grad_out[out_idx[p]] summed over the pairs p
+    of each run s (as ``kernel_map_conv_``). grad_weight (K, Cin, Cout), feats (N, Cin),
+    grad_out (M, Cout): CPU float32, Cout a multiple of LANES. In place."""
+    feats, grad_out = feats.contiguous(), grad_out.contiguous()
+    if not grad_weight.is_contiguous():
+        raise ValueError("grad_weight must be contiguous")
+    _library().kernel_map_weight_grad(feats.data_ptr(), feats.shape[1], grad_out.data_ptr(),
+                                      grad_out.shape[1], in_idx.data_ptr(), out_idx.data_ptr(),
+                                      offsets.data_ptr(), starts.data_ptr(), len(offsets),
+                                      grad_weight.data_ptr(), torch.get_num_threads())
+    return grad_weight
 
 
 def match_pairs(table: Tensor, base_cells: Tensor, deltas: Tensor) -> tuple[Tensor, Tensor, list[int]]:

@@ -31,7 +31,9 @@ float32: the compiled kernel, which fuses gather, matmul and scatter (docs/RESUL
 "Eighth pass"); elsewhere, or without a compiler: one index_select of all input rows, one
 matmul per offset, one index_add_ (index_select, not fancy indexing: its backward is 5x
 faster, docs/CONVENTIONS.md).
-The input gradient takes the same path; the weight gradient is one matmul per offset.
+The gradients take the same paths: in C++ the input gradient is the same fused sum with
+the pairs reversed and the weight gradient a fused gather and outer-product sum; in torch
+ops one matmul per offset each.
 On CPU the result is deterministic; on CUDA index_add_ accumulates with atomics, so float
 sums may differ in the last bits between runs.
 """
@@ -396,15 +398,19 @@ class _KernelMapConv(torch.autograd.Function):
         if native_feats:
             native_conv.kernel_map_conv_(grad_feats, grad_out, weight_t, kmap.out_idx, kmap.in_idx,
                                          *kmap.segments)
-        torch_feats = need_feats and not native_feats
-        if torch_feats or need_weight:
+        native_weight = need_weight and native_conv.applies(feats, weight)
+        if native_weight:
+            native_conv.kernel_map_weight_grad_(grad_weight, feats, grad_out, kmap.in_idx, kmap.out_idx,
+                                                *kmap.segments)
+        torch_feats, torch_weight = need_feats and not native_feats, need_weight and not native_weight
+        if torch_feats or torch_weight:
             grad_rows = grad_out.index_select(0, kmap.out_idx)  # (P, Cout)
-            gathered = feats.index_select(0, kmap.in_idx) if need_weight else None
+            gathered = feats.index_select(0, kmap.in_idx) if torch_weight else None
             grad_in_rows = feats.new_empty((len(kmap.in_idx), feats.shape[1])) if torch_feats else None
             for k, rows in _segments(kmap):
                 if torch_feats:
                     torch.mm(grad_rows[rows], weight_t[k], out=grad_in_rows[rows])
-                if need_weight:
+                if torch_weight:
                     torch.mm(gathered[rows].t(), grad_rows[rows], out=grad_weight[k])
             if torch_feats:
                 grad_feats.index_add_(0, kmap.in_idx, grad_in_rows)
