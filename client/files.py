@@ -53,7 +53,8 @@ def ensure_writable(path: str | os.PathLike, flag: str, *, directory: bool) -> N
     """Raise ValueError naming ``flag`` unless ``path`` (a folder, created if missing, or a file's
     folder) takes a file: a read-only or full disk fails before hours of work, not after."""
     folder = Path(path) if directory else Path(path).parent
-    probe = folder / ".graspd-write-check"
+    # A name of its own: the processes of one distributed run check one --out together.
+    probe = folder / f".graspd-write-check-{os.getpid()}-{secrets.token_hex(4)}"
     try:
         folder.mkdir(parents=True, exist_ok=True)
         write_bytes_atomic(probe, b"graspd")

@@ -43,3 +43,16 @@ def test_full_and_read_only_disks(small_disks):
     with pytest.raises(OSError), atomic_output(full / "big.bin") as tmp:
         tmp.write_bytes(b"x" * 1_000_000)
     assert [p.name for p in full.rglob("*") if p.is_file()] == ["filler"]  # no half-written file
+
+
+def test_write_checks_of_processes_sharing_a_folder_do_not_collide(tmp_path):
+    """The ranks of a distributed run check one --out at once: each probe has its own name."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    def check(_: int) -> None:
+        for _ in range(50):
+            ensure_writable(tmp_path, "--out", directory=True)
+
+    with ThreadPoolExecutor(8) as pool:
+        list(pool.map(check, range(8)))
+    assert list(tmp_path.iterdir()) == []
