@@ -43,6 +43,11 @@ DISABLE_ENV = "GRASPD_NATIVE_CONV"  # "0": always the torch path
 CACHE_ENV = "GRASPD_KERNEL_CACHE"
 FLAGS = ("-O3", "-march=native", "-ffp-contract=fast", "-fopenmp", "-shared", "-fPIC", "-std=c++17")
 LANES = 8  # output columns a vector holds (kernel_map_conv.cpp kLanes)
+# Where W[k] is large and every offset has many pairs, MKL's per-offset matmuls on the gathered
+# rows match or beat the fused loop (the paper-size erf's 192-320 x 192 layers at 1.3k-12.7k
+# sites took 1.0-1.2x the torch ops' time, docs/RESULTS.md "Eighth pass"): those keep torch ops.
+WIDE_WEIGHT = 32768  # Cin x Cout
+WIDE_PAIRS = 256  # pairs per kernel offset
 _BUILD_TIMEOUT_S = 120
 
 
@@ -135,9 +140,12 @@ def available() -> bool:
     return _library() is not None
 
 
-def applies(feats: Tensor, weight: Tensor) -> bool:
-    """Whether these operands take the native kernel-map sum: CPU float32, output columns a
-    multiple of LANES, and the library loaded. Everything else (CUDA, float64) takes torch ops."""
+def applies(feats: Tensor, weight: Tensor, pairs_per_offset: float) -> bool:
+    """Whether these operands take the native kernel-map sums: CPU float32, output columns a
+    multiple of LANES, not a wide layer with many pairs (below), and the library loaded.
+    Everything else (CUDA, float64) takes torch ops."""
+    if weight.shape[1] * weight.shape[2] > WIDE_WEIGHT and pairs_per_offset > WIDE_PAIRS:
+        return False
     return (feats.device.type == "cpu" and feats.dtype == torch.float32 and weight.dtype == torch.float32
             and weight.shape[2] % LANES == 0 and available())
 

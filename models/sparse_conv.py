@@ -132,6 +132,11 @@ class KernelMap:
     num_out: int
     identity: int | None = None
 
+    @property
+    def pairs_per_offset(self) -> float:
+        """The mean pairs of an offset that has any (the identity's left out)."""
+        return len(self.in_idx) / max(len(self.offsets), 1)
+
     @functools.cached_property
     def segments(self) -> tuple[Tensor, Tensor]:
         """(S,) weight index and (S + 1,) first pair of each offset's run, int64: the runs as
@@ -363,7 +368,7 @@ class _KernelMapConv(torch.autograd.Function):
             out = feats.mm(weight[kmap.identity])
         else:
             out = feats.new_zeros((kmap.num_out, weight.shape[2]))
-        if kmap.offsets and native_conv.applies(feats, weight):
+        if kmap.offsets and native_conv.applies(feats, weight, kmap.pairs_per_offset):
             native_conv.kernel_map_conv_(out, feats, weight, kmap.in_idx, kmap.out_idx, *kmap.segments)
         elif kmap.offsets:
             gathered = feats.index_select(0, kmap.in_idx)
@@ -394,11 +399,11 @@ class _KernelMapConv(torch.autograd.Function):
             return grad_feats, grad_weight, None
         weight_t = weight.transpose(1, 2)
         # The input gradient is the same sum with the pairs reversed and W[k] transposed.
-        native_feats = need_feats and native_conv.applies(grad_out, weight_t)
+        native_feats = need_feats and native_conv.applies(grad_out, weight_t, kmap.pairs_per_offset)
         if native_feats:
             native_conv.kernel_map_conv_(grad_feats, grad_out, weight_t, kmap.out_idx, kmap.in_idx,
                                          *kmap.segments)
-        native_weight = need_weight and native_conv.applies(feats, weight)
+        native_weight = need_weight and native_conv.applies(feats, weight, kmap.pairs_per_offset)
         if native_weight:
             native_conv.kernel_map_weight_grad_(grad_weight, feats, grad_out, kmap.in_idx, kmap.out_idx,
                                                 *kmap.segments)

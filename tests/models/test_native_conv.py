@@ -90,6 +90,16 @@ def test_kernel_maps_equal_the_torch_ops(monkeypatch) -> None:
             assert torch.equal(a.in_idx, b.in_idx) and torch.equal(a.out_idx, b.out_idx)
 
 
+def test_wide_layers_with_many_pairs_keep_the_torch_ops() -> None:
+    feats = torch.zeros(10, 192)
+    wide, narrow = torch.zeros(27, 192, 192), torch.zeros(27, 192, 48)
+    assert native_conv.applies(feats, wide, 200) == native_conv.available()  # few pairs an offset
+    assert not native_conv.applies(feats, wide, 600)
+    assert native_conv.applies(feats, narrow, 5000) == native_conv.available()
+    assert not native_conv.applies(feats.double(), narrow.double(), 100)
+    assert not native_conv.applies(feats, torch.zeros(27, 192, 12), 100)  # Cout not a multiple of 8
+
+
 def test_switched_off_by_the_environment(monkeypatch, fresh_build) -> None:
     monkeypatch.setenv(native_conv.DISABLE_ENV, "0")
     assert not native_conv.available()
@@ -103,7 +113,7 @@ def test_a_failed_build_falls_back_with_a_warning(monkeypatch, fresh_build, capl
     assert "is not used" in caplog.text
     x = surface_tensor(8)
     conv = SparseConv3d(8, 16, 3)
-    assert not native_conv.applies(x.feats, conv.weight)
+    assert not native_conv.applies(x.feats, conv.weight, 100)
     out = conv(x).feats  # the torch ops
     assert out.shape == (len(x.coords), 16) and torch.isfinite(out).all()
 
