@@ -25,6 +25,7 @@ import torch
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection
 
+from graspd.models import native_conv
 from graspd.models.checkpoint_io import CheckpointError
 from graspd.models.collision_detector import CollisionConfig
 from graspd.models.process_settings import configure_process
@@ -55,6 +56,8 @@ class GraspServer:
                                            CollisionConfig(collision_thresh=config.collision_thresh))
         for m in self.engine.models:
             self.metrics.model_info.labels(m.kind).info({"name": m.name, "version": m.version})
+        self.native_conv = torch.device(config.device).type == "cpu" and native_conv.available()
+        self.metrics.native_conv.set(int(self.native_conv))
         self.servicer = GraspDetectorServicer(self.engine, SERVER_LIMITS, self.metrics)
         self.health = health.HealthServicer()
         self._set_health(health_pb2.HealthCheckResponse.NOT_SERVING)
@@ -107,7 +110,9 @@ class GraspServer:
             self.engine.warm_up()
         self.servicer.ready.set()
         self._set_health(health_pb2.HealthCheckResponse.SERVING)
-        LOG.info("SERVING %s", ", ".join(f"{m.kind} {m.name}@{m.version}" for m in self.engine.models))
+        models = ", ".join(f"{m.kind} {m.name}@{m.version}" for m in self.engine.models)
+        conv = "the native kernel" if self.native_conv else "PyTorch ops"
+        LOG.info("SERVING %s; sparse conv on %s", models, conv)
 
     def stop(self) -> None:
         LOG.info("draining: NOT_SERVING for %.1f s, then in-flight requests get %.1f s",

@@ -54,6 +54,10 @@ class ServerMetrics:
         self.grasps_returned = Histogram("graspd_grasps_returned", "grasps in a DetectGrasps response",
                                          buckets=GRASP_BUCKETS, registry=r)
         self.model_info = Info("graspd_model", "loaded models", ["kind"], registry=r)
+        self.native_conv = Gauge("graspd_sparse_conv_native",
+                                 "1: the sparse conv runs its compiled C++ kernel (a CPU server); "
+                                 "0: PyTorch ops (a GPU server, or no compiler or a failed build: the log)",
+                                 registry=r)
 
     def serve(self, port: int, host: str = "0.0.0.0", access: MetricsAccess | None = None) -> int:
         """Prometheus text on http(s)://host:port/metrics from a daemon thread; returns the port.

@@ -22,6 +22,7 @@ from graspd.client.local_server import LocalServer
 from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
 from graspd.client.proto.graspd.v1 import graspd_pb2_grpc as pb_grpc
 from graspd.client.sdk import GraspClient, GraspdError
+from graspd.models import native_conv
 from graspd.models.shipped import SHIPPED_GRASP_CHECKPOINT
 
 from ..live_server import free_port, server_command, table_scene
@@ -264,6 +265,7 @@ def test_metrics_scrape(grasp_server) -> None:
     assert metric(after, "graspd_grasps_returned_count") >= 1
     assert metric(after, "graspd_in_flight_requests") == 0
     assert metric(after, "graspd_model_info", kind="grasp", name="tiny-server") == 1
+    assert metric(after, "graspd_sparse_conv_native") == int(native_conv.available())  # a CPU server
 
 
 # -- servers of their own ---------------------------------------------------------------------
