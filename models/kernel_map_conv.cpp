@@ -7,8 +7,8 @@
 //
 // Threads: each owns a contiguous range of output rows and takes, offset by offset, only the
 // pairs that land in it, so no two threads write one row and no barrier is needed between
-// offsets. Within a thread, pairs run in chunks of CHUNK: a block of weight columns stays in
-// L1 while the chunk's tiles of 4 pairs x 24 columns (12 vector accumulators) pass over it.
+// offsets. Within a thread, pairs run in chunks of kChunk: a block of weight columns stays in
+// L1 while the chunk's tiles of 6 pairs x 16 columns (12 vector accumulators) pass over it.
 #include <omp.h>
 
 #include <cstdint>
@@ -53,12 +53,18 @@ inline void tile(const float* feats, int64_t cin, const float* w, int64_t cout, 
   }
 }
 
+// Rows of a tile: 6 pairs (or input channels) x 2 vectors = 12 accumulators and 2 weight
+// vectors of the 16 registers; 6 x 16 ran the erf-cpu layers in 0.88x the time of 4 x 24.
+constexpr int kTileRows = 6;
+
 template <int NB>
 inline void column_block(const float* feats, int64_t cin, const float* w, int64_t cout,
                          const int64_t* ins, const int64_t* outs, int64_t m, float* out, int64_t col) {
   int64_t t = 0;
-  for (; t + 4 <= m; t += 4) tile<4, NB>(feats, cin, w, cout, ins + t, outs + t, out, col);
+  for (; t + kTileRows <= m; t += kTileRows) tile<kTileRows, NB>(feats, cin, w, cout, ins + t, outs + t, out, col);
   switch (m - t) {
+    case 5: tile<5, NB>(feats, cin, w, cout, ins + t, outs + t, out, col); break;
+    case 4: tile<4, NB>(feats, cin, w, cout, ins + t, outs + t, out, col); break;
     case 3: tile<3, NB>(feats, cin, w, cout, ins + t, outs + t, out, col); break;
     case 2: tile<2, NB>(feats, cin, w, cout, ins + t, outs + t, out, col); break;
     case 1: tile<1, NB>(feats, cin, w, cout, ins + t, outs + t, out, col); break;
@@ -70,14 +76,9 @@ inline void column_block(const float* feats, int64_t cin, const float* w, int64_
 inline void chunk(const float* feats, int64_t cin, const float* w, int64_t cout, const int64_t* ins,
                   const int64_t* outs, int64_t m, float* out) {
   int64_t col = 0;
-  for (; col + 3 * kLanes <= cout; col += 3 * kLanes) column_block<3>(feats, cin, w, cout, ins, outs, m, out, col);
-  if (col + 2 * kLanes <= cout) {
-    column_block<2>(feats, cin, w, cout, ins, outs, m, out, col);
-    col += 2 * kLanes;
-  }
+  for (; col + 2 * kLanes <= cout; col += 2 * kLanes) column_block<2>(feats, cin, w, cout, ins, outs, m, out, col);
   if (col < cout) column_block<1>(feats, cin, w, cout, ins, outs, m, out, col);
 }
-
 
 // The weight gradient of R rows of W (input channels c0..c0 + R) x NB vectors of columns from
 // col, over m pairs: grad[c][col..] += sum_p feats[ins[p]][c] * grad_out[outs[p]][col..].
@@ -106,8 +107,11 @@ template <int NB>
 inline void weight_columns(const float* feats, int64_t cin, const float* grad_out, int64_t cout,
                            const int64_t* ins, const int64_t* outs, int64_t m, float* grad, int64_t col) {
   int64_t c0 = 0;
-  for (; c0 + 4 <= cin; c0 += 4) weight_tile<4, NB>(feats, cin, grad_out, cout, ins, outs, m, grad, c0, col);
+  for (; c0 + kTileRows <= cin; c0 += kTileRows)
+    weight_tile<kTileRows, NB>(feats, cin, grad_out, cout, ins, outs, m, grad, c0, col);
   switch (cin - c0) {
+    case 5: weight_tile<5, NB>(feats, cin, grad_out, cout, ins, outs, m, grad, c0, col); break;
+    case 4: weight_tile<4, NB>(feats, cin, grad_out, cout, ins, outs, m, grad, c0, col); break;
     case 3: weight_tile<3, NB>(feats, cin, grad_out, cout, ins, outs, m, grad, c0, col); break;
     case 2: weight_tile<2, NB>(feats, cin, grad_out, cout, ins, outs, m, grad, c0, col); break;
     case 1: weight_tile<1, NB>(feats, cin, grad_out, cout, ins, outs, m, grad, c0, col); break;
@@ -194,7 +198,7 @@ extern "C" void graspd_occupancy(const int32_t* table, const int64_t* base_cells
 // grad_weight (num_offsets, cin, cout) += for each run s, the sum over its pairs p of
 // feats[in_idx[p]]^T grad_out[out_idx[p]], into grad_weight[offsets[s]]. Runs are spread
 // over the threads (each W[k] has one writer); inside a run, chunks of kChunk pairs pass
-// every tile of W while their rows stay in L1.
+// every 6 x 16 tile of W while their rows stay in L1.
 extern "C" void graspd_kernel_map_weight_grad(const float* feats, int64_t cin, const float* grad_out,
                                               int64_t cout, const int64_t* in_idx, const int64_t* out_idx,
                                               const int64_t* offsets, const int64_t* starts,
@@ -207,12 +211,8 @@ extern "C" void graspd_kernel_map_weight_grad(const float* feats, int64_t cin, c
       const int64_t* ins = in_idx + a;
       const int64_t* outs = out_idx + a;
       int64_t col = 0;
-      for (; col + 3 * kLanes <= cout; col += 3 * kLanes)
-        weight_columns<3>(feats, cin, grad_out, cout, ins, outs, m, grad, col);
-      if (col + 2 * kLanes <= cout) {
+      for (; col + 2 * kLanes <= cout; col += 2 * kLanes)
         weight_columns<2>(feats, cin, grad_out, cout, ins, outs, m, grad, col);
-        col += 2 * kLanes;
-      }
       if (col < cout) weight_columns<1>(feats, cin, grad_out, cout, ins, outs, m, grad, col);
     }
   }

@@ -116,7 +116,7 @@ def _library() -> _Library | None:
     compiler = os.environ.get("CXX") or shutil.which("c++") or shutil.which("g++")
     if compiler is None:
         LOG.warning("no C++ compiler (set CXX or install g++): the sparse conv runs on torch ops, "
-                    "a detection about 1.25x slower on the CPU")
+                    "a detection 1.25-1.45x slower on the CPU")
         return None
     try:
         cdll = ctypes.CDLL(str(_build(compiler)))
