@@ -49,6 +49,14 @@ def describe_write_error(err: OSError, output: str) -> str:
     return f"{output}: cannot write: {err.strerror or err}"
 
 
+def cache_dir(env: str, name: str) -> Path:
+    """A graspd cache folder: ``$env`` when set, else ``$XDG_CACHE_HOME/graspd/name``, else
+    ``~/.cache/graspd/name`` (the XDG base directory convention)."""
+    if value := os.environ.get(env):
+        return Path(value)
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "graspd" / name
+
+
 def ensure_writable(path: str | os.PathLike, flag: str, *, directory: bool) -> None:
     """Raise ValueError naming ``flag`` unless ``path`` (a folder, created if missing, or a file's
     folder) takes a file: a read-only or full disk fails before hours of work, not after."""

@@ -15,7 +15,6 @@ directory is ``$GRASPD_LABEL_CACHE``, else ``$XDG_CACHE_HOME/graspd/labels``, el
 from __future__ import annotations
 
 import hashlib
-import os
 import shutil
 import tempfile
 from collections.abc import Callable
@@ -23,6 +22,8 @@ from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
+
+from graspd.client.files import cache_dir
 
 STORE_VERSION = 1  # bump when the decoded arrays change meaning
 
@@ -37,10 +38,7 @@ Decoder = Callable[[Path], ObjectLabels]
 
 
 def default_cache_dir() -> Path:
-    if env := os.environ.get("GRASPD_LABEL_CACHE"):
-        return Path(env)
-    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-    return Path(base) / "graspd" / "labels"
+    return cache_dir("GRASPD_LABEL_CACHE", "labels")
 
 
 class ObjectLabelStore:

@@ -1,23 +1,24 @@
 """The sparse conv's inner loops as compiled C++, built on first use (models/kernel_map_conv.cpp):
-the kernel-map sum and the kernel-map queries against a dense table.
+the kernel-map sums (forward, input and weight gradients) and the kernel-map queries against
+a dense table.
 
 Why by hand: torch ops can only gather the pairs' rows into a buffer, multiply it offset by
 offset and scatter the products back, which leaves the conv at about a third of a plain
-matmul's FLOP/s on the CPU (docs/RESULTS.md "Sixth pass"); the fused loop reads each input
-row straight into registers. The queries, as torch ops, materialise (offsets, sites) index,
-hit and nonzero tensors; the loop writes the pairs. No maintained CPU library does either for
+matmul's FLOP/s on the CPU (docs/RESULTS.md "Sixth pass"); the fused loops read each row
+straight into registers. The queries, as torch ops, materialise (offsets, sites) index, hit
+and nonzero tensors; the loop writes the pairs. No maintained CPU library does either for
 these kernel maps.
 
-The library is compiled with the machine's C++ compiler (``$CXX``, else ``c++``) for the
-CPU it runs on (-march=native) and cached in ``$GRASPD_KERNEL_CACHE`` (default
-``$XDG_CACHE_HOME/graspd/kernels``, else ``~/.cache/graspd/kernels``), keyed by the source, the flags, the
-compiler and the CPU, so a shared home directory never hands one CPU's build to another.
-The cache folder and the library must be this user's and writable by no one else, or the
-library is not loaded. Where there is no compiler or the build fails, ``available()`` is
-False, one warning says why, and the torch path runs (same sums up to float order). ``GRASPD_NATIVE_CONV=0``
-turns the library off. It is linked with -fopenmp; torch has loaded its OpenMP runtime
-(same soname) before, so the kernel's threads are torch's own pool, sized by
-``torch.get_num_threads()``.
+The library is compiled with the machine's C++ compiler (``$CXX``, else ``c++``) for the CPU
+it runs on (-march=native) and cached in ``$GRASPD_KERNEL_CACHE`` (default
+``$XDG_CACHE_HOME/graspd/kernels``, else ``~/.cache/graspd/kernels``), keyed by the source,
+the flags, the compiler and the CPU, so a shared home directory never hands one CPU's build
+to another. The cache folder and the library must be this user's and writable by no one
+else, or the library is not loaded. Where there is no compiler or the build fails,
+``available()`` is False, one warning says why, and the torch path runs (same sums up to
+float order). ``GRASPD_NATIVE_CONV=0`` turns the library off. It is linked with -fopenmp;
+torch has loaded its OpenMP runtime (same soname) before, so the kernel's threads are
+torch's own pool, sized by ``torch.get_num_threads()``.
 """
 
 from __future__ import annotations
@@ -37,6 +38,8 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
+from graspd.client.files import cache_dir
+
 LOG = logging.getLogger(__name__)
 SOURCE = Path(__file__).with_name("kernel_map_conv.cpp")
 DISABLE_ENV = "GRASPD_NATIVE_CONV"  # "0": always the torch path
@@ -49,12 +52,6 @@ LANES = 8  # output columns a vector holds (kernel_map_conv.cpp kLanes)
 WIDE_WEIGHT = 32768  # Cin x Cout
 WIDE_PAIRS = 256  # pairs per kernel offset
 _BUILD_TIMEOUT_S = 120
-
-
-def cache_dir() -> Path:
-    if os.environ.get(CACHE_ENV):
-        return Path(os.environ[CACHE_ENV])
-    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "graspd" / "kernels"
 
 
 def _cpu_identity() -> str:
@@ -82,7 +79,7 @@ def _build(compiler: str) -> Path:
                              timeout=_BUILD_TIMEOUT_S).stdout
     key = hashlib.sha256("\0".join([SOURCE.read_text(), " ".join(FLAGS), version, platform.machine(),
                                     _cpu_identity()]).encode()).hexdigest()[:16]
-    target = cache_dir() / f"kernel_map_conv-{key}.so"
+    target = cache_dir(CACHE_ENV, "kernels") / f"kernel_map_conv-{key}.so"
     target.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
     _check_private(target.parent)
     if target.exists():
