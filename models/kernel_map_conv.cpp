@@ -13,6 +13,7 @@
 
 #include <cstdint>
 #include <cstring>
+#include <type_traits>
 
 namespace {
 
@@ -57,27 +58,41 @@ inline void tile(const float* feats, int64_t cin, const float* w, int64_t cout, 
 // vectors of the 16 registers; 6 x 16 ran the erf-cpu layers in 0.88x the time of 4 x 24.
 constexpr int kTileRows = 6;
 
-template <int NB>
-inline void column_block(const float* feats, int64_t cin, const float* w, int64_t cout,
-                         const int64_t* ins, const int64_t* outs, int64_t m, float* out, int64_t col) {
+template <int N>
+using Const = std::integral_constant<int, N>;
+
+// f(Const<R>{}, first) over [0, n) in tiles of kTileRows rows, the last one shorter.
+template <class F>
+inline void in_row_tiles(int64_t n, F&& f) {
   int64_t t = 0;
-  for (; t + kTileRows <= m; t += kTileRows) tile<kTileRows, NB>(feats, cin, w, cout, ins + t, outs + t, out, col);
-  switch (m - t) {
-    case 5: tile<5, NB>(feats, cin, w, cout, ins + t, outs + t, out, col); break;
-    case 4: tile<4, NB>(feats, cin, w, cout, ins + t, outs + t, out, col); break;
-    case 3: tile<3, NB>(feats, cin, w, cout, ins + t, outs + t, out, col); break;
-    case 2: tile<2, NB>(feats, cin, w, cout, ins + t, outs + t, out, col); break;
-    case 1: tile<1, NB>(feats, cin, w, cout, ins + t, outs + t, out, col); break;
+  for (; t + kTileRows <= n; t += kTileRows) f(Const<kTileRows>{}, t);
+  switch (n - t) {
+    case 5: f(Const<5>{}, t); break;
+    case 4: f(Const<4>{}, t); break;
+    case 3: f(Const<3>{}, t); break;
+    case 2: f(Const<2>{}, t); break;
+    case 1: f(Const<1>{}, t); break;
     default: break;
   }
 }
 
-// Every column of m pairs; cout is a multiple of kLanes (models/native_conv.py checks).
+// f(Const<NB>{}, col) over the cout columns in blocks of 2 vectors, the last one 1 if cout is
+// an odd number of vectors; cout is a multiple of kLanes (models/native_conv.py checks).
+template <class F>
+inline void in_column_blocks(int64_t cout, F&& f) {
+  int64_t col = 0;
+  for (; col + 2 * kLanes <= cout; col += 2 * kLanes) f(Const<2>{}, col);
+  if (col < cout) f(Const<1>{}, col);
+}
+
+// Every column of m pairs.
 inline void chunk(const float* feats, int64_t cin, const float* w, int64_t cout, const int64_t* ins,
                   const int64_t* outs, int64_t m, float* out) {
-  int64_t col = 0;
-  for (; col + 2 * kLanes <= cout; col += 2 * kLanes) column_block<2>(feats, cin, w, cout, ins, outs, m, out, col);
-  if (col < cout) column_block<1>(feats, cin, w, cout, ins, outs, m, out, col);
+  in_column_blocks(cout, [&](auto nb, int64_t col) {
+    in_row_tiles(m, [&](auto r, int64_t t) {
+      tile<decltype(r)::value, decltype(nb)::value>(feats, cin, w, cout, ins + t, outs + t, out, col);
+    });
+  });
 }
 
 // The weight gradient of R rows of W (input channels c0..c0 + R) x NB vectors of columns from
@@ -101,22 +116,6 @@ inline void weight_tile(const float* feats, int64_t cin, const float* grad_out, 
   }
   for (int r = 0; r < R; ++r)
     for (int b = 0; b < NB; ++b) store(grad + (c0 + r) * cout + col + kLanes * b, acc[r][b]);
-}
-
-template <int NB>
-inline void weight_columns(const float* feats, int64_t cin, const float* grad_out, int64_t cout,
-                           const int64_t* ins, const int64_t* outs, int64_t m, float* grad, int64_t col) {
-  int64_t c0 = 0;
-  for (; c0 + kTileRows <= cin; c0 += kTileRows)
-    weight_tile<kTileRows, NB>(feats, cin, grad_out, cout, ins, outs, m, grad, c0, col);
-  switch (cin - c0) {
-    case 5: weight_tile<5, NB>(feats, cin, grad_out, cout, ins, outs, m, grad, c0, col); break;
-    case 4: weight_tile<4, NB>(feats, cin, grad_out, cout, ins, outs, m, grad, c0, col); break;
-    case 3: weight_tile<3, NB>(feats, cin, grad_out, cout, ins, outs, m, grad, c0, col); break;
-    case 2: weight_tile<2, NB>(feats, cin, grad_out, cout, ins, outs, m, grad, c0, col); break;
-    case 1: weight_tile<1, NB>(feats, cin, grad_out, cout, ins, outs, m, grad, c0, col); break;
-    default: break;
-  }
 }
 
 }  // namespace
@@ -210,10 +209,12 @@ extern "C" void graspd_kernel_map_weight_grad(const float* feats, int64_t cin, c
       const int64_t m = starts[s + 1] - a < kChunk ? starts[s + 1] - a : kChunk;
       const int64_t* ins = in_idx + a;
       const int64_t* outs = out_idx + a;
-      int64_t col = 0;
-      for (; col + 2 * kLanes <= cout; col += 2 * kLanes)
-        weight_columns<2>(feats, cin, grad_out, cout, ins, outs, m, grad, col);
-      if (col < cout) weight_columns<1>(feats, cin, grad_out, cout, ins, outs, m, grad, col);
+      in_column_blocks(cout, [&](auto nb, int64_t col) {
+        in_row_tiles(cin, [&](auto r, int64_t c0) {
+          weight_tile<decltype(r)::value, decltype(nb)::value>(feats, cin, grad_out, cout, ins, outs, m, grad,
+                                                               c0, col);
+        });
+      });
     }
   }
 }
