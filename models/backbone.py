@@ -73,17 +73,26 @@ class BasicBlock(nn.Module):
         self.bn1 = SparseBatchNorm(channels)
         self.conv2 = SparseConv3d(channels, channels, kernel_size=3)
         self.bn2 = SparseBatchNorm(channels)
-        self.relu = SparseReLU()
+        self.relu = SparseReLU(inplace=True)
         self.downsample = None
         if in_channels != channels:
             self.downsample = nn.Sequential(SparseConv3d(in_channels, channels, kernel_size=1),
                                             SparseBatchNorm(channels))
 
     def forward(self, x: SparseTensor) -> SparseTensor:
-        out = self.relu(self.bn1(self.conv1(x)))
-        out = self.bn2(self.conv2(out))
-        shortcut = x if self.downsample is None else self.downsample(x)
-        return self.relu(out.with_feats(out.feats + shortcut.feats))
+        out = self.relu(self.conv1(x, norm=self.bn1))
+        out = self.conv2(out, norm=self.bn2)
+        shortcut = x if self.downsample is None else _conv_norm(self.downsample, x)
+        out.feats.add_(shortcut.feats)  # out is this block's own tensor
+        return self.relu(out)
+
+
+def _conv_norm(layers: nn.Sequential | nn.ModuleList, x: SparseTensor,
+               target: SparseTensor | None = None) -> SparseTensor:
+    """A (conv, BN[, ReLU]) sequence, the norm folded into the conv in eval mode."""
+    conv, norm, *relu = layers
+    out = conv(x, target, norm=norm)
+    return relu[0](out) if relu else out
 
 
 def _blocks(in_channels: int, channels: int, count: int) -> nn.Sequential:
@@ -99,7 +108,7 @@ class ResUNet(nn.Module):
         self.config = config
         c, p, n = config, config.planes, config.layers
         self.stem = nn.Sequential(SparseConv3d(c.in_channels, c.init_channels, c.conv1_kernel),
-                                  SparseBatchNorm(c.init_channels), SparseReLU())
+                                  SparseBatchNorm(c.init_channels), SparseReLU(inplace=True))
         self.down = nn.ModuleList()
         self.encoder = nn.ModuleList()
         channels = c.init_channels
@@ -107,7 +116,7 @@ class ResUNet(nn.Module):
         for stage in range(4):
             # MinkUNet keeps the channel count through each downsampling conv
             self.down.append(nn.Sequential(SparseConv3d(channels, channels, kernel_size=2, stride=2),
-                                           SparseBatchNorm(channels), SparseReLU()))
+                                           SparseBatchNorm(channels), SparseReLU(inplace=True)))
             self.encoder.append(_blocks(channels, p[stage], n[stage]))
             channels = p[stage] if n[stage] else channels
             skips.append(channels)
@@ -116,7 +125,7 @@ class ResUNet(nn.Module):
         for stage in range(4, NUM_STAGES):
             self.up.append(nn.ModuleList([SparseConv3d(channels, p[stage], kernel_size=2, stride=2,
                                                        transposed=True),
-                                          SparseBatchNorm(p[stage]), SparseReLU()]))
+                                          SparseBatchNorm(p[stage]), SparseReLU(inplace=True)]))
             skip = skips[NUM_STAGES - 1 - stage]  # the encoder output one stride finer
             self.decoder.append(_blocks(p[stage] + skip, p[stage], n[stage]))
             channels = p[stage] if n[stage] else p[stage] + skip
@@ -126,24 +135,33 @@ class ResUNet(nn.Module):
         if x.tensor_stride != 1 or x.num_channels != self.config.in_channels:
             raise ValueError(f"expected tensor_stride 1 and {self.config.in_channels} channels, got "
                              f"tensor_stride {x.tensor_stride} and {x.num_channels} channels")
-        return self._unet(self.stem(x))
+        return self.final(self._unet(_conv_norm(self.stem, x)))
 
     def forward_ones(self, coords: Tensor) -> SparseTensor:
         """``forward`` of features of ones on these (N, 4) sites (the networks' input: the
         geometry is in the coordinates), with the stem conv as one occupancy matmul."""
+        return self.final(self.decoder_ones(coords))
+
+    def decoder_ones(self, coords: Tensor) -> SparseTensor:
+        """``forward_ones`` without the final 1x1 conv: (N, planes[-1]) decoder features. That
+        conv is linear per site, so a caller that needs its output at a few sites only applies
+        it there (``final_linear``)."""
         conv, bn, relu = self.stem
         x = SparseTensor(coords, coords.new_ones((len(coords), 1), dtype=conv.weight.dtype))
-        return self._unet(relu(bn(x.with_feats(ones_input_conv(x, conv)))))
+        return self._unet(relu(ones_input_conv(x, conv, bn)))
+
+    def final_linear(self) -> tuple[Tensor, Tensor]:
+        """The final 1x1 conv as (out_channels, planes[-1]) weight and bias, ``F.linear``'s."""
+        return self.final.weight[0].t(), self.final.bias
 
     def _unet(self, out: SparseTensor) -> SparseTensor:
-        """The encoder and decoder after the stem."""
+        """The encoder and decoder after the stem, before the final conv."""
         skips = [out]
         for down, blocks in zip(self.down, self.encoder, strict=True):
-            out = blocks(down(out))
+            out = blocks(_conv_norm(down, out))
             skips.append(out)
         skips.pop()  # the stride-16 output is the decoder's input, not a skip
-        for (conv, bn, relu), blocks in zip(self.up, self.decoder, strict=True):
+        for up, blocks in zip(self.up, self.decoder, strict=True):
             skip = skips.pop()
-            out = relu(bn(conv(out, target=skip)))
-            out = blocks(sparse_cat(out, skip))
-        return self.final(out)
+            out = blocks(sparse_cat(_conv_norm(up, out, skip), skip))
+        return out

@@ -150,8 +150,34 @@ extern "C" void graspd_kernel_map_conv(const float* feats, int64_t cin, const fl
 }
 
 // Kernel-map queries against a dense table of a box of cells (models/sparse_conv.py
-// _dense_table): the site at cell base_cells[m] + deltas[k] is table[...] (-1 where none);
-// every such cell lies inside the table by construction.
+// _SiteTable): the site at cell base_cells[m] + deltas[k] is table[...] (-1 where none);
+// graspd_table_cells has checked that every such cell lies inside the table.
+
+// The cell of each of n sites (coords (n, 4) int64 [batch, x, y, z]) in a table of num_batches
+// boxes of extent cells along x, y, z, one cell every step from lo: cells[m] =
+// ((b * ex + ix) * ey + iy) * ez + iz with i = (c - lo) / step. Returns 1 when every site is on
+// the box's grid and, with its reach (reach_lo to reach_hi steps along each axis), inside the
+// box, else 0 (and cells are not to be used).
+extern "C" int graspd_table_cells(const int64_t* coords, int64_t n, const int64_t* lo, const int64_t* extent,
+                                  int64_t num_batches, int64_t step, const int64_t* reach_lo,
+                                  const int64_t* reach_hi, int64_t* cells, int num_threads) {
+  int inside = 1;
+#pragma omp parallel for schedule(static) reduction(&& : inside) num_threads(num_threads)
+  for (int64_t m = 0; m < n; ++m) {
+    const int64_t* c = coords + 4 * m;
+    bool ok = c[0] >= 0 && c[0] < num_batches;
+    int64_t cell = c[0];
+    for (int a = 0; a < 3; ++a) {
+      const int64_t d = c[1 + a] - lo[a];
+      const int64_t i = d / step;
+      ok = ok && d >= 0 && d % step == 0 && i + reach_lo[a] >= 0 && i + reach_hi[a] < extent[a];
+      cell = cell * extent[a] + i;
+    }
+    cells[m] = cell;
+    inside = inside && ok;
+  }
+  return inside;
+}
 
 // Pairs (m, site) grouped by offset k, m ascending inside a group, written compacted to the
 // front of rows and other (each holds num_offsets * num_base); counts[k] pairs per offset.

@@ -103,6 +103,7 @@ class _Library:
     kernel_map_weight_grad: ctypes._CFuncPtr
     match_pairs: ctypes._CFuncPtr
     occupancy: ctypes._CFuncPtr
+    table_cells: ctypes._CFuncPtr
 
 
 @functools.cache
@@ -124,12 +125,13 @@ def _library() -> _Library | None:
     signatures = {"graspd_kernel_map_conv": [p, i, p, i, p, p, p, p, i, p, i, threads],
                   "graspd_kernel_map_weight_grad": [p, i, p, i, p, p, p, p, i, p, threads],
                   "graspd_match_pairs": [p, p, i, p, i, p, p, p, threads],
-                  "graspd_occupancy": [p, p, i, p, i, p, threads]}
+                  "graspd_occupancy": [p, p, i, p, i, p, threads],
+                  "graspd_table_cells": [p, i, p, p, i, i, p, p, p, threads]}
     for name, argtypes in signatures.items():
         getattr(cdll, name).argtypes = argtypes
-        getattr(cdll, name).restype = None
+        getattr(cdll, name).restype = ctypes.c_int if name == "graspd_table_cells" else None
     return _Library(cdll.graspd_kernel_map_conv, cdll.graspd_kernel_map_weight_grad, cdll.graspd_match_pairs,
-                    cdll.graspd_occupancy)
+                    cdll.graspd_occupancy, cdll.graspd_table_cells)
 
 
 def available() -> bool:
@@ -206,3 +208,16 @@ def occupancy(table: Tensor, base_cells: Tensor, deltas: Tensor) -> Tensor:
     _library().occupancy(table.data_ptr(), base_cells.data_ptr(), len(base_cells), deltas.data_ptr(),
                          len(deltas), occupied.data_ptr(), torch.get_num_threads())
     return occupied
+
+
+def table_cells(coords: Tensor, lo: list[int], extent: list[int], num_batches: int, step: int,
+                reach_lo: list[int], reach_hi: list[int]) -> Tensor | None:
+    """(N,) int64 cell of each site of coords (N, 4) in a dense table (models/sparse_conv.py
+    ``_SiteTable``), or None where a site or its reach (steps along x, y, z) leaves the box."""
+    coords = coords.contiguous()
+    cells = torch.empty(len(coords), dtype=torch.int64)
+    vector = ctypes.c_int64 * 3
+    inside = _library().table_cells(coords.data_ptr(), len(coords), vector(*lo), vector(*extent), num_batches,
+                                    step, vector(*reach_lo), vector(*reach_hi), cells.data_ptr(),
+                                    torch.get_num_threads())
+    return cells if inside else None

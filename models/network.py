@@ -49,12 +49,13 @@ class GraspNetwork(nn.Module):
         self.swad = SWADNet(config.grouping.out_dim)
 
     def voxel_features(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """points (B, N, 3) metres -> backbone features (V, C) of the occupied voxels and the
-        voxel of each point, (B, N) int64 (features of ones: the geometry enters through the
-        voxel coordinates, GSNet). A point's feature is its voxel's (devoxelisation)."""
+        """points (B, N, 3) metres -> the backbone's decoder features (V, planes[-1]) of the
+        occupied voxels, before its final 1x1 conv, and the voxel of each point, (B, N) int64
+        (features of ones: the geometry enters through the voxel coordinates, GSNet). A
+        point's feature is its voxel's (devoxelisation)."""
         B, N, _ = points.shape
         coords, inverse = sparse_quantize(points, self.config.voxel_size)
-        return self.backbone.forward_ones(coords).feats, inverse.view(B, N)
+        return self.backbone.decoder_ones(coords).feats, inverse.view(B, N)
 
     def forward(self, points: torch.Tensor, instance: torch.Tensor | None = None,
                 generator: torch.Generator | None = None, timer: StageTimer | None = None,
@@ -64,13 +65,18 @@ class GraspNetwork(nn.Module):
         records backbone / seeding / approach / grouping / swadnet. ``num_seeds`` overrides the
         config's at inference (the heads are per seed, so any count runs the same weights)."""
         lap = timer.lap if timer is not None else (lambda name: None)
-        features, voxel = self.voxel_features(points)
+        hidden, voxel = self.voxel_features(points)
         lap("backbone")
         # GSNet's per-point 1x1 conv, run once per voxel (the points of a voxel share its
-        # features) as one matmul, then read at the points; seeds read their voxels' features
-        # below. No (B, N, C) point features: in training their copy, its gradient and the
-        # head's backward took ~10 % of a step (docs/RESULTS.md).
-        head = nn.functional.linear(features, self.graspable.weight[:, :, 0], self.graspable.bias)
+        # features) as one matmul, then read at the points. It and the backbone's final 1x1
+        # conv are both linear, so they run as one (planes[-1] -> 3) map, and the backbone's
+        # C-d features are made at the seeds only (docs/RESULTS.md "Ninth pass"). No (B, N, C)
+        # point features: in training their copy, its gradient and the head's backward took
+        # ~10 % of a step.
+        final_weight, final_bias = self.backbone.final_linear()
+        head_weight = self.graspable.weight[:, :, 0]
+        head = nn.functional.linear(hidden, head_weight @ final_weight,
+                                    head_weight @ final_bias + self.graspable.bias)
         head = head.index_select(0, voxel.reshape(-1)).view(*voxel.shape, -1)
         objectness_logits, graspness = head[..., :2].transpose(1, 2), head[..., 2]
         mask = graspable_mask(objectness_logits, graspness, self.config.graspness_threshold)
@@ -83,8 +89,9 @@ class GraspNetwork(nn.Module):
                 seed_index = balanced_sample_batch(points, mask, instance, m)
         seed_xyz = torch.gather(points, 1, seed_index[..., None].expand(-1, -1, 3))
         seed_voxel = torch.gather(voxel, 1, seed_index)
-        seed_features = features.index_select(0, seed_voxel.reshape(-1)).view(*seed_voxel.shape, -1)
-        seed_features = seed_features.transpose(1, 2).contiguous()
+        seed_features = nn.functional.linear(hidden.index_select(0, seed_voxel.reshape(-1)),
+                                             final_weight, final_bias)
+        seed_features = seed_features.view(*seed_voxel.shape, -1).transpose(1, 2).contiguous()
         lap("seeding")
         approach = self.approach(seed_features, generator=generator)
         lap("approach")

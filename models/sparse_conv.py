@@ -49,6 +49,7 @@ import torch
 from torch import Tensor, nn
 
 from graspd.models import native_conv
+from graspd.models.folding import FoldCache, folds
 
 COORD_LIMIT = 1 << 14  # |x|, |y|, |z| < COORD_LIMIT base voxels
 MAX_BATCH = 1 << 15  # batch index in [0, MAX_BATCH)
@@ -60,6 +61,10 @@ _BATCH_SHIFT = 3 * _FIELD_BITS
 # Kernel maps look sites up in a dense table of their bounding box up to this many cells a
 # site (int32: 1 KiB a site), else by binary search in sorted keys.
 DENSE_CELLS_PER_SITE = 256
+# Steps of padding around a table's sites: every map of the backbone's layers (the kernel-5
+# stem; kernel 3 submanifold, kernel 2 and 3 down- and upsampling) queries inside it, so one
+# table per (sites, stride) serves them all.
+TABLE_MARGIN = 2
 
 
 # -- keys ------------------------------------------------------------------------------------
@@ -249,13 +254,19 @@ class MapCache:
         """(N, K**3) bool: which of each site's submanifold kernel offsets hold a site."""
         def build() -> Tensor:
             offsets = kernel_offsets(kernel_size, coords.device) * tensor_stride
-            dense = _dense_table(coords, offsets, coords, tensor_stride)
+            dense = self._lookup(coords, offsets, coords, tensor_stride)
             if dense is not None and native_conv.builds_maps(coords):
                 return native_conv.occupancy(dense.table, dense.base_cells, dense.deltas)
             found = dense.find() if dense is not None else self._search(coords, offsets, coords)
             return (found >= 0).t()
 
         return self.get("occupancy", (coords,), (kernel_size, tensor_stride), build)
+
+    def _lookup(self, base: Tensor, offsets: Tensor, sites: Tensor, step: int) -> _DenseTable | None:
+        """The queries base + offsets against the dense table of the sites (at this step),
+        None where there is none or a query leaves its box (then a binary search serves)."""
+        table = self.get("table", (sites,), (step,), lambda: _SiteTable.build(sites, step))
+        return None if table is None else table.lookup(base, offsets)
 
     def _search(self, base: Tensor, offsets: Tensor, sites: Tensor) -> Tensor:
         """(K, M) index of the site at base + offset, -1 where none, by binary search in the
@@ -280,7 +291,7 @@ class MapCache:
         one lookup per query instead of a binary search, on the CPU in the native kernel's
         loop; the same pairs every way.
         """
-        dense = _dense_table(base, offsets, sites, step)
+        dense = self._lookup(base, offsets, sites, step)
         if dense is not None and native_conv.builds_maps(base):
             return native_conv.match_pairs(dense.table, dense.base_cells, dense.deltas)
         found = dense.find() if dense is not None else self._search(base, offsets, sites)
@@ -293,8 +304,64 @@ class MapCache:
 
 
 @dataclass(frozen=True)
+class _SiteTable:
+    """A dense table of a box of cells around sites, padded by TABLE_MARGIN steps: the site
+    of each cell, one cell every step from lo, extent cells along x, y, z, per batch."""
+
+    table: Tensor  # (cells,) int32 site index, -1 where none
+    lo: list[int]
+    extent: list[int]
+    num_batches: int
+    step: int
+
+    @classmethod
+    def build(cls, sites: Tensor, step: int) -> _SiteTable | None:
+        """The table of these sites (multiples of step), None where it would exceed
+        DENSE_CELLS_PER_SITE cells a site."""
+        margin = TABLE_MARGIN * step
+        lo = (sites[:, 1:].amin(0) - margin).tolist()
+        hi = (sites[:, 1:].amax(0) + margin).tolist()
+        extent = [(h - low) // step + 1 for low, h in zip(lo, hi, strict=True)]
+        num_batches = int(sites[:, 0].max()) + 1
+        cells = num_batches * math.prod(extent)
+        if cells > DENSE_CELLS_PER_SITE * len(sites):
+            return None
+        table = torch.full((cells,), -1, dtype=torch.int32, device=sites.device)
+        out = cls(table, lo, extent, num_batches, step)
+        table[out.cells(sites, [0, 0, 0], [0, 0, 0])] = torch.arange(len(sites), dtype=torch.int32,
+                                                                     device=sites.device)
+        return out
+
+    def cells(self, coords: Tensor, reach_lo: list[int], reach_hi: list[int]) -> Tensor | None:
+        """(N,) int64 cell of each site of coords (N, 4), None where a site with its reach
+        (steps along x, y, z) leaves the box."""
+        if native_conv.builds_maps(coords):
+            return native_conv.table_cells(coords, self.lo, self.extent, self.num_batches, self.step,
+                                           reach_lo, reach_hi)
+        batch, offset = coords[:, 0], coords[:, 1:] - coords.new_tensor(self.lo)
+        index = torch.div(offset, self.step, rounding_mode="floor")
+        inside = (bool((offset % self.step == 0).all())
+                  and bool(((batch >= 0) & (batch < self.num_batches)).all())
+                  and bool((index + coords.new_tensor(reach_lo) >= 0).all())
+                  and bool((index + coords.new_tensor(reach_hi) < coords.new_tensor(self.extent)).all()))
+        if not inside:
+            return None
+        ex, ey, ez = self.extent
+        return ((batch * ex + index[:, 0]) * ey + index[:, 1]) * ez + index[:, 2]
+
+    def lookup(self, base: Tensor, offsets: Tensor) -> _DenseTable | None:
+        """The queries base + offsets (K, 3), None where one leaves the box."""
+        steps = torch.div(offsets, self.step, rounding_mode="floor")
+        base_cells = self.cells(base, steps.amin(0).tolist(), steps.amax(0).tolist())
+        if base_cells is None:
+            return None
+        strides = offsets.new_tensor([self.extent[1] * self.extent[2], self.extent[2], 1])
+        return _DenseTable(self.table, base_cells, (steps * strides).sum(1))
+
+
+@dataclass(frozen=True)
 class _DenseTable:
-    """A box of cells around the sites and their queries: the site of each cell."""
+    """Queries against a ``_SiteTable``: the site of each cell, the queries' cells."""
 
     table: Tensor  # (cells,) int32 site index, -1 where none
     base_cells: Tensor  # (M,) int64 cell of each query base site
@@ -305,37 +372,19 @@ class _DenseTable:
         return self.table[self.deltas[:, None] + self.base_cells[None, :]]
 
 
-def _dense_table(base: Tensor, offsets: Tensor, sites: Tensor, step: int) -> _DenseTable | None:
-    """The table of the box around sites and queries (base + offsets); None where it would
-    exceed DENSE_CELLS_PER_SITE cells a site."""
-    lo = torch.minimum(sites[:, 1:].amin(0), base[:, 1:].amin(0) + offsets.amin(0))
-    hi = torch.maximum(sites[:, 1:].amax(0), base[:, 1:].amax(0) + offsets.amax(0))
-    extent = (hi - lo) // step + 1
-    per_batch = int(extent.prod())
-    cells = (int(sites[:, 0].max()) + 1) * per_batch
-    if cells > DENSE_CELLS_PER_SITE * len(sites):
-        return None
-    strides = torch.stack([extent[1] * extent[2], extent[2], torch.ones_like(extent[2])])
-
-    def cell(c: Tensor) -> Tensor:
-        return c[:, 0] * per_batch + ((c[:, 1:] - lo) // step * strides).sum(1)
-
-    table = torch.full((cells,), -1, dtype=torch.int32, device=sites.device)
-    table[cell(sites)] = torch.arange(len(sites), dtype=torch.int32, device=sites.device)
-    return _DenseTable(table, cell(base), (offsets // step * strides).sum(1))
-
-
-def ones_input_conv(x: SparseTensor, conv: SparseConv3d) -> Tensor:
-    """``conv(x).feats`` for a submanifold conv when every feature of x is 1.0 (a network's
-    input of ones): each output sums W[k] over its occupied offsets k, i.e. the sites'
-    occupancy (N, K**3) times the weight summed over its input channels. One matmul instead
-    of K**3 - 1 per-offset products and a scatter of every pair (the 5**3 stem: 16 % of a
-    detection's backbone). Equal to conv(x) up to float summation order."""
+def ones_input_conv(x: SparseTensor, conv: SparseConv3d, norm: SparseBatchNorm | None = None) -> SparseTensor:
+    """``conv(x, norm=norm)`` for a submanifold conv when every feature of x is 1.0 (a
+    network's input of ones): each output sums W[k] over its occupied offsets k, i.e. the
+    sites' occupancy (N, K**3) times the weight summed over its input channels. One matmul
+    instead of K**3 - 1 per-offset products and a scatter of every pair (the 5**3 stem: 16 %
+    of a detection's backbone). Equal to conv(x) up to float summation order."""
     if conv.stride != 1:
         raise ValueError(f"ones_input_conv needs a submanifold conv (stride 1), got stride {conv.stride}")
-    occupied = x.maps.occupancy(x.coords, conv.kernel_size, x.tensor_stride).to(conv.weight.dtype)
-    out = occupied.mm(conv.weight.sum(1))
-    return out + conv.bias if conv.bias is not None else out
+    weight, bias, norm = conv.folded(norm)
+    occupied = x.maps.occupancy(x.coords, conv.kernel_size, x.tensor_stride).to(weight.dtype)
+    out = x.with_feats(occupied.mm(weight.sum(1)) if bias is None
+                       else torch.addmm(bias, occupied, weight.sum(1)))
+    return out if norm is None else norm(out)
 
 
 def _grouped(in_idx: Tensor, out_idx: Tensor, counts: list[int], num_out: int) -> KernelMap:
@@ -343,12 +392,14 @@ def _grouped(in_idx: Tensor, out_idx: Tensor, counts: list[int], num_out: int) -
     return KernelMap(in_idx, out_idx, tuple(keep), tuple(counts[k] for k in keep), num_out)
 
 
-def apply_kernel_map(feats: Tensor, weight: Tensor, kmap: KernelMap) -> Tensor:
-    """out[o] = sum over pairs (i, o, k) of feats[i] @ weight[k], differentiable in feats and weight.
+def apply_kernel_map(feats: Tensor, weight: Tensor, kmap: KernelMap, bias: Tensor | None = None) -> Tensor:
+    """out[o] = bias + sum over pairs (i, o, k) of feats[i] @ weight[k], differentiable in
+    feats, weight and bias.
 
-    feats: (N_in, Cin) float; weight: (K**3, Cin, Cout) same dtype -> (num_out, Cout).
+    feats: (N_in, Cin) float; weight: (K**3, Cin, Cout) same dtype; bias: (Cout,) or None ->
+    (num_out, Cout).
     """
-    return _KernelMapConv.apply(feats, weight, kmap)
+    return _KernelMapConv.apply(feats, weight, bias, kmap)
 
 
 class _KernelMapConv(torch.autograd.Function):
@@ -361,13 +412,18 @@ class _KernelMapConv(torch.autograd.Function):
     """
 
     @staticmethod
-    def forward(ctx, feats: Tensor, weight: Tensor, kmap: KernelMap) -> Tensor:
+    def forward(ctx, feats: Tensor, weight: Tensor, bias: Tensor | None, kmap: KernelMap) -> Tensor:
         ctx.save_for_backward(feats, weight)
         ctx.kmap = kmap
+        cout = weight.shape[2]
+        # The sum starts from the bias: it costs no pass of its own.
         if kmap.identity is not None:
-            out = feats.mm(weight[kmap.identity])
+            out = (feats.mm(weight[kmap.identity]) if bias is None
+                   else torch.addmm(bias, feats, weight[kmap.identity]))
+        elif bias is None:
+            out = feats.new_zeros((kmap.num_out, cout))
         else:
-            out = feats.new_zeros((kmap.num_out, weight.shape[2]))
+            out = bias.expand(kmap.num_out, cout).clone()
         if kmap.offsets and native_conv.applies(feats, weight, kmap.pairs_per_offset):
             native_conv.kernel_map_conv_(out, feats, weight, kmap.in_idx, kmap.out_idx, *kmap.segments)
         elif kmap.offsets:
@@ -380,12 +436,13 @@ class _KernelMapConv(torch.autograd.Function):
 
     @staticmethod
     @torch.autograd.function.once_differentiable
-    def backward(ctx, grad_out: Tensor) -> tuple[Tensor | None, Tensor | None, None]:
+    def backward(ctx, grad_out: Tensor) -> tuple[Tensor | None, Tensor | None, Tensor | None, None]:
         feats, weight = ctx.saved_tensors
         kmap: KernelMap = ctx.kmap
-        need_feats, need_weight = ctx.needs_input_grad[:2]
+        need_feats, need_weight, need_bias = ctx.needs_input_grad[:3]
         grad_out = grad_out.contiguous()
         grad_feats = grad_weight = None
+        grad_bias = grad_out.sum(0) if need_bias else None
         if need_weight:
             grad_weight = torch.zeros_like(weight)
         if kmap.identity is not None:
@@ -396,7 +453,7 @@ class _KernelMapConv(torch.autograd.Function):
         elif need_feats:
             grad_feats = feats.new_zeros(feats.shape)
         if not kmap.offsets:
-            return grad_feats, grad_weight, None
+            return grad_feats, grad_weight, grad_bias, None
         weight_t = weight.transpose(1, 2)
         # The input gradient is the same sum with the pairs reversed and W[k] transposed.
         native_feats = need_feats and native_conv.applies(grad_out, weight_t, kmap.pairs_per_offset)
@@ -419,7 +476,7 @@ class _KernelMapConv(torch.autograd.Function):
                     torch.mm(gathered[rows].t(), grad_rows[rows], out=grad_weight[k])
             if torch_feats:
                 grad_feats.index_add_(0, kmap.in_idx, grad_in_rows)
-        return grad_feats, grad_weight, None
+        return grad_feats, grad_weight, grad_bias, None
 
 
 def _segments(kmap: KernelMap):
@@ -531,6 +588,7 @@ class SparseConv3d(nn.Module):
         self.kernel_size, self.stride, self.transposed = kernel_size, stride, transposed
         self.weight = nn.Parameter(torch.empty(kernel_size**3, in_channels, out_channels))
         self.bias = nn.Parameter(torch.empty(out_channels)) if bias else None
+        self._fold = FoldCache()
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
@@ -540,9 +598,11 @@ class SparseConv3d(nn.Module):
         if self.bias is not None:
             nn.init.zeros_(self.bias)
 
-    def forward(self, x: SparseTensor, target: SparseTensor | Tensor | None = None) -> SparseTensor:
+    def forward(self, x: SparseTensor, target: SparseTensor | Tensor | None = None,
+                norm: SparseBatchNorm | None = None) -> SparseTensor:
         """x: SparseTensor (N, in_channels); target: the output sites of a transposed conv,
-        a SparseTensor at x.tensor_stride / 2 or its (M, 4) int64 coords. Returns the output."""
+        a SparseTensor at x.tensor_stride / 2 or its (M, 4) int64 coords; norm: a BatchNorm
+        of the output, folded into the weight and bias in eval mode. Returns the output."""
         if x.num_channels != self.in_channels:
             raise ValueError(f"expected {self.in_channels} input channels, got {x.num_channels}")
         s, k = x.tensor_stride, self.kernel_size
@@ -557,10 +617,16 @@ class SparseConv3d(nn.Module):
         else:
             coords, stride = self._target_coords(x, target), s // 2
             kmap = x.maps.upsample_map(x.coords, coords, k, s)
-        out = apply_kernel_map(x.feats, self.weight, kmap)
-        if self.bias is not None:
-            out = out + self.bias
-        return SparseTensor._derived(coords, out, stride, x.maps)
+        weight, bias, norm = self.folded(norm)
+        out = apply_kernel_map(x.feats, weight, kmap, bias)
+        out = SparseTensor._derived(coords, out, stride, x.maps)
+        return out if norm is None else norm(out)
+
+    def folded(self, norm: SparseBatchNorm | None) -> tuple[Tensor, Tensor | None, SparseBatchNorm | None]:
+        """(weight, bias, the norm still to apply): the norm folded in where it ``folds``."""
+        if norm is not None and folds(norm):
+            return (*self._fold(self.weight, self.bias, norm), None)
+        return self.weight, self.bias, norm
 
     def _target_coords(self, x: SparseTensor, target: SparseTensor | Tensor | None) -> Tensor:
         if x.tensor_stride == 1:
@@ -591,10 +657,14 @@ class SparseBatchNorm(nn.BatchNorm1d):
 
 
 class SparseReLU(nn.Module):
-    """ReLU on the feats of a SparseTensor."""
+    """ReLU on the feats of a SparseTensor; ``inplace`` overwrites them (nn.ReLU's option)."""
+
+    def __init__(self, inplace: bool = False) -> None:
+        super().__init__()
+        self.inplace = inplace
 
     def forward(self, x: SparseTensor) -> SparseTensor:
-        return x.with_feats(torch.relu(x.feats))
+        return x.with_feats(torch.relu_(x.feats) if self.inplace else torch.relu(x.feats))
 
 
 # -- voxelisation ----------------------------------------------------------------------------

@@ -93,18 +93,23 @@ def run_both(conv: SparseConv3d, x: SparseTensor, size: int, target: torch.Tenso
         dense_out = functional.conv_transpose3d(dense_in, w, stride=2, padding=pad,
                                                 output_padding=2 * pad + 2 - k)
         out_spacing, out_size = s // 2, 2 * size
-    if conv.bias is not None:
-        dense_out = dense_out + conv.bias.detach()[None, :, None, None, None]
     ref = read_dense(dense_out, out.coords, out_spacing, out_size)
+    bias = None
+    if conv.bias is not None:
+        bias = conv.bias.detach().clone().requires_grad_(True)
+        ref = ref + bias
     (ref * grad_out).sum().backward()
-    return out, ref, feats.grad, dense_feats.grad, conv.weight.grad, sparse_weight_grad(w.grad, conv)
+    grads = [(feats.grad, dense_feats.grad), (conv.weight.grad, sparse_weight_grad(w.grad, conv))]
+    if bias is not None:
+        grads.append((conv.bias.grad, bias.grad))
+    return out, ref, grads
 
 
-def assert_same(out, ref, g_feats, g_feats_ref, g_w, g_w_ref) -> None:
+def assert_same(out, ref, grads) -> None:
     tol = 1e-10 if out.feats.dtype == torch.float64 else 2e-5
     torch.testing.assert_close(out.feats, ref, rtol=tol, atol=tol)
-    torch.testing.assert_close(g_feats, g_feats_ref, rtol=tol, atol=tol)
-    torch.testing.assert_close(g_w, g_w_ref, rtol=tol, atol=tol)
+    for got, expected in grads:
+        torch.testing.assert_close(got, expected, rtol=tol, atol=tol)
 
 
 # grid size, sites per batch, Cin, Cout; the full 4^3 block puts a site in every cell (every
@@ -211,6 +216,39 @@ def test_transposed_target_as_sparse_tensor() -> None:
         up(coarse, target=coarse)
     with pytest.raises(ValueError, match="target sites"):
         up(coarse)
+
+
+@pytest.mark.parametrize("native", [True, False])
+def test_queries_outside_a_table_fall_back_to_the_search(native, monkeypatch) -> None:
+    """One dense table per (sites, stride) serves every map; a map whose queries leave its
+    box (coarse sites far from the targets of a transposed conv) takes the binary search,
+    with the same pairs as where every map does."""
+    if native and not native_conv.available():
+        pytest.skip("the native sparse conv kernel did not build here (no C++ compiler?)")
+    if not native:
+        monkeypatch.setattr(native_conv, "builds_maps", lambda *_: False)
+    gen = torch.Generator().manual_seed(5)
+    fine = random_coords(gen, 8, 60)
+    near = MapCache().coarse_coords(fine, 1)
+    far = near + torch.tensor([0, 64, 0, 0])
+    searches: list[int] = []
+    real_search = MapCache._search
+    monkeypatch.setattr(MapCache, "_search", lambda *a: searches.append(1) or real_search(*a))
+
+    def maps(coarse: torch.Tensor) -> tuple:
+        kmap = MapCache().upsample_map(coarse, fine, 2, 2)
+        return kmap.in_idx, kmap.out_idx, kmap.offsets, kmap.counts
+
+    for coarse in (near, torch.cat([near, far]), far):
+        searches.clear()
+        got = maps(coarse)
+        assert bool(searches) == (coarse is not near)
+        with monkeypatch.context() as search_only:
+            search_only.setattr(sparse_conv, "DENSE_CELLS_PER_SITE", 0)
+            expected = maps(coarse)
+        assert all(torch.equal(a, b) for a, b in zip(got[:2], expected[:2], strict=True))
+        assert got[2:] == expected[2:]
+    assert len(maps(far)[0]) == 0
 
 
 def test_deterministic_and_cache_reuse() -> None:
