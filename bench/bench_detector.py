@@ -65,13 +65,14 @@ def frame_points(data: Path | None) -> np.ndarray:
 
 @contextlib.contextmanager
 def torch_ops_only():
-    """The sparse conv on torch ops (models/native_conv.py off) inside the block."""
-    applies = native_conv.applies
-    native_conv.applies = lambda *_: False
+    """The sparse conv and the cylinder query on torch ops (models/native_conv.py off) inside
+    the block."""
+    applies, queries = native_conv.applies, native_conv.queries_cylinders
+    native_conv.applies = native_conv.queries_cylinders = lambda *_: False
     try:
         yield
     finally:
-        native_conv.applies = applies
+        native_conv.applies, native_conv.queries_cylinders = applies, queries
 
 
 def matmul_gflops(n: int = 1024, repeats: int = 20) -> float:

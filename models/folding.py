@@ -17,11 +17,12 @@ def folds(norm: nn.modules.batchnorm._BatchNorm) -> bool:
     return not norm.training and norm.running_mean is not None and norm.running_var is not None
 
 
-def fold_batch_norm(weight: Tensor, bias: Tensor | None,
-                    norm: nn.modules.batchnorm._BatchNorm) -> tuple[Tensor, Tensor]:
-    """The weight and bias of norm(x @ weight + bias) for a norm that ``folds``.
+def fold_batch_norm(weight: Tensor, bias: Tensor | None, norm: nn.modules.batchnorm._BatchNorm,
+                    axis: int = -1) -> tuple[Tensor, Tensor]:
+    """The weight and bias of the layer followed by the norm, for a norm that ``folds``.
 
-    weight: (..., C), its last axis the norm's channels; bias: (C,) or None.
+    weight: its axis ``axis`` the norm's C channels (the last for the sparse conv's (K, Cin,
+    Cout), 0 for nn.Linear's (out, in)); bias: (C,) or None.
     """
     if not folds(norm):
         raise ValueError("fold_batch_norm needs a BatchNorm in eval mode with running statistics")
@@ -33,7 +34,9 @@ def fold_batch_norm(weight: Tensor, bias: Tensor | None,
         shift = shift + norm.bias
     if bias is not None:
         shift = shift + bias * scale
-    return weight * scale, shift
+    shape = [1] * weight.ndim
+    shape[axis] = -1
+    return weight * scale.view(shape), shift
 
 
 class FoldCache:
@@ -50,15 +53,15 @@ class FoldCache:
         self._versions: tuple[int, ...] = ()
         self._value: tuple[Tensor, Tensor] | None = None
 
-    def __call__(self, weight: Tensor, bias: Tensor | None,
-                 norm: nn.modules.batchnorm._BatchNorm) -> tuple[Tensor, Tensor]:
+    def __call__(self, weight: Tensor, bias: Tensor | None, norm: nn.modules.batchnorm._BatchNorm,
+                 axis: int = -1) -> tuple[Tensor, Tensor]:
         if torch.is_grad_enabled():
-            return fold_batch_norm(weight, bias, norm)
+            return fold_batch_norm(weight, bias, norm, axis)
         tensors = (weight, bias, norm.weight, norm.bias, norm.running_mean, norm.running_var)
         versions = (*(-1 if t is None else t._version for t in tensors), hash(norm.eps))
         same = len(tensors) == len(self._tensors) and all(
             a is b for a, b in zip(tensors, self._tensors, strict=True))
         if self._value is None or not same or versions != self._versions:
             self._tensors, self._versions = tensors, versions
-            self._value = fold_batch_norm(weight, bias, norm)
+            self._value = fold_batch_norm(weight, bias, norm, axis)
         return self._value

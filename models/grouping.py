@@ -28,6 +28,9 @@ from typing import NamedTuple
 import torch
 from torch import nn
 
+from graspd.models import native_conv
+from graspd.models.folding import FoldCache, folds
+
 GSNET_RADIUS = 0.05  # CloudCrop cylinder radius, docs/CONVENTIONS.md "Network"
 CYLINDER_HMIN = -0.02  # metres along the approach, GSNet
 CYLINDER_HMAX = 0.04
@@ -170,6 +173,36 @@ def grouped_xyz(frames: SeedFrames, idx: torch.Tensor, radius: float) -> torch.T
     return torch.stack([plane.gather(2, idx) for plane in (frames.x, frames.y, frames.z)], dim=-1) / radius
 
 
+class Group(NamedTuple):
+    """The cylinders of one radius: idx (B, M, S) int64 members; xyz (B, M, S, 3) float their
+    grasp-frame coordinates over the radius."""
+
+    idx: torch.Tensor
+    xyz: torch.Tensor
+
+
+def cylinder_groups(
+    xyz: torch.Tensor, centers: torch.Tensor, rot: torch.Tensor, radii: tuple[float, ...], hmin: float,
+    hmax: float, nsample: int, center_index: torch.Tensor,
+) -> list[Group]:
+    """Every radius's ``Group`` (radii ascending): ``cylinder_members`` and ``grouped_xyz``.
+
+    On the CPU in float32 one compiled loop (models/native_conv.py) scans each seed's points
+    once for all radii and stops when its cylinders are full: 0.25x the torch ops' time for
+    erf-cpu's four radii (docs/RESULTS.md "Ninth pass"). Its members are the torch ops' but
+    where float rounding puts a point on the other side of a cylinder's surface.
+    """
+    if native_conv.queries_cylinders(xyz, centers, rot, radii):
+        idx, grouped = native_conv.cylinder_query(xyz, centers, rot, radii, hmin, hmax, nsample, center_index)
+        return [Group(i, g) for i, g in zip(idx, grouped, strict=True)]
+    frames = seed_frames(xyz, centers, rot, hmin, hmax)
+    groups = []
+    for radius in radii:
+        idx = cylinder_members(frames, radius, nsample, center_index)
+        groups.append(Group(idx, grouped_xyz(frames, idx, radius)))
+    return groups
+
+
 def group_points(
     frames: SeedFrames, features: torch.Tensor | None, idx: torch.Tensor, radius: float
 ) -> torch.Tensor:
@@ -212,6 +245,7 @@ class PointMLP(nn.Module):
 
     A 1x1 Conv2d on (B, C, M, S) is a Linear on (B, M, S, C) rows (weight = conv.weight[..., 0, 0]);
     on CPU the channels-last matmul and the max-pool over S run about 2x faster than NCHW convs.
+    In eval mode each norm is folded into its linear (models/folding.py).
     forward(x (..., in_dim)) -> (..., widths[-1]).
     """
 
@@ -221,18 +255,30 @@ class PointMLP(nn.Module):
         pairs = zip(dims[:-1], dims[1:], strict=True)
         self.linears = nn.ModuleList(nn.Linear(i, o, bias=False) for i, o in pairs)
         self.norms = nn.ModuleList(nn.BatchNorm1d(w) for w in widths)
+        self._folds = [FoldCache() for _ in widths]
+
+    def layer(self, k: int) -> tuple[torch.Tensor, torch.Tensor | None, nn.BatchNorm1d | None]:
+        """Layer k as (weight (out, in), bias, the norm still to apply): its norm folded in
+        where it ``folds``."""
+        weight, norm = self.linears[k].weight, self.norms[k]
+        if folds(norm):
+            return (*self._folds[k](weight, None, norm, axis=0), None)
+        return weight, None, norm
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.after_first_linear(self.linears[0](x))
+        weight, bias, norm = self.layer(0)
+        return self.after_first_linear(nn.functional.linear(x, weight, bias), norm)
 
-    def after_first_linear(self, h: torch.Tensor) -> torch.Tensor:
-        """The rest of the MLP, given the first layer's pre-norm output h (..., widths[0])."""
+    def after_first_linear(self, h: torch.Tensor, norm: nn.BatchNorm1d | None) -> torch.Tensor:
+        """The rest of the MLP, given the first layer's output h (..., widths[0]) from
+        ``layer(0)`` and the norm that layer leaves to apply."""
         shape = h.shape[:-1]
         h = h.reshape(-1, h.shape[-1])
-        for k, norm in enumerate(self.norms):
+        for k in range(len(self.linears)):
             if k:
-                h = self.linears[k](h)
-            h = torch.relu_(norm(h))
+                weight, bias, norm = self.layer(k)
+                h = nn.functional.linear(h, weight, bias)
+            h = torch.relu_(h if norm is None else norm(h))
         return h.view(*shape, h.shape[-1])
 
 
@@ -269,19 +315,19 @@ class CylinderGrouping(nn.Module):
         self.radius = config.radii[0] if radius is None else float(radius)
         self.mlp = PointMLP(3 + config.seed_dim, config.group_widths) if mlp is None else mlp
 
-    def pooled(self, frames: SeedFrames, features: torch.Tensor, center_index: torch.Tensor) -> torch.Tensor:
-        """Group at this radius (frames from ``seed_frames``), MLP, max-pool -> (B, W, M)."""
-        idx = cylinder_members(frames, self.radius, self.config.nsample, center_index)
-        weight = self.mlp.linears[0].weight  # (W0, 3 + C): xyz columns first, as group_points
-        xyz = grouped_xyz(frames, idx, self.radius)
-        projected = torch.matmul(features.transpose(1, 2), weight[:, 3:].T)  # (B, N, W0)
-        h = gather_rows(projected, idx) + torch.matmul(xyz, weight[:, :3].T)  # (B, M, S, W0)
-        return self.mlp.after_first_linear(h).amax(dim=2).transpose(1, 2).contiguous()
+    def pooled(self, group: Group, features: torch.Tensor) -> torch.Tensor:
+        """MLP over this radius's group (``cylinder_groups``), max-pool -> (B, W, M)."""
+        weight, bias, norm = self.mlp.layer(0)  # (W0, 3 + C): xyz columns first, as group_points
+        projected = nn.functional.linear(features.transpose(1, 2), weight[:, 3:], bias)  # (B, N, W0)
+        h = gather_rows(projected, group.idx) + torch.matmul(group.xyz, weight[:, :3].T)  # (B, M, S, W0)
+        return self.mlp.after_first_linear(h, norm).amax(dim=2).transpose(1, 2).contiguous()
 
     def forward(self, seed_xyz: torch.Tensor, seed_features: torch.Tensor, rot: torch.Tensor) -> torch.Tensor:
         _check_inputs(seed_xyz, seed_features, rot, self.config.seed_dim)
-        frames = seed_frames(seed_xyz, seed_xyz, rot, self.config.hmin, self.config.hmax)
-        return self.pooled(frames, seed_features, _seed_index(seed_xyz))
+        c = self.config
+        group, = cylinder_groups(seed_xyz, seed_xyz, rot, (self.radius,), c.hmin, c.hmax, c.nsample,
+                                 _seed_index(seed_xyz))
+        return self.pooled(group, seed_features)
 
 
 class MultiRadiiCylinderGrouping(nn.Module):
@@ -306,10 +352,11 @@ class MultiRadiiCylinderGrouping(nn.Module):
 
     def forward(self, seed_xyz: torch.Tensor, seed_features: torch.Tensor, rot: torch.Tensor) -> torch.Tensor:
         _check_inputs(seed_xyz, seed_features, rot, self.config.seed_dim)
-        # One set of frames serves every radius.
-        frames = seed_frames(seed_xyz, seed_xyz, rot, self.config.hmin, self.config.hmax)
-        center = _seed_index(seed_xyz)
-        return self.fuse(torch.cat([g.pooled(frames, seed_features, center) for g in self.groups], dim=1))
+        c = self.config
+        groups = cylinder_groups(seed_xyz, seed_xyz, rot, c.radii, c.hmin, c.hmax, c.nsample,
+                                 _seed_index(seed_xyz))
+        return self.fuse(torch.cat([g.pooled(group, seed_features)
+                                    for g, group in zip(self.groups, groups, strict=True)], dim=1))
 
 
 class PassiveAttention(nn.Module):

@@ -1,13 +1,14 @@
-"""The sparse conv's inner loops as compiled C++, built on first use (models/kernel_map_conv.cpp):
-the kernel-map sums (forward, input and weight gradients) and the kernel-map queries against
-a dense table.
+"""The network's inner loops as compiled C++, built on first use: the sparse conv's kernel-map
+sums (forward, input and weight gradients) and kernel-map queries against a dense table
+(models/kernel_map_conv.cpp), and the grouping's cylinder query (models/cylinder_query.cpp).
 
 Why by hand: torch ops can only gather the pairs' rows into a buffer, multiply it offset by
 offset and scatter the products back, which leaves the conv at about a third of a plain
 matmul's FLOP/s on the CPU (docs/RESULTS.md "Sixth pass"); the fused loops read each row
 straight into registers. The queries, as torch ops, materialise (offsets, sites) index, hit
 and nonzero tensors; the loop writes the pairs. No maintained CPU library does either for
-these kernel maps.
+these kernel maps. The cylinder query as torch ops builds every seed's frame of every point
+and a top-k per radius; the loop stops at each cylinder's first members.
 
 The library is compiled with the machine's C++ compiler (``$CXX``, else ``c++``) for the CPU
 it runs on (-march=native) and cached in ``$GRASPD_KERNEL_CACHE`` (default
@@ -41,7 +42,7 @@ from torch import Tensor
 from graspd.client.files import cache_dir
 
 LOG = logging.getLogger(__name__)
-SOURCE = Path(__file__).with_name("kernel_map_conv.cpp")
+SOURCES = tuple(Path(__file__).with_name(name) for name in ("kernel_map_conv.cpp", "cylinder_query.cpp"))
 DISABLE_ENV = "GRASPD_NATIVE_CONV"  # "0": always the torch path
 CACHE_ENV = "GRASPD_KERNEL_CACHE"
 FLAGS = ("-O3", "-march=native", "-ffp-contract=fast", "-fopenmp", "-shared", "-fPIC", "-std=c++17")
@@ -51,6 +52,7 @@ LANES = 8  # output columns a vector holds (kernel_map_conv.cpp kLanes)
 # sites took 1.0-1.2x the torch ops' time, docs/RESULTS.md "Eighth pass"): those keep torch ops.
 WIDE_WEIGHT = 32768  # Cin x Cout
 WIDE_PAIRS = 256  # pairs per kernel offset
+MAX_RADII = 8  # cylinder radii of one query (cylinder_query.cpp kMaxRadii)
 _BUILD_TIMEOUT_S = 120
 
 
@@ -77,8 +79,8 @@ def _check_private(path: Path) -> None:
 def _build(compiler: str) -> Path:
     version = subprocess.run([compiler, "--version"], capture_output=True, text=True, check=True,
                              timeout=_BUILD_TIMEOUT_S).stdout
-    key = hashlib.sha256("\0".join([SOURCE.read_text(), " ".join(FLAGS), version, platform.machine(),
-                                    _cpu_identity()]).encode()).hexdigest()[:16]
+    key = hashlib.sha256("\0".join([*(source.read_text() for source in SOURCES), " ".join(FLAGS), version,
+                                    platform.machine(), _cpu_identity()]).encode()).hexdigest()[:16]
     target = cache_dir(CACHE_ENV, "kernels") / f"kernel_map_conv-{key}.so"
     target.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
     _check_private(target.parent)
@@ -88,7 +90,7 @@ def _build(compiler: str) -> Path:
     # Build beside the target and rename: processes that start together never load half a file.
     with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
         built = Path(tmp) / target.name
-        run = subprocess.run([compiler, *FLAGS, str(SOURCE), "-o", str(built)], capture_output=True,
+        run = subprocess.run([compiler, *FLAGS, *map(str, SOURCES), "-o", str(built)], capture_output=True,
                              text=True, timeout=_BUILD_TIMEOUT_S)
         if run.returncode:
             raise RuntimeError(f"{compiler} exited {run.returncode}: {run.stderr.strip()[-2000:]}")
@@ -104,6 +106,7 @@ class _Library:
     match_pairs: ctypes._CFuncPtr
     occupancy: ctypes._CFuncPtr
     table_cells: ctypes._CFuncPtr
+    cylinder_query: ctypes._CFuncPtr
 
 
 @functools.cache
@@ -121,17 +124,18 @@ def _library() -> _Library | None:
     except (OSError, RuntimeError, subprocess.SubprocessError) as error:
         LOG.warning("the sparse conv's native kernel is not used, torch ops run instead: %s", error)
         return None
-    p, i, threads = ctypes.c_void_p, ctypes.c_int64, ctypes.c_int
+    p, i, f, threads = ctypes.c_void_p, ctypes.c_int64, ctypes.c_float, ctypes.c_int
     signatures = {"graspd_kernel_map_conv": [p, i, p, i, p, p, p, p, i, p, i, threads],
                   "graspd_kernel_map_weight_grad": [p, i, p, i, p, p, p, p, i, p, threads],
                   "graspd_match_pairs": [p, p, i, p, i, p, p, p, threads],
                   "graspd_occupancy": [p, p, i, p, i, p, threads],
-                  "graspd_table_cells": [p, i, p, p, i, i, p, p, p, threads]}
+                  "graspd_table_cells": [p, i, p, p, i, i, p, p, p, threads],
+                  "graspd_cylinder_query": [p, i, i, p, p, i, p, p, i, f, f, i, p, p, p, threads]}
     for name, argtypes in signatures.items():
         getattr(cdll, name).argtypes = argtypes
         getattr(cdll, name).restype = ctypes.c_int if name == "graspd_table_cells" else None
     return _Library(cdll.graspd_kernel_map_conv, cdll.graspd_kernel_map_weight_grad, cdll.graspd_match_pairs,
-                    cdll.graspd_occupancy, cdll.graspd_table_cells)
+                    cdll.graspd_occupancy, cdll.graspd_table_cells, cdll.graspd_cylinder_query)
 
 
 def available() -> bool:
@@ -221,3 +225,30 @@ def table_cells(coords: Tensor, lo: list[int], extent: list[int], num_batches: i
                                     step, vector(*reach_lo), vector(*reach_hi), cells.data_ptr(),
                                     torch.get_num_threads())
     return cells if inside else None
+
+
+def queries_cylinders(xyz: Tensor, centers: Tensor, rot: Tensor, radii: tuple[float, ...]) -> bool:
+    """Whether this cylinder query takes the native loop: CPU float32, some points, at most
+    MAX_RADII radii."""
+    tensors = (xyz, centers, rot)
+    return (all(t.device.type == "cpu" and t.dtype == torch.float32 for t in tensors)
+            and xyz.shape[1] > 0 and len(radii) <= MAX_RADII and available())
+
+
+def cylinder_query(xyz: Tensor, centers: Tensor, rot: Tensor, radii: tuple[float, ...], hmin: float,
+                   hmax: float, nsample: int, center_index: Tensor) -> tuple[Tensor, Tensor]:
+    """Each radius's cylinder members (R, B, M, nsample) int64 and their grasp-frame xyz over
+    the radius (R, B, M, nsample, 3), as models/grouping.py ``cylinder_members`` and
+    ``grouped_xyz`` give them (``queries_cylinders`` operands; radii ascending)."""
+    B, N, _ = xyz.shape
+    M = centers.shape[1]
+    xyz, centers, rot = xyz.contiguous(), centers.contiguous(), rot.contiguous()
+    center_index = center_index.to(torch.int64).contiguous()
+    idx = torch.empty((len(radii), B, M, nsample), dtype=torch.int64)
+    grouped = torch.empty((len(radii), B, M, nsample, 3), dtype=torch.float32)
+    vector = ctypes.c_float * len(radii)
+    _library().cylinder_query(xyz.data_ptr(), B, N, centers.data_ptr(), rot.data_ptr(), M, vector(*radii),
+                              vector(*(r**2 for r in radii)), len(radii), hmin, hmax, nsample,
+                              center_index.data_ptr(), idx.data_ptr(), grouped.data_ptr(),
+                              torch.get_num_threads())
+    return idx, grouped

@@ -59,4 +59,7 @@ def test_the_wheel_carries_the_proto_and_every_package(tmp_path):
     assert proto == (REPO_ROOT / "protos" / "graspd" / "v1" / "graspd.proto").read_bytes()
     for package in PROJECT["tool"]["setuptools"]["packages"]:
         assert f"{package.replace('.', '/')}/__init__.py" in names, package
-    assert "graspd/models/kernel_map_conv.cpp" in names  # the sparse conv's CPU kernel builds from it
+    sources = sorted((REPO_ROOT / "models").glob("*.cpp"))  # the network's CPU kernels build from them
+    assert [s.name for s in sources] == ["cylinder_query.cpp", "kernel_map_conv.cpp"]
+    for source in sources:
+        assert f"graspd/models/{source.name}" in names

@@ -7,7 +7,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from graspd.models import folding, sparse_conv
+from graspd.models import folding, grouping, sparse_conv
 from graspd.models.backbone import ResUNet
 from graspd.models.config import model_config
 from graspd.models.folding import FoldCache, fold_batch_norm
@@ -37,7 +37,8 @@ def trained_norm(channels: int, seed: int) -> SparseBatchNorm:
 
 def unfolded(monkeypatch) -> None:
     """The reference: every norm applied after its layer, as in training mode."""
-    monkeypatch.setattr(sparse_conv, "folds", lambda norm: False)
+    for module in (sparse_conv, grouping):
+        monkeypatch.setattr(module, "folds", lambda norm: False)
 
 
 @pytest.mark.parametrize("kind", ["submanifold", "down", "transposed", "ones"])

@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from graspd.client.discretisation import fibonacci_views, rotation_from_approach
+from graspd.models import native_conv
 from graspd.models.config import model_config
 from graspd.models.grouping import (
     GROUPING_CONFIGS,
@@ -16,6 +17,7 @@ from graspd.models.grouping import (
     GroupingConfig,
     MultiRadiiCylinderGrouping,
     PassiveAttention,
+    cylinder_groups,
     cylinder_query,
     group_points,
     seed_frames,
@@ -58,6 +60,36 @@ def test_cylinder_query_matches_naive_loop(radius: float, nsample: int) -> None:
     np.testing.assert_array_equal(got.numpy(), want)
     sizes = (got != got[..., :1]).sum(-1)
     assert sizes.max() == nsample - 1 or radius < 0.05  # some groups are full, some padded
+
+
+@pytest.mark.parametrize("native", [True, False])
+def test_cylinder_groups_of_every_radius_match_the_naive_loop(native: bool, monkeypatch) -> None:
+    """All radii at once (the compiled loop on the CPU in float32, else torch ops): the naive
+    loop's members, and their grasp-frame xyz over the radius."""
+    if native and not native_conv.available():
+        pytest.skip("the native kernel did not build here (no C++ compiler?)")
+    if not native:
+        monkeypatch.setattr(native_conv, "queries_cylinders", lambda *_: False)
+    calls: list[int] = []
+    real = native_conv.cylinder_query
+    monkeypatch.setattr(native_conv, "cylinder_query", lambda *a: calls.append(1) or real(*a))
+    g = torch.Generator().manual_seed(7)
+    B, N, M, S = 2, 300, 40, 8
+    xyz = torch.rand(B, N, 3, generator=g) * 0.1
+    # Seeds among the points but the first empty: its cylinders take the fill.
+    centers = torch.cat([torch.full((B, 1, 3), 5.0), xyz[:, 1:M]], dim=1)
+    center_index = torch.arange(M).expand(B, M)
+    rot = random_rotations(B * M, 3).float().view(B, M, 3, 3)
+    groups = cylinder_groups(xyz, centers, rot, MRCG_RADII, -0.02, 0.04, S, center_index)
+    assert bool(calls) == native
+    for radius, group in zip(MRCG_RADII, groups, strict=True):
+        want = naive_cylinder_query(xyz.double().numpy(), centers.double().numpy(), rot.double().numpy(),
+                                    radius, -0.02, 0.04, S, center_index.numpy())
+        np.testing.assert_array_equal(group.idx.numpy(), want)
+        members = torch.gather(xyz[:, None].expand(B, M, N, 3), 2, group.idx[..., None].expand(B, M, S, 3))
+        q = torch.einsum("bmkj,bmsk->bmsj", rot, members - centers[:, :, None])
+        torch.testing.assert_close(group.xyz, q / radius, rtol=1e-5, atol=1e-5)
+    assert (groups[0].idx[:, 0] == 0).all() and (groups[-1].idx != groups[-1].idx[..., :1]).any()
 
 
 def test_seed_frames_are_the_rotated_differences() -> None:
@@ -134,13 +166,12 @@ def test_baseline_is_cylinder_grouping_and_mrcg_concatenates_every_radius() -> N
     torch.testing.assert_close(family(xyz, feats, rot), family.grouping(xyz, feats, rot))
 
     mr = MultiRadiiCylinderGrouping(replace(GROUPING_CONFIGS["erf-no-pa"], seed_dim=8, nsample=4)).eval()
-    frames = seed_frames(xyz, xyz, rot)
-    seeds = torch.arange(20)[None]
-    parts = [g.pooled(frames, feats, seeds) for g in mr.groups]
+    groups = cylinder_groups(xyz, xyz, rot, MRCG_RADII, -0.02, 0.04, 4, torch.arange(20)[None])
+    parts = [g.pooled(group, feats) for g, group in zip(mr.groups, groups, strict=True)]
     assert [g.radius for g in mr.groups] == list(MRCG_RADII)
     torch.testing.assert_close(mr(xyz, feats, rot), mr.fuse(torch.cat(parts, 1)))
     torch.testing.assert_close(parts[-1], CylinderGrouping(mr.config, 0.05, mr.groups[-1].mlp).eval().pooled(
-        frames, feats, seeds))
+        groups[-1], feats))
 
 
 @pytest.mark.parametrize("train", [False, True])
