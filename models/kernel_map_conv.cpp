@@ -208,15 +208,16 @@ extern "C" void graspd_match_pairs(const int32_t* table, const int64_t* base_cel
   }
 }
 
-// occupied (num_base, num_offsets), row-major: whether the cell of (m, k) holds a site.
+// occupied (num_base, num_offsets), row-major: 1.0 where the cell of (m, k) holds a site, else
+// 0.0 (float: the stem's occupancy matmul takes it as it is).
 extern "C" void graspd_occupancy(const int32_t* table, const int64_t* base_cells, int64_t num_base,
-                                 const int64_t* deltas, int64_t num_offsets, bool* occupied,
+                                 const int64_t* deltas, int64_t num_offsets, float* occupied,
                                  int num_threads) {
 #pragma omp parallel for schedule(static) num_threads(num_threads)
   for (int64_t m = 0; m < num_base; ++m) {
     const int32_t* at = table + base_cells[m];
-    bool* row = occupied + m * num_offsets;
-    for (int64_t k = 0; k < num_offsets; ++k) row[k] = at[deltas[k]] >= 0;
+    float* row = occupied + m * num_offsets;
+    for (int64_t k = 0; k < num_offsets; ++k) row[k] = at[deltas[k]] >= 0 ? 1.0f : 0.0f;
   }
 }
 

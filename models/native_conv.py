@@ -206,9 +206,9 @@ def match_pairs(table: Tensor, base_cells: Tensor, deltas: Tensor) -> tuple[Tens
 
 
 def occupancy(table: Tensor, base_cells: Tensor, deltas: Tensor) -> Tensor:
-    """(M, K) bool: whether base site m's cell plus offset k holds a site."""
+    """(M, K) float32: 1 where base site m's cell plus offset k holds a site, else 0."""
     table, base_cells, deltas = table.contiguous(), base_cells.contiguous(), deltas.contiguous()
-    occupied = torch.empty((len(base_cells), len(deltas)), dtype=torch.bool)
+    occupied = torch.empty((len(base_cells), len(deltas)), dtype=torch.float32)
     _library().occupancy(table.data_ptr(), base_cells.data_ptr(), len(base_cells), deltas.data_ptr(),
                          len(deltas), occupied.data_ptr(), torch.get_num_threads())
     return occupied

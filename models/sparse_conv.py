@@ -86,6 +86,12 @@ def unpack_keys(keys: Tensor) -> Tensor:
 
 def kernel_offsets(kernel_size: int, device: torch.device | str | None = None) -> Tensor:
     """(K**3, 3) int64 offsets (x, y, z) in units of the input stride, in weight-index order."""
+    device = torch.device("cpu") if device is None else torch.device(device)
+    return _kernel_offsets(kernel_size, device).clone()  # a copy: the cached one stays as built
+
+
+@functools.cache
+def _kernel_offsets(kernel_size: int, device: torch.device) -> Tensor:
     center = kernel_size // 2 if kernel_size % 2 else 0
     r = torch.arange(kernel_size, device=device) - center
     return torch.stack(torch.meshgrid(r, r, r, indexing="ij"), dim=-1).reshape(-1, 3)
@@ -251,14 +257,15 @@ class MapCache:
         return self.get("up", (coords, target), (kernel_size, tensor_stride), build)
 
     def occupancy(self, coords: Tensor, kernel_size: int, tensor_stride: int) -> Tensor:
-        """(N, K**3) bool: which of each site's submanifold kernel offsets hold a site."""
+        """(N, K**3) float32, 1 where a site's submanifold kernel offset holds a site, else 0
+        (float: the stem's occupancy matmul takes it as it is)."""
         def build() -> Tensor:
             offsets = kernel_offsets(kernel_size, coords.device) * tensor_stride
             dense = self._lookup(coords, offsets, coords, tensor_stride)
             if dense is not None and native_conv.builds_maps(coords):
                 return native_conv.occupancy(dense.table, dense.base_cells, dense.deltas)
             found = dense.find() if dense is not None else self._search(coords, offsets, coords)
-            return (found >= 0).t()
+            return (found >= 0).t().to(torch.float32)
 
         return self.get("occupancy", (coords,), (kernel_size, tensor_stride), build)
 
