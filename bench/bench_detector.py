@@ -38,6 +38,7 @@ from graspd.models.config import model_config
 from graspd.models.detector import GRASPS_PER_SEED, DetectOptions, GraspDetector
 from graspd.models.network import GraspNetwork
 from graspd.models.process_settings import add_default_flags, configure_process
+from graspd.models.sampling import NUM_SEEDS
 
 
 def frame_points(data: Path | None) -> np.ndarray:
@@ -92,8 +93,8 @@ def main() -> int:
     parser.add_argument("--data", type=Path, default=Path("data/seen"))
     parser.add_argument("--runs", type=int, default=20)
     parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--num-seeds", type=at_least(int, 1), default=None,
-                        help="seed points (default: the model's)")
+    parser.add_argument("--num-seeds", type=at_least(int, 1), default=NUM_SEEDS,
+                        help=f"seed points (default {NUM_SEEDS}, the detector's)")
     parser.add_argument("--grasps-per-seed", type=at_least(int, 1), default=GRASPS_PER_SEED,
                         help=f"in-plane angles decoded per seed (default {GRASPS_PER_SEED}, the detector's)")
     add_default_flags(parser)
@@ -125,7 +126,7 @@ def main() -> int:
     net_ms = statistics.median([sum(v) for v in zip(*(stages[s] for s in network_stages), strict=True)])
     params = sum(p.numel() for p in detector.network.parameters()) / 1e6
     print(f"model {detector.config.name}: {params:.2f} M parameters, {detector.config.num_points} points, "
-          f"{args.num_seeds or detector.config.num_seeds} seeds, {args.grasps_per_seed} grasps a seed, "
+          f"{args.num_seeds} seeds, {args.grasps_per_seed} grasps a seed, "
           f"{args.threads} threads, {len(points)} cloud points, {args.runs} runs; sparse conv on "
           f"{'the native kernel' if native_conv.available() else 'torch ops'}")
     total = statistics.median(totals)

@@ -105,7 +105,8 @@ def _parser() -> argparse.ArgumentParser:
     detect.add_argument("--no-collision", action="store_true", help="skip the server's collision check")
     detect.add_argument("--balanced", action="store_true", help="graspable balance sampling")
     detect.add_argument("--seeds", type=at_least(int, 0), default=0,
-                        help="seed points the network samples (0 = the model's; more: better, slower)")
+                        help="seed points the network samples (0 = the server's default; more: better, "
+                             "slower)")
     detect.add_argument("--grasps-per-seed", type=at_least(int, 0), default=0,
                         help="in-plane angles per seed, 45 degrees apart (0 = the server's default)")
     detect.add_argument("--intrinsics", type=Path, metavar="JSON",

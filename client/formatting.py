@@ -33,6 +33,7 @@ def describe_model_info(info: pb.ModelInfo) -> str:
                  f"finger_width {g.finger_width:.3f} m, depth_base {g.depth_base:.3f} m")
     lines.append(f"limits   max_points {limits.max_points}, max_depth_pixels {limits.max_depth_pixels}, "
                  f"max_grasps {limits.max_grasps} (default {limits.default_max_grasps}), "
-                 f"max_seeds {limits.max_seeds}, grasps_per_seed {limits.max_grasps_per_seed} "
+                 f"max_seeds {limits.max_seeds} (default {limits.default_num_seeds}), "
+                 f"grasps_per_seed {limits.max_grasps_per_seed} "
                  f"(default {limits.default_grasps_per_seed}), max_range_m {limits.max_range_m:g}")
     return "\n".join(lines)

@@ -192,8 +192,9 @@ class GraspClient:
         collision check; balanced: graspable balance sampling of seeds;
         workspace: (2, 3) camera-frame box (rows min, max), metres; points outside are dropped;
         camera_to_world: 4x4 world <- camera; the grasps then come back in the world frame.
-        num_seeds: seed points the network samples (0 = the model's); more find better grasps
-        and take longer (at most model_info().limits.max_seeds); grasps_per_seed: in-plane
+        num_seeds: seed points the network samples (0 = the server's default,
+        model_info().limits.default_num_seeds); more find better grasps and take longer (at
+        most model_info().limits.max_seeds); grasps_per_seed: in-plane
         angles per seed, 45 degrees apart (0 = the server's default, 1 = one a seed; at most
         model_info().limits.max_grasps_per_seed).
         """

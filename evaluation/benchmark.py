@@ -269,7 +269,7 @@ GROUND_TRUTH = "ground-truth"  # the frame's true masks: a diagnostic only
 
 def detector_source(checkpoint: Path, collision_check: bool = True, balanced: bool = False,
                     segmentation: str = PLANE_DBSCAN, collision_thresh: float = COLLISION_THRESH,
-                    num_seeds: int | None = None,
+                    num_seeds: int = NUM_SEEDS,
                     grasps_per_seed: int = GRASPS_PER_SEED,
                     rank_discount: float = RANK_DISCOUNT) -> Callable[[LabelledFrame], GraspSet]:
     """graspd's detector on each frame; with ``balanced``, GBS seeds over the instances of

@@ -14,7 +14,7 @@ DIR/scene_XXXX/<camera>/XXXX.npy (--camera picks one of several; graspnetAPI Gra
 frame), so any detector's output can be scored; --checkpoint runs graspd's detector on each
 frame's cloud (cropped to the objects' box + 2 cm, GSNet's test-time workspace) with its
 collision check on, as the paper evaluates (--collision-thresh: its threshold, default
-the detector's; --num-seeds: seed points, default the model's; the report records both).
+the detector's; --num-seeds: seed points, default the detector's; the report records both).
 --oracle scores the best annotated grasps of the frame's visible objects that are
 collision-free in the scene; --random scores random grasps on the frame's cloud: the two
 sanity anchors. --segmentation ground-truth seeds GBS
@@ -51,6 +51,7 @@ from graspd.models.collision_detector import COLLISION_THRESH, GSNET_COLLISION_T
 from graspd.models.decode import RANK_DISCOUNT
 from graspd.models.detector import GRASPS_PER_SEED
 from graspd.models.process_settings import configure_process
+from graspd.models.sampling import NUM_SEEDS
 from graspd.models.segmentation import PLANE_DBSCAN
 
 
@@ -79,8 +80,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     collision.add_argument("--collision-thresh", type=at_least(float, 0), default=COLLISION_THRESH,
                            help="--checkpoint: occupied fraction of the gripper that is a collision "
                                 f"(default {COLLISION_THRESH:g}; GSNet's is {GSNET_COLLISION_THRESH:g})")
-    parser.add_argument("--num-seeds", type=at_least(int, 1), default=None,
-                        help="--checkpoint: seed points the network samples (default: the model's)")
+    parser.add_argument("--num-seeds", type=at_least(int, 1), default=NUM_SEEDS,
+                        help=f"--checkpoint: seed points the network samples (default {NUM_SEEDS}, "
+                             "the detector's)")
     parser.add_argument("--grasps-per-seed", type=at_least(int, 1), default=GRASPS_PER_SEED,
                         help=f"--checkpoint: in-plane angles decoded per seed (default {GRASPS_PER_SEED}, "
                              "the detector's; 1 = GSNet's decode)")
@@ -93,7 +95,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                         help=f"instances for --balanced: a segmentation checkpoint, {PLANE_DBSCAN!r} "
                              f"(default) or {GROUND_TRUTH!r} (diagnostic)")
     args = parser.parse_args(argv)
-    detector_flags = args.no_collision or args.balanced or args.num_seeds is not None \
+    detector_flags = args.no_collision or args.balanced or args.num_seeds != NUM_SEEDS \
         or args.collision_thresh != COLLISION_THRESH or args.grasps_per_seed != GRASPS_PER_SEED \
         or args.rank_discount != RANK_DISCOUNT
     if detector_flags and not args.checkpoint:
@@ -135,7 +137,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.checkpoint:  # a path's file can change (a new shipped model): the report names its bytes
         report["checkpoint_version"] = file_version(args.checkpoint)
         report["collision_thresh"] = None if args.no_collision else args.collision_thresh
-        report["num_seeds"] = args.num_seeds  # None: the model's
+        report["num_seeds"] = args.num_seeds
         report["grasps_per_seed"] = args.grasps_per_seed
         report["rank_discount"] = args.rank_discount
     args.out.parent.mkdir(parents=True, exist_ok=True)

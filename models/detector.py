@@ -23,6 +23,7 @@ from graspd.models.collision_detector import CollisionConfig, ModelFreeCollision
 from graspd.models.config import ModelConfig
 from graspd.models.decode import RANK_DISCOUNT, decode_grasps
 from graspd.models.network import GraspNetwork
+from graspd.models.sampling import NUM_SEEDS
 from graspd.models.timing import StageTimer
 
 # In-plane angles decoded per seed by default: on data/val the shipped erf-cpu gains AP and
@@ -35,9 +36,10 @@ class DetectOptions:
     """max_grasps: top k after NMS; min_score: drop weaker grasps; max_width: drop grasps
     wider than this (a narrower gripper); collision_check: the model-free detector; balanced: GBS (needs an
     instance segmentation); workspace: (2, 3) min/max corners in the cloud's frame, or None;
-    num_seeds: seed points the network samples, None = the model's: more find better grasps
-    and cost time; grasps_per_seed, rank_discount: in-plane angles decoded per seed and the
-    score factor per rank among them (``decode_grasps``)."""
+    num_seeds: seed points the network samples (its heads are per seed, so any count runs the
+    same weights): more find better grasps and cost time; grasps_per_seed, rank_discount:
+    in-plane angles decoded per seed and the score factor per rank among them
+    (``decode_grasps``)."""
 
     max_grasps: int = 100
     min_score: float = 0.0
@@ -46,13 +48,16 @@ class DetectOptions:
     balanced: bool = False
     workspace: np.ndarray | None = None
     seed: int = 0
-    num_seeds: int | None = None
+    # GSNet's 1024 seeds, twice what the -cpu networks train with: on data/val the shipped
+    # erf-cpu gains +1.2 AP (2.9 SE) and +3.9 AP_S over 512 for 1.4x the detection time (123
+    # against 90 ms p50), and 1536 or 2048 add nothing (docs/RESULTS.md "1024 seeds at detection").
+    num_seeds: int = NUM_SEEDS
     grasps_per_seed: int = GRASPS_PER_SEED
     rank_discount: float = RANK_DISCOUNT
 
     def __post_init__(self) -> None:
-        if self.num_seeds is not None and self.num_seeds < 1:
-            raise ValueError(f"num_seeds must be >= 1 or None, got {self.num_seeds}")
+        if self.num_seeds < 1:
+            raise ValueError(f"num_seeds must be >= 1, got {self.num_seeds}")
         if self.grasps_per_seed < 1:
             raise ValueError(f"grasps_per_seed must be >= 1, got {self.grasps_per_seed}")
         if not 0 < self.rank_discount <= 1:

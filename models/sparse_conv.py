@@ -23,14 +23,15 @@ Conventions (MinkowskiEngine's, so that MinkUNet-style networks carry over):
   given target sites (MinkowskiEngine's generative=False); equals dense conv_transpose3d with
   padding c, read at the targets.
 
-Kernel maps come from a dense table of the sites' bounding box (queried on the CPU by the
-compiled loops of models/native_conv.py) or, where that box is large, from sorted keys and
-torch.searchsorted; they are built once per (coordinates, kernel, stride) and kept in the
-``MapCache`` that every tensor derived from one input shares. Compute per map, on the CPU in
-float32: the compiled kernel, which fuses gather, matmul and scatter (docs/RESULTS.md
-"Eighth pass"); elsewhere, or without a compiler: one index_select of all input rows, one
-matmul per offset, one index_add_ (index_select, not fancy indexing: its backward is 5x
-faster, docs/CONVENTIONS.md).
+Kernel maps come from a dense table of the sites' bounding box, one per (sites, stride),
+padded so that every map of those sites queries inside it (queried on the CPU by the
+compiled loops of models/native_conv.py), or, where that box is large or a query leaves it,
+from sorted keys and torch.searchsorted; they are built once per (coordinates, kernel,
+stride) and kept in the ``MapCache`` that every tensor derived from one input shares.
+Compute per map, on the CPU in float32: the compiled kernel, which fuses gather, matmul and
+scatter (docs/RESULTS.md "Eighth pass"); elsewhere, or without a compiler: one index_select
+of all input rows, one matmul per offset, one index_add_ (index_select, not fancy indexing:
+its backward is 5x faster, docs/CONVENTIONS.md).
 The gradients take the same paths: in C++ the input gradient is the same fused sum with
 the pairs reversed and the weight gradient a fused gather and outer-product sum; in torch
 ops one matmul per offset each.

@@ -16,6 +16,7 @@ from graspd.client.argtypes import add_version_flag
 from graspd.models.collision_detector import COLLISION_THRESH, GSNET_COLLISION_THRESH
 from graspd.models.decode import MAX_GRASPS_PER_SEED
 from graspd.models.detector import GRASPS_PER_SEED
+from graspd.models.sampling import NUM_SEEDS
 from graspd.models.segmentation import PLANE_DBSCAN
 from graspd.models.shipped import SHIPPED_GRASP_CHECKPOINT, SHIPPED_SEGMENTATION_CHECKPOINT
 from graspd.server.requests import InputLimits
@@ -26,11 +27,11 @@ MAX_DEPTH_PIXELS = 1280 * 720
 MAX_MESSAGE_BYTES = 16 * 1024 * 1024 + 64 * 1024  # 1 M xyz + rgb, plus the rest of the request
 DEFAULT_MAX_GRASPS = 50
 MAX_GRASPS = 1000
-MAX_SEEDS = 2048  # 4x the CPU models' 512 seeds; the cost: bench/bench_detector.py --num-seeds
+MAX_SEEDS = 2048  # 2x the default 1024 seeds; the cost: bench/bench_detector.py --num-seeds
 # The sparse grid holds |coordinate| < COORD_LIMIT voxels of 5 mm: 81.92 m (models/sparse_conv.py).
 MAX_RANGE_M = 80.0
 SERVER_LIMITS = InputLimits(MAX_POINTS, MAX_DEPTH_PIXELS, MAX_GRASPS, DEFAULT_MAX_GRASPS, MAX_SEEDS,
-                            MAX_RANGE_M, MAX_GRASPS_PER_SEED, GRASPS_PER_SEED)
+                            MAX_RANGE_M, MAX_GRASPS_PER_SEED, GRASPS_PER_SEED, NUM_SEEDS)
 
 
 def _setting(default, env: str, kind: type, help: str = ""):  # noqa: A002 - argparse's name

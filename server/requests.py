@@ -14,6 +14,7 @@ from graspd.client.gripper import GripperSpec
 from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
 from graspd.client.workspace import inside_box
 from graspd.models.detector import GRASPS_PER_SEED
+from graspd.models.sampling import NUM_SEEDS
 from graspd.server.errors import InvalidInputError
 
 
@@ -27,13 +28,15 @@ class InputLimits:
     max_range_m: float  # |x|, |y|, |z| of every point after the workspace crop, camera frame
     max_grasps_per_seed: int
     default_grasps_per_seed: int
+    default_num_seeds: int
 
     def to_proto(self) -> pb.InputLimits:
         return pb.InputLimits(max_points=self.max_points, max_depth_pixels=self.max_depth_pixels,
                               max_grasps=self.max_grasps, default_max_grasps=self.default_max_grasps,
                               max_seeds=self.max_seeds, max_range_m=self.max_range_m,
                               max_grasps_per_seed=self.max_grasps_per_seed,
-                              default_grasps_per_seed=self.default_grasps_per_seed)
+                              default_grasps_per_seed=self.default_grasps_per_seed,
+                              default_num_seeds=self.default_num_seeds)
 
 
 @dataclass(frozen=True)
@@ -41,7 +44,7 @@ class DetectInput:
     """points: (N, 3) float32 camera frame, inside the workspace; instance: (N,) int64 ids
     from the request's mask (0 = background), or None; keep_ids: instance ids to keep (empty =
     all); camera_to_world: 4x4 or None; max_width: metres, None = the gripper's; num_seeds:
-    None = the model's; grasps_per_seed: the request's or the limits' default (the
+    and grasps_per_seed: the request's or the limits' default (the
     detector's where none is given, as for the warm-up)."""
 
     points: np.ndarray
@@ -55,7 +58,7 @@ class DetectInput:
     camera_to_world: np.ndarray | None
     request_id: str
     input_points: int  # before the workspace crop, for metrics
-    num_seeds: int | None = None
+    num_seeds: int = NUM_SEEDS
     grasps_per_seed: int = GRASPS_PER_SEED
 
 
@@ -125,6 +128,6 @@ def _decode(request: pb.DetectGraspsRequest, limits: InputLimits, gripper: Gripp
                        collision_check=not request.disable_collision_detection,
                        balanced=request.balanced_sampling, keep_ids=tuple(request.keep_instance_ids),
                        camera_to_world=camera_to_world, request_id=request.request_id,
-                       input_points=input_points, num_seeds=request.num_seeds or None,
+                       input_points=input_points, num_seeds=request.num_seeds or limits.default_num_seeds,
                        grasps_per_seed=request.grasps_per_seed or limits.default_grasps_per_seed)
 

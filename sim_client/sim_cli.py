@@ -70,7 +70,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                         help="any planner: a callable (Observation) -> world-frame GraspSet")
     parser.add_argument("--balanced", action="store_true", help="graspable balance sampling on the server")
     parser.add_argument("--seeds", type=at_least(int, 0), default=0,
-                        help="seed points per detection (0 = the model's)")
+                        help="seed points per detection (0 = the server's default)")
     parser.add_argument("--max-angle", type=float, default=MAX_APPROACH_ANGLE_DEG,
                         help=f"largest angle of the approach from world -Z, degrees (default "
                              f"{MAX_APPROACH_ANGLE_DEG:g})")

@@ -19,6 +19,7 @@
 #   bash tools/reproduce_results.sh anneal-320     # the shipped pair, 1500 steps more on 320 scenes, lr annealed to 0
 #   bash tools/reproduce_results.sh anneal-625     # that pair, 3000 steps more on all 625 scenes, annealed again
 #   bash tools/reproduce_results.sh grasps-per-seed [val|test]  # the shipped pair decoding 1-4 grasps a seed
+#   bash tools/reproduce_results.sh seeds-1024 [val|test]  # seed counts on data/val; the test splits at 1024
 # BUDGET (steps, default 480: the four-network study) picks the runs and reports: 480 uses
 # runs/CONFIG and reports/; another budget uses runs/CONFIG-BUDGET, which starts from the
 # last.pt of the longest shorter run (runs/CONFIG-B, B < BUDGET, else the study's: a longer
@@ -96,6 +97,16 @@ NUM_SEEDS=${NUM_SEEDS:-}
 if [[ -n $NUM_SEEDS ]]; then
   REPORTS+=/seeds-$NUM_SEEDS DETECTOR_FLAGS+=(--num-seeds "$NUM_SEEDS")
 fi
+
+# The stages before seeds-1024 scored the networks at 512 seeds, the detector's default until
+# 2026-12-24 (1024 since): a run of a network without its own --num-seeds keeps 512.
+grasp-eval() {
+  local arg
+  for arg; do
+    [[ $arg != --num-seeds && $arg != --oracle && $arg != --random ]] || { command grasp-eval "$@"; return; }
+  done
+  command grasp-eval --num-seeds 512 "$@"
+}
 
 run_dir() {  # the training folder of config $1 at this budget
   echo "runs/$1$RUN_SUFFIX"
@@ -387,6 +398,37 @@ stage_grasps_per_seed() {  # the shipped pair decoding 1-4 grasps a seed (grasp-
   python tools/results_tables.py "$out" --against docs/results/anneal-625  # one grasp a seed there
 }
 
+stage_seeds_1024() {  # the shipped pair at 512-2048 seeds on data/val (erf-cpu), then the
+  local out=reports/seeds-1024 m split entry what=${1:-all}  # test splits at the default, 1024
+  local shipped=(erf-cpu-prior:erf-cpu gsnet-cpu-prior:gsnet-cpu)
+  if [[ $what != test ]]; then
+    for m in 512 768 1024 1536 2048; do
+      grasp-eval --data data/val --split seen --checkpoint models/checkpoints/erf-cpu.pt --num-seeds "$m" \
+        --out "$out/val/seeds-$m/seen_erf-cpu-prior.json"
+    done
+    for m in 512 1024; do
+      grasp-eval --data data/val --split seen --checkpoint models/checkpoints/gsnet-cpu.pt --num-seeds "$m" \
+        --out "$out/val/seeds-$m/seen_gsnet-cpu-prior.json"
+    done
+    for m in 768 1024 1536 2048; do
+      python tools/results_tables.py "$out/val/seeds-$m" --against "$out/val/seeds-512"
+    done
+  fi
+  [[ $what == val ]] && return
+  for split in "${SPLITS[@]}"; do
+    [[ -f $out/${split}_oracle.json ]] || grasp-eval --data "data/$split" --split "$split" --ycb "$YCB" \
+      --oracle --out "$out/${split}_oracle.json"
+    for entry in "${shipped[@]}"; do
+      grasp-eval --data "data/$split" --split "$split" --ycb "$YCB" --num-seeds 1024 \
+        --checkpoint "models/checkpoints/${entry#*:}.pt" --out "$out/${split}_${entry%%:*}.json"
+    done
+    grasp-eval --data "data/$split" --split "$split" --ycb "$YCB" --num-seeds 1024 \
+      --checkpoint models/checkpoints/erf-cpu.pt --balanced --segmentation models/checkpoints/segmenter-cpu.pt \
+      --out "$out/${split}_erf-cpu-prior-gbs.json"
+  done
+  python tools/results_tables.py "$out" --against docs/results/grasps-per-seed  # 512 seeds there
+}
+
 stage_train_segmenter() {
   OMP_NUM_THREADS=1 grasp-segtrain --data data/train --out runs/seg --epochs 10 --batch-size $BATCH \
     --checkpoint-every 25 --max-steps $SEG_STEPS --resume
@@ -447,7 +489,7 @@ stage_tables() {
   python tools/results_tables.py "$REPORTS"
 }
 
-stage=${1:?usage: reproduce_results.sh data|data-240|train|train-240|select-240|balance-240|longer-240|prior-256|data-shaped|shaped-320|anneal-320|anneal-625|grasps-per-seed|train-segmenter|eval|val|fit|tables [CONFIG...]}
+stage=${1:?usage: reproduce_results.sh data|data-240|train|train-240|select-240|balance-240|longer-240|prior-256|data-shaped|shaped-320|anneal-320|anneal-625|grasps-per-seed|seeds-1024|train-segmenter|eval|val|fit|tables [CONFIG...]}
 shift
 case $stage in
   data) stage_data ;;
@@ -467,6 +509,7 @@ case $stage in
   anneal-320) mkdir -p runs && stage_anneal_320 ;;
   anneal-625) mkdir -p runs && stage_anneal_625 ;;
   grasps-per-seed) stage_grasps_per_seed "$@" ;;
+  seeds-1024) stage_seeds_1024 "$@" ;;
   train) mkdir -p runs && stage_train "$@" ;;
   train-segmenter) stage_train_segmenter ;;
   eval) stage_eval "$@" ;;

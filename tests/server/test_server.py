@@ -23,6 +23,7 @@ from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
 from graspd.client.proto.graspd.v1 import graspd_pb2_grpc as pb_grpc
 from graspd.client.sdk import GraspClient, GraspdError
 from graspd.models import native_conv
+from graspd.models.sampling import NUM_SEEDS
 from graspd.models.shipped import SHIPPED_GRASP_CHECKPOINT
 
 from ..live_server import free_port, server_command, table_scene
@@ -118,6 +119,11 @@ def test_options_filter_grasps(grasp_server) -> None:
     assert angles.scores[0] == pytest.approx(one_seed.grasps[0].score)
     limits = detector.GetModelInfo(pb.GetModelInfoRequest()).limits
     assert limits.max_grasps_per_seed == 4 and 1 <= limits.default_grasps_per_seed <= 4
+    # num_seeds 0 is the limits' default (not the model's own 64): the same grasps as asking for it.
+    assert limits.default_num_seeds == NUM_SEEDS <= limits.max_seeds
+    explicit = wire.grasps_from_proto(detector.DetectGrasps(cloud_request(
+        disable_collision_detection=True, max_grasps=1000, num_seeds=NUM_SEEDS)).grasps)
+    assert np.array_equal(explicit.array, everything.array)
 
 
 def test_detect_depth_with_instance_mask_keeps_requested_ids(grasp_server) -> None:

@@ -201,7 +201,7 @@ class GripperSpec(_message.Message):
     def __init__(self, name: _Optional[str] = ..., max_width: _Optional[float] = ..., height: _Optional[float] = ..., finger_width: _Optional[float] = ..., depth_base: _Optional[float] = ..., finger_length: _Optional[float] = ..., approach_distance: _Optional[float] = ...) -> None: ...
 
 class InputLimits(_message.Message):
-    __slots__ = ("max_points", "max_depth_pixels", "max_grasps", "default_max_grasps", "max_seeds", "max_range_m", "max_grasps_per_seed", "default_grasps_per_seed")
+    __slots__ = ("max_points", "max_depth_pixels", "max_grasps", "default_max_grasps", "max_seeds", "max_range_m", "max_grasps_per_seed", "default_grasps_per_seed", "default_num_seeds")
     MAX_POINTS_FIELD_NUMBER: _ClassVar[int]
     MAX_DEPTH_PIXELS_FIELD_NUMBER: _ClassVar[int]
     MAX_GRASPS_FIELD_NUMBER: _ClassVar[int]
@@ -210,6 +210,7 @@ class InputLimits(_message.Message):
     MAX_RANGE_M_FIELD_NUMBER: _ClassVar[int]
     MAX_GRASPS_PER_SEED_FIELD_NUMBER: _ClassVar[int]
     DEFAULT_GRASPS_PER_SEED_FIELD_NUMBER: _ClassVar[int]
+    DEFAULT_NUM_SEEDS_FIELD_NUMBER: _ClassVar[int]
     max_points: int
     max_depth_pixels: int
     max_grasps: int
@@ -218,7 +219,8 @@ class InputLimits(_message.Message):
     max_range_m: float
     max_grasps_per_seed: int
     default_grasps_per_seed: int
-    def __init__(self, max_points: _Optional[int] = ..., max_depth_pixels: _Optional[int] = ..., max_grasps: _Optional[int] = ..., default_max_grasps: _Optional[int] = ..., max_seeds: _Optional[int] = ..., max_range_m: _Optional[float] = ..., max_grasps_per_seed: _Optional[int] = ..., default_grasps_per_seed: _Optional[int] = ...) -> None: ...
+    default_num_seeds: int
+    def __init__(self, max_points: _Optional[int] = ..., max_depth_pixels: _Optional[int] = ..., max_grasps: _Optional[int] = ..., default_max_grasps: _Optional[int] = ..., max_seeds: _Optional[int] = ..., max_range_m: _Optional[float] = ..., max_grasps_per_seed: _Optional[int] = ..., default_grasps_per_seed: _Optional[int] = ..., default_num_seeds: _Optional[int] = ...) -> None: ...
 
 class ModelInfo(_message.Message):
     __slots__ = ("models", "gripper", "limits", "server_version")
