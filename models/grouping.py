@@ -319,8 +319,11 @@ class CylinderGrouping(nn.Module):
         """MLP over this radius's group (``cylinder_groups``), max-pool -> (B, W, M)."""
         weight, bias, norm = self.mlp.layer(0)  # (W0, 3 + C): xyz columns first, as group_points
         projected = nn.functional.linear(features.transpose(1, 2), weight[:, 3:], bias)  # (B, N, W0)
-        h = gather_rows(projected, group.idx) + torch.matmul(group.xyz, weight[:, :3].T)  # (B, M, S, W0)
-        return self.mlp.after_first_linear(h, norm).amax(dim=2).transpose(1, 2).contiguous()
+        gathered = gather_rows(projected, group.idx)  # (B, M, S, W0)
+        # + the xyz columns' product, added by the matmul itself (no pass of its own)
+        h = torch.addmm(gathered.view(-1, gathered.shape[-1]), group.xyz.reshape(-1, 3), weight[:, :3].T)
+        pooled = self.mlp.after_first_linear(h.view(gathered.shape), norm).amax(dim=2)
+        return pooled.transpose(1, 2).contiguous()
 
     def forward(self, seed_xyz: torch.Tensor, seed_features: torch.Tensor, rot: torch.Tensor) -> torch.Tensor:
         _check_inputs(seed_xyz, seed_features, rot, self.config.seed_dim)
