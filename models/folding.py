@@ -39,9 +39,14 @@ def fold_batch_norm(weight: Tensor, bias: Tensor | None, norm: nn.modules.batchn
     return weight * scale.view(shape), shift
 
 
+_Norm = nn.modules.batchnorm._BatchNorm
+
+
 class FoldCache:
-    """``fold_batch_norm`` of one layer, recomputed only when one of its tensors changed: a
-    fold is ~40 us of small ops, 1.3 ms over the backbone's 32 layers at every detection.
+    """One layer's weight and bias with the norm after it folded in where it ``folds``, and
+    the norm still to apply (None once folded): ``fold_batch_norm``, recomputed only when one
+    of its tensors changed; a fold is ~40 us of small ops, 1.3 ms over the backbone's 32
+    layers at every detection.
 
     The tensors are held and compared by identity and version (an optimizer step,
     ``load_state_dict`` and ``.to()`` each change one). With autograd recording, the fold is
@@ -51,17 +56,21 @@ class FoldCache:
     def __init__(self) -> None:
         self._tensors: tuple[Tensor | None, ...] = ()
         self._versions: tuple[int, ...] = ()
-        self._value: tuple[Tensor, Tensor] | None = None
+        self._value: tuple[Tensor, Tensor, None] | None = None
 
-    def __call__(self, weight: Tensor, bias: Tensor | None, norm: nn.modules.batchnorm._BatchNorm,
-                 axis: int = -1) -> tuple[Tensor, Tensor]:
+    def __call__(self, weight: Tensor, bias: Tensor | None, norm: _Norm | None,
+                 axis: int = -1) -> tuple[Tensor, Tensor | None, _Norm | None]:
+        """weight: its axis ``axis`` the norm's channels (``fold_batch_norm``); norm: None for
+        a layer without one."""
+        if norm is None or not folds(norm):
+            return weight, bias, norm
         if torch.is_grad_enabled():
-            return fold_batch_norm(weight, bias, norm, axis)
+            return (*fold_batch_norm(weight, bias, norm, axis), None)
         tensors = (weight, bias, norm.weight, norm.bias, norm.running_mean, norm.running_var)
         versions = (*(-1 if t is None else t._version for t in tensors), hash(norm.eps))
         same = len(tensors) == len(self._tensors) and all(
             a is b for a, b in zip(tensors, self._tensors, strict=True))
         if self._value is None or not same or versions != self._versions:
             self._tensors, self._versions = tensors, versions
-            self._value = fold_batch_norm(weight, bias, norm, axis)
+            self._value = (*fold_batch_norm(weight, bias, norm, axis), None)
         return self._value

@@ -29,7 +29,7 @@ import torch
 from torch import nn
 
 from graspd.models import native_conv
-from graspd.models.folding import FoldCache, folds
+from graspd.models.folding import FoldCache
 
 GSNET_RADIUS = 0.05  # CloudCrop cylinder radius, docs/CONVENTIONS.md "Network"
 CYLINDER_HMIN = -0.02  # metres along the approach, GSNet
@@ -259,11 +259,8 @@ class PointMLP(nn.Module):
 
     def layer(self, k: int) -> tuple[torch.Tensor, torch.Tensor | None, nn.BatchNorm1d | None]:
         """Layer k as (weight (out, in), bias, the norm still to apply): its norm folded in
-        where it ``folds``."""
-        weight, norm = self.linears[k].weight, self.norms[k]
-        if folds(norm):
-            return (*self._folds[k](weight, None, norm, axis=0), None)
-        return weight, None, norm
+        where it folds (models/folding.py)."""
+        return self._folds[k](self.linears[k].weight, None, self.norms[k], axis=0)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         weight, bias, norm = self.layer(0)

@@ -50,7 +50,7 @@ import torch
 from torch import Tensor, nn
 
 from graspd.models import native_conv
-from graspd.models.folding import FoldCache, folds
+from graspd.models.folding import FoldCache
 
 COORD_LIMIT = 1 << 14  # |x|, |y|, |z| < COORD_LIMIT base voxels
 MAX_BATCH = 1 << 15  # batch index in [0, MAX_BATCH)
@@ -631,10 +631,8 @@ class SparseConv3d(nn.Module):
         return out if norm is None else norm(out)
 
     def folded(self, norm: SparseBatchNorm | None) -> tuple[Tensor, Tensor | None, SparseBatchNorm | None]:
-        """(weight, bias, the norm still to apply): the norm folded in where it ``folds``."""
-        if norm is not None and folds(norm):
-            return (*self._fold(self.weight, self.bias, norm), None)
-        return self.weight, self.bias, norm
+        """(weight, bias, the norm still to apply): the norm folded in where it folds."""
+        return self._fold(self.weight, self.bias, norm)
 
     def _target_coords(self, x: SparseTensor, target: SparseTensor | Tensor | None) -> Tensor:
         if x.tensor_stride == 1:

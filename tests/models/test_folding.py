@@ -7,7 +7,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from graspd.models import folding, grouping, sparse_conv
+from graspd.models import folding
 from graspd.models.backbone import ResUNet
 from graspd.models.config import model_config
 from graspd.models.folding import FoldCache, fold_batch_norm
@@ -37,8 +37,7 @@ def trained_norm(channels: int, seed: int) -> SparseBatchNorm:
 
 def unfolded(monkeypatch) -> None:
     """The reference: every norm applied after its layer, as in training mode."""
-    for module in (sparse_conv, grouping):
-        monkeypatch.setattr(module, "folds", lambda norm: False)
+    monkeypatch.setattr(folding, "folds", lambda norm: False)
 
 
 @pytest.mark.parametrize("kind", ["submanifold", "down", "transposed", "ones"])
@@ -100,7 +99,8 @@ def test_the_cache_follows_the_parameters() -> None:
             change()
             got = cache(conv.weight, None, norm)
             expected = fold_batch_norm(conv.weight, None, norm)
-            assert got is not first and all(torch.equal(a, b) for a, b in zip(got, expected, strict=True))
+            assert got is not first and got[2] is None
+            assert all(torch.equal(a, b) for a, b in zip(got[:2], expected, strict=True))
             first = got
         other = torch.nn.Parameter(conv.weight.detach().clone())  # another tensor, same values and version
         assert cache(other, None, norm)[0] is not first[0]
@@ -111,6 +111,11 @@ def test_training_mode_does_not_fold() -> None:
     assert not folding.folds(norm)
     with pytest.raises(ValueError, match="eval mode"):
         fold_batch_norm(torch.ones(3, 8), None, norm)
+    weight, bias = torch.ones(3, 8), torch.zeros(8)
+    got = FoldCache()(weight, bias, norm)  # the layer as it is, the norm left to apply
+    assert got[0] is weight and got[1] is bias and got[2] is norm
+    unnormed = FoldCache()(weight, bias, None)
+    assert unnormed[0] is weight and unnormed[1] is bias and unnormed[2] is None
 
 
 def test_backbone_and_network_outputs_with_and_without_the_folds(monkeypatch) -> None:
