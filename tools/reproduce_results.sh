@@ -20,6 +20,8 @@
 #   bash tools/reproduce_results.sh anneal-625     # that pair, 3000 steps more on all 625 scenes, annealed again
 #   bash tools/reproduce_results.sh grasps-per-seed [val|test]  # the shipped pair decoding 1-4 grasps a seed
 #   bash tools/reproduce_results.sh seeds-1024 [val|test]  # seed counts on data/val; the test splits at 1024
+#   bash tools/reproduce_results.sh data-480       # data/train-480: 479 objects, 160 scenes x 4 views
+#   bash tools/reproduce_results.sh objects-480    # the shipped pair continued on it (1000 steps), with snapshots
 # BUDGET (steps, default 480: the four-network study) picks the runs and reports: 480 uses
 # runs/CONFIG and reports/; another budget uses runs/CONFIG-BUDGET, which starts from the
 # last.pt of the longest shorter run (runs/CONFIG-B, B < BUDGET, else the study's: a longer
@@ -72,6 +74,10 @@ A320_STEPS=${A320_STEPS:-1500} A320_SCENES=320
 # And from there a second annealed run, twice as long, on all 625 scenes (5000 frames: the
 # data-240 stage must have made them all; `grasp-datagen check data/train-240` says).
 A625_STEPS=${A625_STEPS:-3000} A625_SCENES=625
+# Twice the objects: data/train-480 draws from a 479-object pool (train-240's 239 plus 160 more
+# random_urdfs and 80 more primitives; seed 3, new scenes, 4 views a scene for more scenes a frame),
+# and the shipped pair continues on it, the lr annealed to 0 again.
+O480_DATA_SCENES=${O480_DATA_SCENES:-160} O480_STEPS=${O480_STEPS:-1000}
 TRAIN_DATA=data/train-240  # what continue_on_240 trains on; the shaped-320 stage switches it
 LR_SCHEDULE=exponential  # continue_on_240's grasp-train --lr-schedule; the anneal-* stages switch it
 
@@ -361,6 +367,18 @@ stage_anneal_625() {  # anneal-320's pair, 3000 steps more on all 625 scenes, th
     --out "$out/loss_curves_a625.svg"
 }
 
+a625_weights() {  # config $1 as anneal-625 shipped it: the committed file
+  echo "$(committed_dir a625-prior)/$1.pt"
+}
+
+stage_objects_480() {  # the shipped pair, O480_STEPS more on data/train-480; paired with the shipped at 1024 seeds
+  local out=reports/objects-480 LR_SCHEDULE=cosine TRAIN_DATA=data/train-480  # continue_on_240 sees them
+  continuation_study o480 a625_weights "$O480_STEPS" "$O480_DATA_SCENES" "$out" erf-cpu:prior gsnet-cpu:prior
+  python tools/results_tables.py "$out" --against docs/results/seeds-1024  # the same weights' reports, same names
+  python tools/plot_curves.py runs/erf-cpu-o480-prior runs/gsnet-cpu-o480-prior --val "$out/val" \
+    --out "$out/loss_curves_o480.svg"
+}
+
 stage_grasps_per_seed() {  # the shipped pair decoding 1-4 grasps a seed (grasp-eval --grasps-per-seed,
   local out=reports/grasps-per-seed setting base seeds g d flags split what=${1:-all}  # --rank-discount): swept
   local shipped=(erf-cpu-prior:erf-cpu gsnet-cpu-prior:gsnet-cpu) entry  # on data/val, then the test splits
@@ -489,7 +507,7 @@ stage_tables() {
   python tools/results_tables.py "$REPORTS"
 }
 
-stage=${1:?usage: reproduce_results.sh data|data-240|train|train-240|select-240|balance-240|longer-240|prior-256|data-shaped|shaped-320|anneal-320|anneal-625|grasps-per-seed|seeds-1024|train-segmenter|eval|val|fit|tables [CONFIG...]}
+stage=${1:?usage: reproduce_results.sh data|data-240|train|train-240|select-240|balance-240|longer-240|prior-256|data-shaped|shaped-320|anneal-320|anneal-625|data-480|objects-480|grasps-per-seed|seeds-1024|train-segmenter|eval|val|fit|tables [CONFIG...]}
 shift
 case $stage in
   data) stage_data ;;
@@ -506,6 +524,13 @@ case $stage in
     grasp-datagen --out data/train-shaped --split train --scenes "$S320_DATA_SCENES" --views 8 \
       --objects 320 --primitives 80 --shaped 80 --seed 2 --workers "$WORKERS" ;;
   shaped-320) mkdir -p runs && stage_shaped_320 ;;
+  data-480) mkdir -p data/train-480/objects  # the labels of the same meshes serve, as for data-shaped
+    for from in data/train-240 data/seen data/val; do
+      [[ ! -d $from/objects ]] || cp -aln "$from/objects/." data/train-480/objects/ || true
+    done
+    grasp-datagen --out data/train-480 --split train --scenes "$O480_DATA_SCENES" --views 4 --objects 480 \
+      --primitives 160 --seed 3 --workers "$WORKERS" ;;
+  objects-480) mkdir -p runs && stage_objects_480 ;;
   anneal-320) mkdir -p runs && stage_anneal_320 ;;
   anneal-625) mkdir -p runs && stage_anneal_625 ;;
   grasps-per-seed) stage_grasps_per_seed "$@" ;;
