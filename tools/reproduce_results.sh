@@ -105,13 +105,16 @@ if [[ -n $NUM_SEEDS ]]; then
 fi
 
 # The stages before seeds-1024 scored the networks at 512 seeds, the detector's default until
-# 2026-12-24 (1024 since): a run of a network without its own --num-seeds keeps 512.
+# 2026-12-24 (1024 since): a run of a network without its own --num-seeds keeps 512 there;
+# later stages set STAGE_SEEDS empty and score at the detector's default.
+STAGE_SEEDS=512
 grasp-eval() {
   local arg
+  [[ -n $STAGE_SEEDS ]] || { command grasp-eval "$@"; return; }
   for arg; do
     [[ $arg != --num-seeds && $arg != --oracle && $arg != --random ]] || { command grasp-eval "$@"; return; }
   done
-  command grasp-eval --num-seeds 512 "$@"
+  command grasp-eval --num-seeds "$STAGE_SEEDS" "$@"
 }
 
 run_dir() {  # the training folder of config $1 at this budget
@@ -328,20 +331,24 @@ p256_weights() {  # config $1 as prior-256 shipped it: the committed file
   echo "$(committed_dir p256-prior)/$1.pt"
 }
 
+last_snapshot_on_tests() {  # run $1 of config $2: its step-$3 snapshot on the test splits into $4 (a
+  local split  # diagnostic, never a selection: the test splits choose nothing)
+  mkdir -p "$4"
+  for split in "${SPLITS[@]}"; do
+    grasp-eval --data "data/$split" --split "$split" --ycb "$YCB" --checkpoint \
+      "runs/$1/snapshots/$2-step$(printf %06d "$3").pt" --out "$4/${split}_$2-prior.json"
+  done
+}
+
 stage_shaped_320() {  # the shaped objects' run (s320) and its control on train-240 (c256), then their tables
-  local out=reports/shaped-320 run split
+  local out=reports/shaped-320 run
   TRAIN_DATA=data/train-shaped
   continuation_study s320 p256_weights "$S320_STEPS" "$S320_SCENES" "$out" erf-cpu:prior
   TRAIN_DATA=data/train-240
   continuation_study c256 p256_weights "$S320_STEPS" "$P256_SCENES" "$out/control" erf-cpu:prior
   python tools/results_tables.py "$out" --against "$out/control"
   for run in s320 c256; do  # a diagnostic, not a selection: both runs' last snapshots on the test splits
-    mkdir -p "$out/last-$run"
-    for split in "${SPLITS[@]}"; do
-      grasp-eval --data "data/$split" --split "$split" --ycb "$YCB" --checkpoint \
-        "runs/erf-cpu-$run-prior/snapshots/erf-cpu-step$(printf %06d "$S320_STEPS").pt" \
-        --out "$out/last-$run/${split}_erf-cpu-prior.json"
-    done
+    last_snapshot_on_tests "erf-cpu-$run-prior" erf-cpu "$S320_STEPS" "$out/last-$run"
   done
   python tools/results_tables.py "$out/last-s320" --against "$out/last-c256"
   python tools/plot_curves.py runs/erf-cpu-s320-prior runs/erf-cpu-c256-prior --out "$out/loss_curves_s320.svg"
@@ -372,11 +379,14 @@ a625_weights() {  # config $1 as anneal-625 shipped it: the committed file
 }
 
 stage_objects_480() {  # the shipped pair, O480_STEPS more on data/train-480; paired with the shipped at 1024 seeds
-  local out=reports/objects-480 LR_SCHEDULE=cosine TRAIN_DATA=data/train-480  # continue_on_240 sees them
+  # continue_on_240 and grasp-eval see these (dynamic scope); scored at the detector's default
+  local out=reports/objects-480 LR_SCHEDULE=cosine TRAIN_DATA=data/train-480 STAGE_SEEDS=
   continuation_study o480 a625_weights "$O480_STEPS" "$O480_DATA_SCENES" "$out" erf-cpu:prior gsnet-cpu:prior
   python tools/results_tables.py "$out" --against docs/results/seeds-1024  # the same weights' reports, same names
   python tools/plot_curves.py runs/erf-cpu-o480-prior runs/gsnet-cpu-o480-prior --val "$out/val" \
     --out "$out/loss_curves_o480.svg"
+  last_snapshot_on_tests erf-cpu-o480-prior erf-cpu "$O480_STEPS" "$out/last"
+  python tools/results_tables.py "$out/last" --against docs/results/seeds-1024
 }
 
 stage_grasps_per_seed() {  # the shipped pair decoding 1-4 grasps a seed (grasp-eval --grasps-per-seed,

@@ -165,10 +165,12 @@ def _drop_rows_after(curves: Path, step: int) -> None:
 
 
 def describe_run(what: str, result: dict[str, Any], weights: Path) -> str:
-    """The line the training commands end with: steps, epochs, time, the last loss, the file."""
+    """The line the training commands end with: steps, epochs, time, the last loss, the file.
+    A resumed run that had already reached its budget runs no step, so has no loss to show."""
+    total = result["losses"].get("total")
+    loss = "no step run (already at its budget)" if total is None else f"last loss {total:.4f}"
     return (f"trained {what}: {result['steps']} steps, {result['epoch']} epochs, "
-            f"{result['wall_seconds']:.0f} s, last loss {result['losses'].get('total', float('nan')):.4f} "
-            f"-> {weights}")
+            f"{result['wall_seconds']:.0f} s, {loss} -> {weights}")
 
 
 # What a run trains on and with: a resume that changes one of them would mix two runs (an

@@ -77,6 +77,9 @@ def test_grasp_train_resumes_and_writes_weights(tiny_dataset, tmp_path, capsys) 
     assert train_main([*args, "--max-steps", "3", "--resume"]) == 0
     rows = list(csv.DictReader((out / "curves.csv").open()))
     assert [int(r["step"]) for r in rows] == [1, 2, 3] and float(rows[-1]["total"]) > 0
+    capsys.readouterr()
+    assert train_main([*args, "--max-steps", "3", "--resume"]) == 0  # at its budget: no step
+    assert "3 steps" in (line := capsys.readouterr().out) and "no step run" in line and "nan" not in line
     weights = load_checkpoint(out / "tiny.pt", kind="grasp")
     assert weights["metadata"]["steps"] == 3
     assert all(v.dtype == torch.float16 for v in torch.load(out / "tiny.pt", weights_only=True)
