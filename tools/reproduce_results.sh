@@ -513,6 +513,15 @@ stage_fit() {  # how well the networks fit their training frames: the first 48 (
   done
 }
 
+reuse_object_labels() {  # data set $1 starts with the object labels of data sets $2...: a label is
+  local dest=$1/objects from  # reused when its mesh's hash and settings match, so these are skipped
+  shift
+  mkdir -p "$dest"
+  for from; do  # (newer coreutils make cp -n exit 1 when it skips a file: the files it skips are kept)
+    [[ ! -d $from/objects ]] || cp -aln "$from/objects/." "$dest/" || true
+  done
+}
+
 stage_tables() {
   python tools/results_tables.py "$REPORTS"
 }
@@ -528,16 +537,11 @@ case $stage in
   balance-240) mkdir -p runs && stage_balance_240 ;;
   longer-240) mkdir -p runs && stage_longer_240 ;;
   prior-256) mkdir -p runs && stage_prior_256 ;;
-  data-shaped) mkdir -p data/train-shaped/objects  # train-240's labels serve (same meshes, same settings)
-    # (newer coreutils make cp -n exit 1 when it skips a file: the files it skips are kept)
-    [[ ! -d data/train-240/objects ]] || cp -aln data/train-240/objects/. data/train-shaped/objects/ || true
+  data-shaped) reuse_object_labels data/train-shaped data/train-240
     grasp-datagen --out data/train-shaped --split train --scenes "$S320_DATA_SCENES" --views 8 \
       --objects 320 --primitives 80 --shaped 80 --seed 2 --workers "$WORKERS" ;;
   shaped-320) mkdir -p runs && stage_shaped_320 ;;
-  data-480) mkdir -p data/train-480/objects  # the labels of the same meshes serve, as for data-shaped
-    for from in data/train-240 data/seen data/val; do
-      [[ ! -d $from/objects ]] || cp -aln "$from/objects/." data/train-480/objects/ || true
-    done
+  data-480) reuse_object_labels data/train-480 data/train-240 data/seen data/val
     grasp-datagen --out data/train-480 --split train --scenes "$O480_DATA_SCENES" --views 4 --objects 480 \
       --primitives 160 --seed 3 --workers "$WORKERS" ;;
   objects-480) mkdir -p runs && stage_objects_480 ;;
