@@ -1,8 +1,8 @@
 """grasp-datagen: synthetic cluttered-scene datasets with grasp and graspness labels.
 
     grasp-datagen --out DIR --split {train,seen,similar,novel} --scenes N --views V --seed S
-                  [--workers W] [--objects K] [--primitives Q] [--shaped R] [--points P] [--ycb DIR]
-                  [--no-noise] [--shard INDEX/COUNT]
+                  [--workers W] [--objects K] [--primitives Q] [--shaped R] [--household H]
+                  [--points P] [--ycb DIR] [--no-noise] [--shard INDEX/COUNT]
     grasp-datagen merge --out DIR SHARD_DIR...
     grasp-datagen check DIR
 
@@ -66,6 +66,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--shaped", type=int, default=0,
                         help="generated household shapes (bottles, cups, bowls, arcs, rings) in a "
                              "train / seen pool, interleaved with the primitives")
+    parser.add_argument("--household", type=int, default=0,
+                        help="household objects (graspd[household]): the held-in ones interleaved with the "
+                             "generated objects of a train / seen pool; the held-out ones first in a "
+                             "similar pool (--objects H: them alone)")
     parser.add_argument("--shard", type=shard_spec, default=(0, 1), metavar="INDEX/COUNT",
                         help="make only scenes i with i %% COUNT == INDEX (default 0/1: all)")
     parser.add_argument("--points", type=int, default=DATAGEN_LABEL_POINTS, help="label points per object")
@@ -122,6 +126,7 @@ def main(argv: list[str] | None = None) -> int:
         ensure_writable(root / "objects", "--out", directory=True)
         models = object_set(args.split, cache_dir=root / "objects" / "meshes", ycb_dir=args.ycb,
                             num_primitives=args.primitives, num_shaped=args.shaped,
+                            num_household=args.household,
                             seed=OBJECT_SET_SEED, limit=args.objects)
     except (ValueError, FileNotFoundError) as err:
         print(f"grasp-datagen: {err}", file=sys.stderr)

@@ -1,10 +1,11 @@
-"""The object catalogue for synthetic scenes: pybullet_data's random_urdfs, generated primitives, YCB.
+"""The object catalogue for synthetic scenes: pybullet_data's random_urdfs, generated primitives,
+household objects (sim_client.household, opt-in), YCB.
 
 Splits (after GraspNet-1Billion's seen / similar / novel test splits): "train" and "seen"
-draw on one object pool (random_urdfs outside the held-out IDs plus generated primitives)
-and differ only in their scenes;
-"similar" is the held-out random_urdfs (id % 10 == 9); "novel" is YCB, read from a folder
-the caller names (never from the repo).
+draw on one object pool (random_urdfs outside the held-out IDs plus generated primitives,
+and household objects outside theirs when asked for) and differ only in their scenes;
+"similar" is the held-out random_urdfs (id % 10 == 9), after the held-out household objects
+when asked for; "novel" is YCB, read from a folder the caller names (never from the repo).
 Every model is a URDF that pybullet loads plus its visual mesh and scale, so the scene
 builder, the renderer and the labeller all place the same geometry.
 """
@@ -22,8 +23,15 @@ import pybullet_data
 import trimesh
 
 from graspd.client.files import write_text_atomic
+from graspd.sim_client.household import (
+    HOUSEHOLD_DENSITY,
+    HOUSEHOLD_FRICTION,
+    check_household_name,
+    household_meshes,
+    household_names,
+)
 
-SOURCES = ("random_urdfs", "primitive", "ycb")
+SOURCES = ("random_urdfs", "primitive", "household", "ycb")
 SPLITS = ("train", "seen", "similar", "novel")
 
 RANDOM_URDF_COUNT = 1000  # pybullet_data/random_urdfs/000 .. 999
@@ -37,6 +45,7 @@ SHAPED_KINDS = ("bottle", "cup", "bowl", "arc", "ring")
 # Bump when a generator changes so that caches written by an older one are not reused.
 PRIMITIVE_GENERATOR_VERSION = 1
 SHAPED_GENERATOR_VERSION = 1
+HOUSEHOLD_CACHE_VERSION = 1
 PRIMITIVE_DENSITY = 600.0  # kg/m^3, between wood and solid plastic: household-object masses
 PRIMITIVE_FRICTION = 1.0  # lateral, as pybullet_data's random_urdfs
 # Small rolling/spinning friction so that spheres and cylinders come to rest on the table
@@ -79,34 +88,47 @@ DEFAULT_PRIMITIVES = 40  # generated primitives in the train / seen pool
 
 
 def object_set(split: str, *, cache_dir: Path, ycb_dir: Path | None = None,
-               num_primitives: int = DEFAULT_PRIMITIVES, num_shaped: int = 0,
+               num_primitives: int = DEFAULT_PRIMITIVES, num_shaped: int = 0, num_household: int = 0,
                seed: int = 0, limit: int | None = None) -> list[ObjectModel]:
     """The objects of one split, in a fixed order; ``limit`` keeps the first ``limit``.
 
     "train"/"seen": held-in random_urdfs interleaved with the generated objects
     (``num_primitives`` primitives interleaved with ``num_shaped`` shaped objects, made in
-    ``cache_dir`` from ``seed``), so that a small limit still holds every source and a pool
-    without shaped objects is the same as before they existed; "similar": held-out
-    random_urdfs; "novel": the YCB objects in ``ycb_dir``.
+    ``cache_dir`` from ``seed``, then the first ``num_household`` held-in household objects
+    interleaved with those), so that a small limit still holds every source and a pool
+    without shaped or household objects is the same as before they existed; "similar": the
+    first ``num_household`` held-out household objects, then the held-out random_urdfs (a
+    limit of ``num_household`` keeps the household objects alone); "novel": the YCB objects
+    in ``ycb_dir``. Household meshes are written into ``cache_dir`` too.
     """
     if split not in SPLITS:
         raise ValueError(f"unknown split {split!r}: expected one of {SPLITS}")
-    if num_primitives < 0 or num_shaped < 0:
-        raise ValueError(f"num_primitives and num_shaped must be >= 0, got {num_primitives} and {num_shaped}")
+    if min(num_primitives, num_shaped, num_household) < 0:
+        raise ValueError("num_primitives, num_shaped and num_household must be >= 0, "
+                         f"got {num_primitives}, {num_shaped} and {num_household}")
     if limit is not None and limit < 0:
         raise ValueError(f"limit must be >= 0 or None, got {limit}")
     if split == "novel":
+        if num_household:
+            raise ValueError(f"split 'novel' is YCB alone: num_household must be 0, got {num_household}")
         return ycb_models(ycb_dir)[:limit]
+    household = household_names(split)
+    if num_household > len(household):
+        raise ValueError(f"num_household is {num_household}, but split {split!r} has "
+                         f"{len(household)} household objects")
+    household_entries = [("household", name) for name in household[:num_household]]
     if split == "similar":
-        return [random_urdf_model(i) for i in random_urdf_ids("similar")[:limit]]
-    # Interleave lazily: with a limit only the generated objects that are used get made.
-    generated = _interleave([("primitive", i) for i in range(num_primitives)],
-                            [("shaped", i) for i in range(num_shaped)])
-    entries = _interleave([("random", i) for i in random_urdf_ids("train")], generated)[:limit]
+        entries = (household_entries + [("random", i) for i in random_urdf_ids("similar")])[:limit]
+    else:
+        # Interleave lazily: with a limit only the generated objects that are used get made.
+        generated = _interleave(_interleave([("primitive", i) for i in range(num_primitives)],
+                                            [("shaped", i) for i in range(num_shaped)]), household_entries)
+        entries = _interleave([("random", i) for i in random_urdf_ids("train")], generated)[:limit]
     make = {"random": random_urdf_model,
             "primitive": lambda i: primitive_model(i, cache_dir=Path(cache_dir), seed=seed),
-            "shaped": lambda i: shaped_model(i, cache_dir=Path(cache_dir), seed=seed)}
-    return [make[kind](i) for kind, i in entries]
+            "shaped": lambda i: shaped_model(i, cache_dir=Path(cache_dir), seed=seed),
+            "household": lambda name: household_model(name, cache_dir=Path(cache_dir))}
+    return [make[kind](key) for kind, key in entries]
 
 
 def _interleave(a: list, b: list) -> list:
@@ -202,7 +224,7 @@ def primitive_model(index: int, *, cache_dir: Path, seed: int = 0) -> ObjectMode
     kind = primitive_kind(index)
     return _generated_model(f"prim_{kind}_{index:04d}",
                             Path(cache_dir) / f"primitives_v{PRIMITIVE_GENERATOR_VERSION}_seed{seed}",
-                            [seed, index], lambda rng: _primitive_mesh(kind, rng))
+                            lambda: _random_body([seed, index], lambda rng: _primitive_mesh(kind, rng)))
 
 
 def shaped_kind(index: int) -> str:
@@ -220,21 +242,60 @@ def shaped_model(index: int, *, cache_dir: Path, seed: int = 0) -> ObjectModel:
     kind = shaped_kind(index)
     return _generated_model(f"shaped_{kind}_{index:04d}",
                             Path(cache_dir) / f"shaped_v{SHAPED_GENERATOR_VERSION}_seed{seed}",
-                            [seed, index, 1], lambda rng: _shaped_mesh(kind, rng))
+                            lambda: _random_body([seed, index, 1], lambda rng: _shaped_mesh(kind, rng)))
 
 
-def _generated_model(name: str, folder: Path, rng_key: list[int],
-                     make_mesh: Callable[[np.random.Generator], trimesh.Trimesh]) -> ObjectModel:
+def household_model(name: str, *, cache_dir: Path) -> ObjectModel:
+    """Household object ``name`` (sim_client.household): household_<name>.obj, its convex
+    pieces household_<name>_convex_KK.obj and household_<name>.urdf in the cache, made once
+    from the installed package. The mesh frame is object_sim's (metres, z up, not centred);
+    pybullet collides with the convex pieces, so a mug's opening and handle stay open in
+    the physics; mass and inertia are theirs at HOUSEHOLD_DENSITY, as in object_sim's MuJoCo
+    model. ValueError for an object left out of the catalogue (a YCB category, ...)."""
+    check_household_name(name)
+    return _generated_model(f"household_{name}", Path(cache_dir) / f"household_v{HOUSEHOLD_CACHE_VERSION}",
+                            lambda: _household_body(name), source="household")
+
+
+@dataclass(frozen=True)
+class _Body:
+    """What a generated model's files are written from: its visual mesh (also the collision
+    shape unless convex pieces are given), colour and material."""
+
+    visual: trimesh.Trimesh
+    colour: np.ndarray  # (3,) rgb in [0, 1]
+    convex_pieces: tuple[trimesh.Trimesh, ...] = ()
+    density: float = PRIMITIVE_DENSITY
+    friction: float = PRIMITIVE_FRICTION
+
+
+def _random_body(rng_key: list[int], make_mesh: Callable[[np.random.Generator], trimesh.Trimesh]) -> _Body:
+    rng = np.random.default_rng(rng_key)
+    mesh = make_mesh(rng)
+    return _Body(mesh, rng.uniform(0.15, 0.95, 3))
+
+
+def _household_body(name: str) -> _Body:
+    meshes = household_meshes(name)
+    return _Body(meshes.visual, np.asarray(meshes.rgba[:3]), meshes.convex_pieces,
+                 HOUSEHOLD_DENSITY, HOUSEHOLD_FRICTION)
+
+
+def _generated_model(name: str, folder: Path, make_body: Callable[[], _Body],
+                     source: str = "primitive") -> ObjectModel:
     mesh_path, urdf_path = folder / f"{name}.obj", folder / f"{name}.urdf"
-    # The URDF is written last, so its presence means the pair is complete.
+    # The URDF is written last, so its presence means the files are complete.
     if not (urdf_path.is_file() and mesh_path.is_file()):
-        rng = np.random.default_rng(rng_key)
-        mesh = make_mesh(rng)
-        colour = rng.uniform(0.15, 0.95, 3)
+        body = make_body()
         folder.mkdir(parents=True, exist_ok=True)
-        write_text_atomic(mesh_path, mesh.export(file_type="obj"))
-        write_text_atomic(urdf_path, _primitive_urdf(name, mesh, mesh_path.name, colour))
-    return ObjectModel(name, urdf_path, mesh_path, 1.0, "primitive")
+        write_text_atomic(mesh_path, body.visual.export(file_type="obj"))
+        collision_files = [mesh_path.name]
+        if body.convex_pieces:
+            collision_files = [f"{name}_convex_{k:02d}.obj" for k in range(len(body.convex_pieces))]
+            for file, piece in zip(collision_files, body.convex_pieces, strict=True):
+                write_text_atomic(folder / file, piece.export(file_type="obj"))
+        write_text_atomic(urdf_path, _object_urdf(name, body, mesh_path.name, collision_files))
+    return ObjectModel(name, urdf_path, mesh_path, 1.0, source)
 
 
 def _primitive_mesh(kind: str, rng: np.random.Generator) -> trimesh.Trimesh:
@@ -329,24 +390,31 @@ def _cylinder(radius: float, height: float) -> trimesh.Trimesh:
     return trimesh.creation.cylinder(radius=radius, height=height, sections=CYLINDER_SECTIONS)
 
 
-def _primitive_urdf(name: str, mesh: trimesh.Trimesh, mesh_file: str, colour: np.ndarray) -> str:
-    """URDF text: mass = density x volume, the mesh's own inertia tensor, friction 1."""
-    mesh.density = PRIMITIVE_DENSITY
-    com = mesh.center_mass
-    inertia = mesh.moment_inertia  # about the centre of mass, kg m^2
+def _object_urdf(name: str, body: _Body, mesh_file: str, collision_files: list[str]) -> str:
+    """URDF text: mass = density x volume of the collision shapes (a sum over convex pieces,
+    as MuJoCo sums its geoms), their inertia tensor, the body's friction."""
+    pieces = body.convex_pieces or (body.visual,)
+    mass_mesh = trimesh.util.concatenate(list(pieces))
+    mass_mesh.density = body.density
+    com = mass_mesh.center_mass
+    inertia = mass_mesh.moment_inertia  # about the centre of mass, kg m^2
     geometry = f'<geometry><mesh filename="{mesh_file}" scale="1 1 1"/></geometry>'
-    r, g, b = colour
+    collisions = "\n".join(f"""    <collision>
+      <origin rpy="0 0 0" xyz="0 0 0"/>
+      <geometry><mesh filename="{file}" scale="1 1 1"/></geometry>
+    </collision>""" for file in collision_files)
+    r, g, b = body.colour
     return f"""<?xml version="1.0"?>
 <robot name="{name}">
   <link name="{name}">
     <contact>
-      <lateral_friction value="{PRIMITIVE_FRICTION}"/>
+      <lateral_friction value="{body.friction}"/>
       <rolling_friction value="{PRIMITIVE_ROLLING_FRICTION}"/>
       <spinning_friction value="{PRIMITIVE_ROLLING_FRICTION}"/>
     </contact>
     <inertial>
       <origin rpy="0 0 0" xyz="{com[0]:.9g} {com[1]:.9g} {com[2]:.9g}"/>
-      <mass value="{mesh.mass:.9g}"/>
+      <mass value="{mass_mesh.mass:.9g}"/>
       <inertia ixx="{inertia[0, 0]:.9g}" ixy="{inertia[0, 1]:.9g}" ixz="{inertia[0, 2]:.9g}"
                iyy="{inertia[1, 1]:.9g}" iyz="{inertia[1, 2]:.9g}" izz="{inertia[2, 2]:.9g}"/>
     </inertial>
@@ -355,10 +423,7 @@ def _primitive_urdf(name: str, mesh: trimesh.Trimesh, mesh_file: str, colour: np
       {geometry}
       <material name="{name}_colour"><color rgba="{r:.3f} {g:.3f} {b:.3f} 1"/></material>
     </visual>
-    <collision>
-      <origin rpy="0 0 0" xyz="0 0 0"/>
-      {geometry}
-    </collision>
+{collisions}
   </link>
 </robot>
 """

@@ -22,6 +22,7 @@
 #   bash tools/reproduce_results.sh seeds-1024 [val|test]  # seed counts on data/val; the test splits at 1024
 #   bash tools/reproduce_results.sh data-480       # data/train-480: 479 objects, 160 scenes x 4 views
 #   bash tools/reproduce_results.sh objects-480    # the shipped pair continued on it (1000 steps), with snapshots
+#   bash tools/reproduce_results.sh data-household # data/train-household (household objects mixed in), data/similar-household
 # BUDGET (steps, default 480: the four-network study) picks the runs and reports: 480 uses
 # runs/CONFIG and reports/; another budget uses runs/CONFIG-BUDGET, which starts from the
 # last.pt of the longest shorter run (runs/CONFIG-B, B < BUDGET, else the study's: a longer
@@ -78,6 +79,10 @@ A625_STEPS=${A625_STEPS:-3000} A625_SCENES=625
 # random_urdfs and 80 more primitives; seed 3, new scenes, 4 views a scene for more scenes a frame),
 # and the shipped pair continues on it, the lr annealed to 0 again.
 O480_DATA_SCENES=${O480_DATA_SCENES:-160} O480_STEPS=${O480_STEPS:-1000}
+# Real household objects (graspd[household]): data/train-household draws from 72 objects, the
+# 24 held-in household ones, 12 primitives and 36 random_urdfs (seed 4, 4 views a scene);
+# data/similar-household is the 5 held-out household objects alone, in 12 test scenes.
+H_DATA_SCENES=${H_DATA_SCENES:-64}
 TRAIN_DATA=data/train-240  # what continue_on_240 trains on; the shaped-320 stage switches it
 LR_SCHEDULE=exponential  # continue_on_240's grasp-train --lr-schedule; the anneal-* stages switch it
 
@@ -526,7 +531,7 @@ stage_tables() {
   python tools/results_tables.py "$REPORTS"
 }
 
-stage=${1:?usage: reproduce_results.sh data|data-240|train|train-240|select-240|balance-240|longer-240|prior-256|data-shaped|shaped-320|anneal-320|anneal-625|data-480|objects-480|grasps-per-seed|seeds-1024|train-segmenter|eval|val|fit|tables [CONFIG...]}
+stage=${1:?usage: reproduce_results.sh data|data-240|train|train-240|select-240|balance-240|longer-240|prior-256|data-shaped|shaped-320|anneal-320|anneal-625|data-480|objects-480|data-household|grasps-per-seed|seeds-1024|train-segmenter|eval|val|fit|tables [CONFIG...]}
 shift
 case $stage in
   data) stage_data ;;
@@ -545,6 +550,11 @@ case $stage in
     grasp-datagen --out data/train-480 --split train --scenes "$O480_DATA_SCENES" --views 4 --objects 480 \
       --primitives 160 --seed 3 --workers "$WORKERS" ;;
   objects-480) mkdir -p runs && stage_objects_480 ;;
+  data-household) reuse_object_labels data/train-household data/train-480 data/train-240 data/seen data/val
+    grasp-datagen --out data/train-household --split train --scenes "$H_DATA_SCENES" --views 4 --objects 72 \
+      --primitives 12 --household 24 --seed 4 --workers "$WORKERS"
+    grasp-datagen --out data/similar-household --split similar --scenes 12 --views 4 --objects 5 \
+      --household 5 --seed 0 --workers "$WORKERS" ;;
   anneal-320) mkdir -p runs && stage_anneal_320 ;;
   anneal-625) mkdir -p runs && stage_anneal_625 ;;
   grasps-per-seed) stage_grasps_per_seed "$@" ;;
