@@ -138,12 +138,11 @@ def household_meshes(name: str) -> HouseholdMeshes:
 
 
 def _repair(mesh: trimesh.Trimesh) -> None:
-    """Drop zero-area faces, fill the holes trimesh fills (one or two missing triangles) and
-    orient every body's faces outward. Larger openings stay (``open_edges``): where parts
-    join they lie inside the other part, and neither the physics (convex pieces) nor the
-    labels (force closure ignores a normal's sign) need a closed surface."""
-    mesh.update_faces(mesh.nondegenerate_faces())
-    mesh.remove_unreferenced_vertices()
+    """Fill the holes trimesh fills (one or two missing triangles) and orient every body's
+    faces outward. Larger openings stay (``open_edges``): where parts join they meet the
+    other part, and neither the physics (convex pieces) nor the labels (force closure
+    ignores a normal's sign) need a closed surface. Zero-area faces stay too: dropping one
+    would open a closed mesh, and no ray hits them."""
     trimesh.repair.fill_holes(mesh)
     trimesh.repair.fix_normals(mesh, multibody=True)
 
