@@ -187,7 +187,8 @@ def _health(args: argparse.Namespace) -> int:
     return EXIT_OK if status == "SERVING" else EXIT_ERROR
 
 
-CONNECTION_FLAGS = {"tls": "--tls", "client_cert": "--tls-client-cert", "client_key": "--tls-client-key"}
+CONNECTION_FLAGS = {"tls": "--tls", "client_cert": "--tls-client-cert", "client_key": "--tls-client-key",
+                    "timeout": "--timeout", "token": "--token-file"}
 
 
 def _client(args: argparse.Namespace) -> GraspClient:

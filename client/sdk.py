@@ -12,6 +12,7 @@ or "world" when the request carried camera_to_world (protos/graspd/v1/graspd.pro
 from __future__ import annotations
 
 import json
+import math
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -35,6 +36,9 @@ MAX_RETRIES = 4  # gRPC caps a retry policy at 5 attempts
 LOAD_BALANCING_POLICIES = ("pick_first", "round_robin")
 RETRIED_SERVICES = ("graspd.v1.GraspDetector", "grpc.health.v1.Health")
 WAIT_BACKOFF_S = (0.1, 1.0)  # wait_for_server: first and longest pause between attempts
+# A timeout this long (~32 years) or longer is sent as no deadline: grpc counts a deadline in
+# int64 nanoseconds since the epoch, and one past 2262 overflows into an expired one.
+NO_DEADLINE_S = 1e9
 
 __all__ = ["DEFAULT_TARGET", "Detection", "GraspClient", "GraspdError", "service_config"]
 
@@ -60,6 +64,26 @@ class ConnectionSettingError(ValueError):
     def __init__(self, field: str, reason: str) -> None:
         self.field, self.reason = field, reason
         super().__init__(f"{field}: {reason}")
+
+
+def checked_timeout(timeout: float, field: str = "timeout") -> float:
+    """``timeout`` seconds if it is a number > 0 (inf and anything >= NO_DEADLINE_S: no
+    deadline); else a ValueError naming ``field``."""
+    try:
+        seconds = float(timeout)
+    except (TypeError, ValueError):
+        seconds = math.nan
+    if not seconds > 0:  # NaN fails the comparison
+        raise ValueError(f"{field}: must be a number of seconds > 0, got {timeout!r}")
+    return seconds
+
+
+def _checked_token(token: str) -> str:
+    # gRPC sends metadata as HTTP/2 header text: visible ASCII and spaces only (RFC 9113 8.2.1).
+    if not token.isascii() or not token.isprintable():
+        raise ConnectionSettingError("token", "may hold only printable ASCII characters (a header "
+                                              "value cannot carry a newline or control character)")
+    return token
 
 
 def _read_pem(field: str, path: str | Path) -> bytes:
@@ -128,7 +152,7 @@ class GraspClient:
 
     target: a gRPC target, e.g. "host:50051", "ipv4:10.0.0.1:50051,10.0.0.2:50051",
     "dns:///graspd.default.svc.cluster.local:50051".
-    timeout: the default deadline of each call, seconds (retries included).
+    timeout: the default deadline of each call, seconds (retries included); > 0, inf = none.
     tls: False = plaintext, True = TLS with the system roots, a path = TLS trusting that PEM root.
     client_cert, client_key: PEM files of this client's certificate and key, for a server that
     requires client certificates (mutual TLS; needs tls).
@@ -149,6 +173,12 @@ class GraspClient:
             raise ConnectionSettingError("client_key", "needs the client certificate too")
         if client_cert is not None and tls is False:
             raise ConnectionSettingError("client_cert", "a client certificate needs TLS")
+        try:
+            timeout = checked_timeout(timeout)
+        except ValueError as err:
+            raise ConnectionSettingError("timeout", str(err).removeprefix("timeout: ")) from None
+        if token:
+            token = _checked_token(token)
         options = [("grpc.service_config", service_config(retries, load_balancing)),
                    ("grpc.enable_retries", 1),
                    ("grpc.max_send_message_length", max_message_bytes),
@@ -245,12 +275,13 @@ class GraspClient:
 
     # -- helpers ---------------------------------------------------------------------------
     def _call(self, method: grpc.UnaryUnaryMultiCallable, request: Any, timeout: float | None) -> Any:
-        deadline = time.monotonic() + (self.timeout if timeout is None else timeout)
+        deadline = time.monotonic() + (self.timeout if timeout is None else checked_timeout(timeout))
         pause = WAIT_BACKOFF_S[0]
         while True:
+            left = deadline - time.monotonic()
             try:
-                return method(request, timeout=max(deadline - time.monotonic(), 0.0), metadata=self._metadata,
-                              wait_for_ready=self.wait_for_server or None)
+                return method(request, timeout=None if left >= NO_DEADLINE_S else max(left, 0.0),
+                              metadata=self._metadata, wait_for_ready=self.wait_for_server or None)
             except grpc.RpcError as err:
                 error = GraspdError.from_rpc_error(err)
             # wait_for_ready covers a server that is not there; a warming up or draining one

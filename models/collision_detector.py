@@ -11,8 +11,8 @@ when it moves in). A grasp collides when (points in the boxes) / (box volume / v
 collision_thresh: the fraction of the gripper volume the scene occupies. It is empty when
 (points between the fingers: d - L < x < d, |y| <= w/2) / (h L w / voxel^3) < empty_thresh.
 
-Speed: only voxels inside the box around every grasp's crop sphere take part (a table top
-is mostly far from the grasps); grasps go in chunks; per chunk only points within the sphere
+Speed: only voxels inside the box around a chunk's crop spheres take part (a table top is
+mostly far from the grasps); grasps go in spatially split chunks; per chunk only points within the sphere
 around each grasp's outer box (a conservative crop, one matrix product) are transformed and
 tested, and counts are bincounts over the (grasp, point) pairs, so memory stays O(chunk x
 points) and no loop runs per grasp.
@@ -141,10 +141,7 @@ class ModelFreeCollisionDetector:
         iou = torch.zeros(K, device=self.device)
         inner_fraction = torch.zeros(K, device=self.device)
         centre, reach = self._crop_spheres(arr)
-        points, sq_norms = self._near(centre, reach)
-        chunk = max(1, self.config.chunk_pairs // max(len(points), 1))
-        for start in range(0, K, chunk):
-            rows = slice(start, start + chunk)
+        for rows, points, sq_norms in self._chunks(centre, reach):
             iou[rows], inner_fraction[rows] = self._chunk(arr[rows], centre[rows], reach[rows], points,
                                                           sq_norms)
         collision = iou > self.config.collision_thresh
@@ -164,15 +161,30 @@ class ModelFreeCollisionDetector:
                            + (rows[:, HEIGHT] / 2) ** 2) + _CROP_SLACK
         return centre, reach
 
-    def _near(self, centre: torch.Tensor, reach: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The voxels (and their squared norms) inside the box around every crop sphere: the
-        others meet no grasp, and on a table top they are most of the cloud."""
-        if not len(centre):
-            return self.points[:0], self._sq_norms[:0]
-        lo = (centre - reach[:, None]).amin(0)
-        hi = (centre + reach[:, None]).amax(0)
-        keep = ((self.points >= lo) & (self.points <= hi)).all(1)
-        return self.points[keep], self._sq_norms[keep]
+    def _chunks(self, centre: torch.Tensor, reach: torch.Tensor):
+        """(grasp rows, the voxels near them, their squared norms), at most about chunk_pairs
+        (grasp, voxel) pairs each (but for a single grasp): every grasp at once when that fits
+        (a table top), else as many slices along the widest spread of their centres as the
+        pairs need, each with the voxels of its own crop box: grasps spread over a wide scene
+        (a 64 x 48 m plane) then cost about chunk_pairs pairs, not every grasp every voxel."""
+        pending = [(torch.arange(len(centre), device=self.device), self.points, self._sq_norms)]
+        while pending:
+            rows, points, sq_norms = pending.pop()
+            points, sq_norms = _near(centre[rows], reach[rows], points, sq_norms)  # within the parent's
+            if len(rows) == 1 or len(rows) * len(points) <= self.config.chunk_pairs:
+                yield rows, points, sq_norms
+                continue
+            axis = int((centre[rows].amax(0) - centre[rows].amin(0)).argmax())
+            order = rows[torch.argsort(centre[rows, axis])]
+            along = torch.argsort(points[:, axis])
+            points, sq_norms = points[along], sq_norms[along]
+            coordinate = points[:, axis].contiguous()
+            slices = min(len(rows), -(-len(rows) * len(points) // self.config.chunk_pairs))
+            for part in torch.tensor_split(order, slices):  # each part's voxels: one sorted slice
+                lo, hi = centre[part, axis] - reach[part], centre[part, axis] + reach[part]
+                first = int(torch.searchsorted(coordinate, lo.min()))
+                last = int(torch.searchsorted(coordinate, hi.max(), right=True))
+                pending.append((part, points[first:last], sq_norms[first:last]))
 
     def _chunk(self, rows: torch.Tensor, centre: torch.Tensor, reach: torch.Tensor, points: torch.Tensor,
                sq_norms: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -207,6 +219,18 @@ class ModelFreeCollisionDetector:
         volume = (2 * h * L * fw + h * outer_w * fw + h * outer_w * a) / v3  # in voxels
         inner_volume = (h * L * w / v3).clamp(min=1e-6)  # a zero-width grasp holds nothing: empty
         return gripper_hits / (volume + 1e-6), inner_hits / inner_volume
+
+
+def _near(centre: torch.Tensor, reach: torch.Tensor, points: torch.Tensor,
+          sq_norms: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The voxels (and their squared norms) inside the box around every crop sphere: the
+    others meet no grasp, and on a table top they are most of the cloud."""
+    if not len(centre):
+        return points[:0], sq_norms[:0]
+    lo = (centre - reach[:, None]).amin(0)
+    hi = (centre + reach[:, None]).amax(0)
+    keep = ((points >= lo) & (points <= hi)).all(1)
+    return points[keep], sq_norms[keep]
 
 
 def detect_collisions(

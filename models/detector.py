@@ -39,7 +39,9 @@ class DetectOptions:
     num_seeds: seed points the network samples (its heads are per seed, so any count runs the
     same weights): more find better grasps and cost time; grasps_per_seed, rank_discount:
     in-plane angles decoded per seed and the score factor per rank among them
-    (``decode_grasps``)."""
+    (``decode_grasps``); keep_object_ids: only grasps on these instance ids (empty = all),
+    dropped with the other filters before the collision check, NMS and top k, so the k
+    returned are the best on those objects."""
 
     max_grasps: int = 100
     min_score: float = 0.0
@@ -54,6 +56,7 @@ class DetectOptions:
     num_seeds: int = NUM_SEEDS
     grasps_per_seed: int = GRASPS_PER_SEED
     rank_discount: float = RANK_DISCOUNT
+    keep_object_ids: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         if self.num_seeds < 1:
@@ -139,6 +142,8 @@ class GraspDetector:
         passing = grasps.scores > options.min_score
         if options.max_width is not None:  # a narrower gripper cannot execute wider grasps
             passing &= grasps.widths <= options.max_width
+        if options.keep_object_ids:
+            passing &= np.isin(grasps.object_ids, options.keep_object_ids)
         grasps = grasps[passing]
         lap("decode")
         return cloud, grasps

@@ -6,13 +6,12 @@ GRASPD_* once and an operator can still override one flag by hand (docs/DEPLOY.m
 
 from __future__ import annotations
 
-import argparse
 import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
-from graspd.client.argtypes import add_version_flag
+from graspd.client.argtypes import OneLineErrorParser, add_version_flag
 from graspd.models.collision_detector import COLLISION_THRESH, GSNET_COLLISION_THRESH
 from graspd.models.decode import MAX_GRASPS_PER_SEED
 from graspd.models.detector import GRASPS_PER_SEED
@@ -30,6 +29,31 @@ MAX_GRASPS = 1000
 MAX_SEEDS = 2048  # 2x the default 1024 seeds; the cost: bench/bench_detector.py --num-seeds
 # The sparse grid holds |coordinate| < COORD_LIMIT voxels of 5 mm: 81.92 m (models/sparse_conv.py).
 MAX_RANGE_M = 80.0
+# Bounds on what a client may hold without sending work: a call that sends headers and no
+# message costs a coroutine and its HTTP/2 stream (~22 KB), no thread (server/servicer.py).
+MAX_CONCURRENT_RPCS = 1000  # calls held at once, idle ones included; more get RESOURCE_EXHAUSTED
+MAX_STREAMS_PER_CONNECTION = 100  # calls one connection may hold open; more wait in the client
+REQUEST_READ_TIMEOUT_S = 30.0  # a request's message must arrive by then: 16 MiB at 5 Mbit/s
+HANDSHAKE_TIMEOUT_S = 5.0  # a TCP connection without its HTTP/2 (and TLS) handshake is closed then
+KEEPALIVE_S, KEEPALIVE_TIMEOUT_S = 60.0, 20.0  # ping a quiet client; no answer: drop the connection
+MAX_CONNECTION_IDLE_S = 300.0  # a connection holding no call this long gets GOAWAY
+# Any connection gets GOAWAY after MAX_CONNECTION_AGE_S, and its calls still open
+# MAX_CONNECTION_AGE_GRACE_S later are cancelled: no call (one without a deadline, a stuck
+# one) outlives both; clients reconnect at once and the SDK retries what was cut.
+MAX_CONNECTION_AGE_S, MAX_CONNECTION_AGE_GRACE_S = 1800.0, 300.0
+GRPC_SERVER_OPTIONS = (
+    ("grpc.max_receive_message_length", MAX_MESSAGE_BYTES),
+    ("grpc.max_send_message_length", MAX_MESSAGE_BYTES),
+    ("grpc.so_reuseport", 0),  # a second server on a taken port must fail, not share it
+    ("grpc.max_concurrent_streams", MAX_STREAMS_PER_CONNECTION),
+    ("grpc.server_handshake_timeout_ms", int(1e3 * HANDSHAKE_TIMEOUT_S)),
+    ("grpc.keepalive_time_ms", int(1e3 * KEEPALIVE_S)),
+    ("grpc.keepalive_timeout_ms", int(1e3 * KEEPALIVE_TIMEOUT_S)),
+    ("grpc.max_connection_idle_ms", int(1e3 * MAX_CONNECTION_IDLE_S)),
+    ("grpc.max_connection_age_ms", int(1e3 * MAX_CONNECTION_AGE_S)),
+    ("grpc.max_connection_age_grace_ms", int(1e3 * MAX_CONNECTION_AGE_GRACE_S)),
+)
+MAX_PORT = 65535
 SERVER_LIMITS = InputLimits(MAX_POINTS, MAX_DEPTH_PIXELS, MAX_GRASPS, DEFAULT_MAX_GRASPS, MAX_SEEDS,
                             MAX_RANGE_M, MAX_GRASPS_PER_SEED, GRASPS_PER_SEED, NUM_SEEDS)
 
@@ -78,6 +102,9 @@ class ServerConfig:
     warmup: bool = True  # --no-warmup: report SERVING without a warm-up detection (tests)
 
     def __post_init__(self) -> None:
+        for name in ("port", "metrics_port"):
+            if (value := getattr(self, name)) > MAX_PORT:
+                raise ValueError(f"--{name.replace('_', '-')}: must be <= {MAX_PORT}, got {value}")
         for name in ("port", "max_concurrency"):
             if getattr(self, name) < 1:
                 raise ValueError(f"--{name.replace('_', '-')}: must be >= 1, got {getattr(self, name)}")
@@ -98,12 +125,22 @@ class ServerConfig:
     def segmentation_checkpoint(self) -> Path | None:
         return None if self.segmentation == PLANE_DBSCAN else Path(self.segmentation)
 
+    @property
+    def bind_host(self) -> str:
+        """--host as the socket APIs take it: an IPv6 address without its brackets."""
+        return self.host.strip("[]")
+
+    def grpc_address(self, port: int) -> str:
+        """host:port as grpc parses it: an IPv6 address in brackets ("::1" or "[::1]" alike)."""
+        host = self.bind_host
+        return f"[{host}]:{port}" if ":" in host else f"{host}:{port}"
+
 
 def parse_config(argv: Sequence[str] | None = None, environ: Mapping[str, str] | None = None) -> ServerConfig:
     """Flags > GRASPD_* environment variables > ServerConfig defaults. Raises SystemExit (argparse)
     on a malformed flag and ValueError (naming the flag) on an inconsistent setting."""
     environ = os.environ if environ is None else environ
-    parser = argparse.ArgumentParser(prog="grasp-server", description="graspd gRPC grasp detection server")
+    parser = OneLineErrorParser(prog="grasp-server", description="graspd gRPC grasp detection server")
     add_version_flag(parser)
     for setting in fields(ServerConfig):
         if "env" not in setting.metadata:

@@ -91,23 +91,41 @@ class DetectionEngine:
 
     def detect(self, request: DetectInput, time_remaining: Callable[[], float | None],
                is_active: Callable[[], bool]) -> EngineResult:
-        """Run one request. ``time_remaining`` (seconds, None = no deadline) bounds the wait
-        for a slot; ``is_active`` is polled between stages. Raises errors.OverloadedError,
-        CancelledError or DeadlineExceededError."""
-        start = time.perf_counter()
+        """Admit and run one request (``admit``, then ``run``)."""
+        with self.admit():
+            return self.run(request, time_remaining, is_active)
+
+    def admit(self) -> Admission:
+        """A slot or queue place for one request, held until the returned Admission exits.
+        Raises errors.OverloadedError at once when all are taken."""
         if not self._admitted.acquire(blocking=False):
             raise OverloadedError("all detection slots and queue places are busy")
+        return Admission(self._admitted)
+
+    def has_room(self) -> bool:
+        """Whether ``admit`` would succeed now: the servicer asks before it reads a request."""
         try:
-            remaining = time_remaining()
-            if not self._slots.acquire(timeout=None if remaining is None else max(remaining, 0.0)):
-                raise DeadlineExceededError("the deadline passed while the request was queued")
-            try:
-                return self._workers.submit(self._run, request, time_remaining, is_active,
-                                            queued_ms=1e3 * (time.perf_counter() - start)).result()
-            finally:
-                self._slots.release()
+            with self.admit():
+                return True
+        except OverloadedError:
+            return False
+
+    def run(self, request: DetectInput, time_remaining: Callable[[], float | None],
+            is_active: Callable[[], bool]) -> EngineResult:
+        """Run one admitted request. ``time_remaining`` (seconds, None = no deadline) bounds
+        the wait for a slot; ``is_active`` is polled between stages. Raises CancelledError or
+        DeadlineExceededError."""
+        start = time.perf_counter()
+        remaining = time_remaining()
+        # A deadline beyond what a lock can wait (grpc's "none" can read as centuries) is none.
+        wait = None if remaining is None or remaining >= threading.TIMEOUT_MAX else max(remaining, 0.0)
+        if not self._slots.acquire(timeout=wait):
+            raise DeadlineExceededError("the deadline passed while the request was queued")
+        try:
+            return self._workers.submit(self._run, request, time_remaining, is_active,
+                                        queued_ms=1e3 * (time.perf_counter() - start)).result()
         finally:
-            self._admitted.release()
+            self._slots.release()
 
     def _run(self, request: DetectInput, time_remaining: Callable[[], float | None],
              is_active: Callable[[], bool], queued_ms: float) -> EngineResult:
@@ -130,11 +148,9 @@ class DetectionEngine:
         options = DetectOptions(max_grasps=request.max_grasps, min_score=request.min_score,
                                 max_width=request.max_width, collision_check=request.collision_check,
                                 balanced=request.balanced, num_seeds=request.num_seeds,
-                                grasps_per_seed=request.grasps_per_seed)
+                                grasps_per_seed=request.grasps_per_seed, keep_object_ids=request.keep_ids)
         detection = self.detector.detect(request.points, options, instance=instance, between_stages=check)
         grasps = detection.grasps
-        if request.keep_ids:
-            grasps = grasps[np.isin(grasps.object_ids, np.asarray(request.keep_ids))]
         frame_id = "camera"
         if request.camera_to_world is not None:
             grasps, frame_id = grasps.transformed(request.camera_to_world), "world"
@@ -156,6 +172,19 @@ class DetectionEngine:
     def close(self) -> None:
         """Stop the detection threads once the running detections end."""
         self._workers.shutdown(wait=True)
+
+
+class Admission:
+    """One taken slot or queue place; leaving the ``with`` block gives it back."""
+
+    def __init__(self, places: threading.BoundedSemaphore) -> None:
+        self._places = places
+
+    def __enter__(self) -> Admission:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._places.release()
 
 
 def _detection_threads(count: int) -> ThreadPoolExecutor:

@@ -6,10 +6,15 @@ up, then SERVING. SIGTERM / SIGINT: health goes NOT_SERVING and new detections g
 UNAVAILABLE (the SDK retries them) for --shutdown-delay seconds while the port stays open,
 so probes and load balancers see the drain; then the port closes and the requests still
 running or queued get --grace-seconds to finish; exit code 0.
+
+gRPC is grpc.aio's, on an event loop in a thread of its own (``graspd-grpc``): health,
+reflection and admission are coroutines there, so no number of stalled calls can take the
+threads they need (server/servicer.py); ``start`` and ``stop`` stay plain calls.
 """
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import signal
 import socket
@@ -17,8 +22,8 @@ import ssl
 import sys
 import threading
 import time
-from collections.abc import Sequence
-from concurrent import futures
+from collections.abc import Coroutine, Sequence
+from typing import Any, TypeVar
 
 import grpc
 import torch
@@ -29,13 +34,19 @@ from graspd.models import native_conv
 from graspd.models.checkpoint_io import CheckpointError
 from graspd.models.collision_detector import CollisionConfig
 from graspd.models.process_settings import configure_process
-from graspd.server.config import MAX_MESSAGE_BYTES, SERVER_LIMITS, ServerConfig, parse_config
+from graspd.server.config import (
+    GRPC_SERVER_OPTIONS,
+    MAX_CONCURRENT_RPCS,
+    SERVER_LIMITS,
+    ServerConfig,
+    parse_config,
+)
 from graspd.server.engine import DetectionEngine
 from graspd.server.metrics import MetricsAccess, ServerMetrics
 from graspd.server.servicer import SERVICE_NAME, GraspDetectorServicer, TokenAuthInterceptor
 
 LOG = logging.getLogger("graspd.server")
-EXTRA_WORKERS = 4  # threads beyond the detection slots and queue: health, info, refusals
+T = TypeVar("T")
 
 
 class GraspServer:
@@ -58,24 +69,38 @@ class GraspServer:
             self.metrics.model_info.labels(m.kind).info({"name": m.name, "version": m.version})
         self.native_conv = torch.device(config.device).type == "cpu" and native_conv.available()
         self.metrics.native_conv.set(int(self.native_conv))
-        self.servicer = GraspDetectorServicer(self.engine, SERVER_LIMITS, self.metrics)
-        self.health = health.HealthServicer()
-        self._set_health(health_pb2.HealthCheckResponse.NOT_SERVING)
+        self.servicer = GraspDetectorServicer(self.engine, SERVER_LIMITS, self.metrics,
+                                              config.max_concurrency + config.max_queue)
+        _check_port_free(config.bind_host, config.port)
+        self._loop = asyncio.new_event_loop()
+        threading.Thread(target=self._loop.run_forever, name="graspd-grpc", daemon=True).start()
+        self.port = self._on_loop(self._bind(token))
+        if config.metrics_port:
+            access = MetricsAccess(token, config.tls_cert, config.tls_key, config.tls_client_ca)
+            try:
+                self.metrics.serve(config.metrics_port, config.host, access)
+            except ssl.SSLError as err:
+                raise ValueError(f"--tls-cert / --tls-key / --tls-client-ca: unusable for /metrics: "
+                                 f"{err.reason or err}") from err
+            except OSError as err:
+                raise ValueError(f"--metrics-port: cannot listen on {config.metrics_port}: "
+                                 f"{err.strerror}") from err
+
+    async def _bind(self, token: str | None) -> int:
+        """The grpc.aio server with every service, bound (not started), health NOT_SERVING;
+        returns the port."""
+        config = self.config
+        self.health = health.aio.HealthServicer()
+        await self._set_health(health_pb2.HealthCheckResponse.NOT_SERVING)
         interceptors = [TokenAuthInterceptor(token, self.metrics)] if token else []
-        workers = config.max_concurrency + config.max_queue + EXTRA_WORKERS
-        self.server = grpc.server(
-            futures.ThreadPoolExecutor(max_workers=workers, thread_name_prefix="graspd-rpc"),
-            interceptors=interceptors,
-            options=[("grpc.max_receive_message_length", MAX_MESSAGE_BYTES),
-                     ("grpc.max_send_message_length", MAX_MESSAGE_BYTES),
-                     ("grpc.so_reuseport", 0)])  # a second server on a taken port must fail, not share it
+        self.server = grpc.aio.server(interceptors=interceptors, options=GRPC_SERVER_OPTIONS,
+                                      maximum_concurrent_rpcs=MAX_CONCURRENT_RPCS)
         self.server.add_generic_rpc_handlers((self.servicer.handler(),))
         health_pb2_grpc.add_HealthServicer_to_server(self.health, self.server)
         reflection.enable_server_reflection(
             (SERVICE_NAME, health_pb2.DESCRIPTOR.services_by_name["Health"].full_name,
              reflection.SERVICE_NAME), self.server)
-        address = f"{config.host}:{config.port}"
-        _check_port_free(config.host, config.port)
+        address = config.grpc_address(config.port)
         try:
             if config.tls_cert is not None:
                 client_ca = (None if config.tls_client_ca is None
@@ -90,26 +115,16 @@ class GraspServer:
             bound = 0
         if bound == 0:
             raise ValueError(f"--port: cannot listen on {address} (in use, or not an address here)")
-        self.port = bound
-        if config.metrics_port:
-            access = MetricsAccess(token, config.tls_cert, config.tls_key, config.tls_client_ca)
-            try:
-                self.metrics.serve(config.metrics_port, config.host, access)
-            except ssl.SSLError as err:
-                raise ValueError(f"--tls-cert / --tls-key / --tls-client-ca: unusable for /metrics: "
-                                 f"{err.reason or err}") from err
-            except OSError as err:
-                raise ValueError(f"--metrics-port: cannot listen on {config.metrics_port}: "
-                                 f"{err.strerror}") from err
+        return bound
 
     def start(self) -> None:
-        self.server.start()
+        self._on_loop(self.server.start())
         LOG.info("listening on %s:%d (metrics on %d); warming up", self.config.host, self.port,
                  self.config.metrics_port)
         if self.config.warmup:
             self.engine.warm_up()
         self.servicer.ready.set()
-        self._set_health(health_pb2.HealthCheckResponse.SERVING)
+        self._on_loop(self._set_health(health_pb2.HealthCheckResponse.SERVING))
         models = ", ".join(f"{m.kind} {m.name}@{m.version}" for m in self.engine.models)
         conv = "the native kernel" if self.native_conv else "PyTorch ops"
         LOG.info("SERVING %s; sparse conv on %s", models, conv)
@@ -117,17 +132,23 @@ class GraspServer:
     def stop(self) -> None:
         LOG.info("draining: NOT_SERVING for %.1f s, then in-flight requests get %.1f s",
                  self.config.shutdown_delay, self.config.grace_seconds)
-        self.health.enter_graceful_shutdown()
-        self.servicer.draining.set()
+        self.servicer.draining.set()  # first: a probe that sees NOT_SERVING must find detections refused
+        self._on_loop(self.health.enter_graceful_shutdown())
         time.sleep(self.config.shutdown_delay)
-        self.server.stop(self.config.grace_seconds).wait()
+        self._on_loop(self.server.stop(self.config.grace_seconds))
+        self.servicer.close()
         self.engine.close()
         self.metrics.close()
+        self._loop.call_soon_threadsafe(self._loop.stop)
         LOG.info("stopped")
 
-    def _set_health(self, status: int) -> None:
+    async def _set_health(self, status: int) -> None:
         for service in ("", SERVICE_NAME):
-            self.health.set(service, status)
+            await self.health.set(service, status)
+
+    def _on_loop(self, coroutine: Coroutine[Any, Any, T]) -> T:
+        """Run ``coroutine`` on the gRPC event loop and wait for its result."""
+        return asyncio.run_coroutine_threadsafe(coroutine, self._loop).result()
 
 
 def _check_port_free(host: str, port: int) -> None:
@@ -135,7 +156,7 @@ def _check_port_free(host: str, port: int) -> None:
     and a failed start must say why in one line."""
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
     try:
-        socket.create_server((host.strip("[]"), port), family=family).close()
+        socket.create_server((host, port), family=family).close()
     except OSError as err:
         raise ValueError(f"--port: cannot listen on {host}:{port}: {err.strerror}") from err
 

@@ -3,9 +3,12 @@ one process; the global registry would mix them)."""
 
 from __future__ import annotations
 
+import logging
 import socket
 import ssl
+import sys
 import threading
+import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,6 +29,10 @@ from prometheus_client.exposition import ThreadingWSGIServer
 
 from graspd.server.auth import BearerToken
 
+LOG = logging.getLogger("graspd.server")
+# A failed /metrics connection (plaintext to TLS, a reset, a silent client) is one log line;
+# at most this many a minute, the rest counted in the next line: clients cannot flood the log.
+ERROR_LINES_PER_MINUTE = 10
 # Detection takes 0.1-1 s on a CPU; the buckets resolve the 300 ms target and slow outliers.
 LATENCY_BUCKETS = (0.005, 0.01, 0.025, 0.05, 0.1, 0.2, 0.3, 0.5, 0.75, 1.0, 2.0, 5.0, 10.0)
 POINT_BUCKETS = (1e3, 5e3, 1e4, 2e4, 5e4, 1e5, 2e5, 5e5, 1e6)
@@ -70,7 +77,7 @@ class ServerMetrics:
         app = make_wsgi_app(self.registry)
         if access.token:
             app = _bearer_required(app, access.token)
-        server_class = _IPv6Server if ":" in host else ThreadingWSGIServer
+        server_class = _IPv6Server if ":" in host else _Server
         self._http = make_server(host.strip("[]"), port, app, server_class, handler_class=_QuietHandler)
         if access.tls_cert is not None:
             # The handshake in the connection's thread (under its timeout), not in the accept
@@ -117,7 +124,30 @@ def _bearer_required(app: Callable, token: str) -> Callable:
     return guarded
 
 
-class _IPv6Server(ThreadingWSGIServer):
+class _Server(ThreadingWSGIServer):
+    """prometheus_client's threading WSGI server, logging a failed connection in one line
+    (socketserver prints each one's traceback to stderr)."""
+
+    _errors = threading.Lock()
+    _window_start, _lines, _suppressed = 0.0, 0, 0
+
+    def handle_error(self, request, client_address) -> None:
+        err = sys.exc_info()[1]
+        with self._errors:
+            now = time.monotonic()
+            if now - self._window_start >= 60.0:
+                self._window_start, self._lines = now, 0
+            if self._lines >= ERROR_LINES_PER_MINUTE:
+                self._suppressed += 1
+                return
+            self._lines += 1
+            suppressed, self._suppressed = self._suppressed, 0
+        more = f" ({suppressed} more not logged)" if suppressed else ""
+        LOG.warning("/metrics: connection from %s failed: %s: %s%s", client_address[0],
+                    type(err).__name__, " ".join(str(err).split()), more)
+
+
+class _IPv6Server(_Server):
     address_family = socket.AF_INET6
 
 

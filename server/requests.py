@@ -83,6 +83,10 @@ def _decode(request: pb.DetectGraspsRequest, limits: InputLimits, gripper: Gripp
         depth, intrinsics = wire.depth_from_proto(request.depth_image, max_pixels=limits.max_depth_pixels)
         points, pixels = depth_to_points(depth, intrinsics)
         if not len(points):
+            image = request.depth_image
+            if image.encoding == pb.DepthImage.UINT16 and np.frombuffer(image.data, "<u2").any():
+                raise ValueError(f"depth_image.depth_scale: {image.depth_scale:g} units per metre puts "
+                                 "every nonzero pixel beyond float32's range (no valid depth left)")
             raise ValueError("depth_image.data: no pixel holds a valid depth (all 0, NaN or inf)")
         mask = wire.mask_from_proto(request.instance_mask, intrinsics.shape)
         if mask is not None:

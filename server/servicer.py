@@ -7,14 +7,23 @@ is busy, DEADLINE_EXCEEDED / CANCELLED when the client gave up (the detection st
 next stage), UNAVAILABLE while warming up, INTERNAL for a bug (the client sees only its
 request id; the log has the traceback; the server keeps serving). Requests are parsed inside
 the handler, not by grpc, so that bad bytes are the client's error and are counted.
+
+The methods are coroutines on grpc.aio's event loop, registered as stream-unary so that each
+decides before it reads its request: a call that sends headers and no message holds no
+thread (health keeps answering), waits at most REQUEST_READ_TIMEOUT_S for it, and a
+detection that would find every slot and queue place taken is refused before its message is
+read or parsed. Parsing, decoding, detection and encoding run on request threads, one per
+admitted request, off the loop.
 """
 
 from __future__ import annotations
 
+import asyncio
 import json
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import AsyncIterator, Callable
+from concurrent.futures import ThreadPoolExecutor
 
 import grpc
 from google.protobuf.message import DecodeError, Message
@@ -24,8 +33,16 @@ from graspd.client.argtypes import package_version
 from graspd.client.gripper import GripperSpec
 from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
 from graspd.server.auth import BearerToken
-from graspd.server.engine import DetectionEngine
-from graspd.server.errors import InvalidInputError, NotReadyError, status_of
+from graspd.server.config import REQUEST_READ_TIMEOUT_S
+from graspd.server.engine import Admission, DetectionEngine
+from graspd.server.errors import (
+    DeadlineExceededError,
+    InvalidInputError,
+    MessageRefusedError,
+    NotReadyError,
+    OverloadedError,
+    status_of,
+)
 from graspd.server.metrics import ServerMetrics
 from graspd.server.requests import InputLimits, decode_request
 
@@ -34,7 +51,9 @@ SERVICE_NAME = pb.DESCRIPTOR.services_by_name["GraspDetector"].full_name
 
 
 class GraspDetectorServicer:
-    def __init__(self, engine: DetectionEngine, limits: InputLimits, metrics: ServerMetrics) -> None:
+    def __init__(self, engine: DetectionEngine, limits: InputLimits, metrics: ServerMetrics,
+                 request_threads: int) -> None:
+        """request_threads: as many as the engine admits requests (slots + queue places)."""
         self.engine = engine
         self.limits = limits
         self.metrics = metrics
@@ -42,26 +61,28 @@ class GraspDetectorServicer:
         self.ready = threading.Event()  # set after the warm-up
         self.draining = threading.Event()  # set on SIGTERM: new detections go elsewhere
         self._grasp_model = next(m for m in engine.models if m.kind == "grasp")
+        self._threads = ThreadPoolExecutor(request_threads, thread_name_prefix="graspd-request")
 
     def handler(self) -> grpc.GenericRpcHandler:
-        """The service's methods for ``grpc.Server.add_generic_rpc_handlers``."""
-        methods = {"DetectGrasps": (pb.DetectGraspsRequest, pb.DetectGraspsResponse, self.detect_grasps),
-                   "GetModelInfo": (pb.GetModelInfoRequest, pb.ModelInfo, self.get_model_info)}
+        """The service's methods for ``grpc.aio.Server.add_generic_rpc_handlers``."""
+        methods = {
+            "DetectGrasps": (pb.DetectGraspsRequest, pb.DetectGraspsResponse, self.detect_grasps, True),
+            "GetModelInfo": (pb.GetModelInfoRequest, pb.ModelInfo, self.get_model_info, False)}
         return grpc.method_handlers_generic_handler(SERVICE_NAME, {
-            rpc: grpc.unary_unary_rpc_method_handler(self._observed(rpc, request_type, impl),
-                                                     response_serializer=response_type.SerializeToString)
-            for rpc, (request_type, response_type, impl) in methods.items()})
+            rpc: grpc.stream_unary_rpc_method_handler(self._method(rpc, request_type, impl, detection),
+                                                      response_serializer=response_type.SerializeToString)
+            for rpc, (request_type, response_type, impl, detection) in methods.items()})
 
-    def detect_grasps(self, request: pb.DetectGraspsRequest, context: grpc.ServicerContext):
-        if not self.ready.is_set():
-            raise NotReadyError("the models are still warming up")
-        if self.draining.is_set():
-            raise NotReadyError("the server is shutting down")
+    def close(self) -> None:
+        """Stop the request threads once the requests they hold end."""
+        self._threads.shutdown(wait=True)
+
+    def detect_grasps(self, request: pb.DetectGraspsRequest, context: RequestCall):
         with _InFlight(self.metrics):
             detect_input = decode_request(request, self.limits, self.gripper)
             self.metrics.input_points.observe(detect_input.input_points)
             start = time.perf_counter()
-            result = self.engine.detect(detect_input, context.time_remaining, context.is_active)
+            result = self.engine.run(detect_input, context.time_remaining, context.is_active)
             timings = dict(result.timings_ms)
             timings["total"] = 1e3 * (time.perf_counter() - start)
             for stage, ms in timings.items():
@@ -72,7 +93,7 @@ class GraspDetectorServicer:
                 model_name=self._grasp_model.name, model_version=self._grasp_model.version,
                 timings_ms=timings, request_id=request.request_id)
 
-    def get_model_info(self, request: pb.GetModelInfoRequest, context: grpc.ServicerContext):
+    def get_model_info(self, request: pb.GetModelInfoRequest, context: RequestCall):
         g = self.gripper
         return pb.ModelInfo(
             models=[pb.ModelDescription(name=m.name, version=m.version, kind=m.kind,
@@ -83,34 +104,114 @@ class GraspDetectorServicer:
                                    finger_length=g.finger_length, approach_distance=g.approach_distance),
             limits=self.limits.to_proto(), server_version=SERVER_VERSION)
 
-    def _observed(self, rpc: str, request_type: type[Message],
-                  impl: Callable[[Message, grpc.ServicerContext], Message]):
-        """``impl`` as a handler of raw request bytes: parses them, counts the RPC by its final
-        status code, times it, and answers any exception through ``status_of``."""
-        metrics = self.metrics
+    def _method(self, rpc: str, request_type: type[Message],
+                impl: Callable[[Message, RequestCall], Message], detection: bool):
+        """``impl`` as a grpc.aio stream-unary behaviour: a detection is refused while warming
+        up, draining or full before its message is read, and runs on a request thread once
+        admitted; the outcome is counted by its final status code (``_serve``)."""
 
-        def handle(raw: bytes, context: grpc.ServicerContext) -> Message:
-            start, request_id = time.perf_counter(), ""
+        async def behaviour(requests: AsyncIterator[bytes], context: grpc.aio.ServicerContext) -> Message:
+            call = RequestCall(context)
             try:
-                try:
-                    request = request_type.FromString(raw)
-                except DecodeError as err:
-                    raise InvalidInputError(f"request: not a valid {request_type.DESCRIPTOR.full_name} "
-                                       f"message ({err})") from None
-                request_id = getattr(request, "request_id", "")
-                response = impl(request, context)
-            except Exception as err:  # noqa: BLE001 - every failure gets a status, bugs INTERNAL
-                code, message = status_of(err, rpc, request_id)
+                if detection:
+                    self._refuse_unless_ready()
+                raw = await _read_request(requests, context)
+                admission = self.engine.admit() if detection else None
+            except Exception as err:  # noqa: BLE001 - every failure gets a status
+                await context.abort(*self._count(rpc, call, err))
+            if admission is None:  # GetModelInfo: microseconds, on the loop
+                response, code, message = self._serve(rpc, request_type, impl, raw, call)
             else:
-                code, message = grpc.StatusCode.OK, ""
-            finally:
-                metrics.latency.labels(rpc).observe(time.perf_counter() - start)
-            metrics.requests.labels(rpc, code.name).inc()
+                future = self._threads.submit(self._serve_admitted, admission, rpc, request_type, impl, raw,
+                                              call)
+                try:
+                    response, code, message = await asyncio.wrap_future(future)
+                except asyncio.CancelledError:  # the client left or its deadline passed
+                    call.gone.set()  # the detection stops at its next stage and counts itself
+                    raise
             if code is not grpc.StatusCode.OK:
-                context.abort(code, message)
+                await context.abort(code, message)
             return response
 
-        return handle
+        return behaviour
+
+    def _refuse_unless_ready(self) -> None:
+        if not self.ready.is_set():
+            raise NotReadyError("the models are still warming up")
+        if self.draining.is_set():
+            raise NotReadyError("the server is shutting down")
+        if not self.engine.has_room():  # before the message is read: a refusal costs no decoding
+            raise OverloadedError("all detection slots and queue places are busy")
+
+    def _serve_admitted(self, admission: Admission, *args) -> tuple[Message | None, grpc.StatusCode, str]:
+        with admission:
+            return self._serve(*args)
+
+    def _serve(self, rpc: str, request_type: type[Message], impl: Callable[[Message, RequestCall], Message],
+               raw: bytes, call: RequestCall) -> tuple[Message | None, grpc.StatusCode, str]:
+        """Parse ``raw``, run ``impl``: (response or None, code, message), counted here, so a
+        call whose client left mid-detection is counted too."""
+        request_id = ""
+        try:
+            try:
+                request = request_type.FromString(raw)
+            except DecodeError as err:
+                raise InvalidInputError(f"request: not a valid {request_type.DESCRIPTOR.full_name} "
+                                        f"message ({err})") from None
+            request_id = getattr(request, "request_id", "")
+            response = impl(request, call)
+        except Exception as err:  # noqa: BLE001 - every failure gets a status, bugs INTERNAL
+            return None, *self._count(rpc, call, err, request_id)
+        return response, *self._count(rpc, call, None)
+
+    def _count(self, rpc: str, call: RequestCall, err: Exception | None,
+               request_id: str = "") -> tuple[grpc.StatusCode, str]:
+        """(code, message) of an outcome (``err`` None = OK), counted and timed."""
+        code, message = (grpc.StatusCode.OK, "") if err is None else status_of(err, rpc, request_id)
+        self.metrics.latency.labels(rpc).observe(time.perf_counter() - call.start)
+        self.metrics.requests.labels(rpc, code.name).inc()
+        return code, message
+
+
+class RequestCall:
+    """One RPC as a request thread sees it: when it started, the time left (None = no
+    deadline) and whether the client is still waiting."""
+
+    def __init__(self, context: grpc.aio.ServicerContext) -> None:
+        self.start = time.perf_counter()
+        self.gone = threading.Event()  # set on the loop when grpc cancels the call
+        self._context = context
+
+    def time_remaining(self) -> float | None:
+        return self._context.time_remaining()
+
+    def is_active(self) -> bool:
+        remaining = self.time_remaining()
+        return not self.gone.is_set() and (remaining is None or remaining > 0)
+
+
+async def _read_request(requests: AsyncIterator[bytes], context: grpc.aio.ServicerContext) -> bytes:
+    """The call's request message, if it arrives within REQUEST_READ_TIMEOUT_S: a call that
+    sends headers and then nothing must not be held for ever."""
+    try:
+        return await asyncio.wait_for(anext(requests), REQUEST_READ_TIMEOUT_S)
+    except TimeoutError:
+        raise DeadlineExceededError(f"request: no message within {REQUEST_READ_TIMEOUT_S:g} s of the "
+                                    "call's start") from None
+    except StopAsyncIteration:
+        pass
+    # No message: the client ended its side without one, or grpc already ended the call (a
+    # message over the size limit, or a client that left mid-upload); grpc tells the two
+    # apart only by whether the call still takes a write.
+    try:
+        await context.send_initial_metadata(())
+    except Exception:  # noqa: BLE001 - grpc's ExecuteBatchError: the call is over
+        remaining = context.time_remaining()
+        if remaining is not None and remaining <= 0:
+            raise DeadlineExceededError("request: the deadline passed before the message arrived") from None
+        raise MessageRefusedError("request: ended by grpc before it was read (larger than the "
+                                  "message limit, or the client left)") from None
+    raise InvalidInputError("request: the call carried no request message")
 
 
 class _InFlight:
@@ -124,17 +225,17 @@ class _InFlight:
         self.gauge.dec()
 
 
-class TokenAuthInterceptor(grpc.ServerInterceptor):
+class TokenAuthInterceptor(grpc.aio.ServerInterceptor):
     """Requires ``authorization: Bearer <token>`` on every RPC except the health service
-    (Kubernetes' gRPC probes cannot send headers)."""
+    (Kubernetes' gRPC probes cannot send headers); a refusal reads nothing of the request."""
 
     def __init__(self, token: str, metrics: ServerMetrics) -> None:
         self._token = BearerToken(token)
         self.metrics = metrics
 
-    def intercept_service(self, continuation, handler_call_details):
+    async def intercept_service(self, continuation, handler_call_details):
         method = handler_call_details.method
-        handler = continuation(handler_call_details)
+        handler = await continuation(handler_call_details)
         if handler is None or method.startswith("/grpc.health.v1.Health/"):
             return handler
         sent = dict(handler_call_details.invocation_metadata or ()).get("authorization", "")
@@ -142,16 +243,9 @@ class TokenAuthInterceptor(grpc.ServerInterceptor):
             return handler
         rpc, metrics = method.rsplit("/", 1)[-1], self.metrics
 
-        def deny(request, context):
+        async def deny(requests: AsyncIterator[bytes], context: grpc.aio.ServicerContext) -> None:
             metrics.requests.labels(rpc, grpc.StatusCode.UNAUTHENTICATED.name).inc()
-            context.abort(grpc.StatusCode.UNAUTHENTICATED, BearerToken.REFUSAL)
+            await context.abort(grpc.StatusCode.UNAUTHENTICATED, BearerToken.REFUSAL)
 
-        serializers = {"request_deserializer": handler.request_deserializer,
-                       "response_serializer": handler.response_serializer}
-        if handler.unary_unary:
-            return grpc.unary_unary_rpc_method_handler(deny, **serializers)
-        if handler.unary_stream:
-            return grpc.unary_stream_rpc_method_handler(deny, **serializers)
-        if handler.stream_unary:
-            return grpc.stream_unary_rpc_method_handler(deny, **serializers)
-        return grpc.stream_stream_rpc_method_handler(deny, **serializers)  # e.g. reflection
+        # Whatever the method's kind, the refusal is a status alone, sent before any message.
+        return grpc.stream_unary_rpc_method_handler(deny)

@@ -235,11 +235,15 @@ def test_show_without_a_display_says_so_in_one_line(grasp_server, tmp_path, monk
     (["--tls", "{d}/missing-ca.pem"], "--tls: {d}/missing-ca.pem: no such file"),
     (["--tls", "--tls-client-cert", "{d}/c.pem", "--tls-client-key", "{d}/none.pem"],
      "--tls-client-key: {d}/none.pem: no such file"),
+    (["--timeout", "-5"], "--timeout: must be a number of seconds > 0, got -5.0"),
+    (["--token-file", "{d}/two-lines"], "--token-file: may hold only printable ASCII characters (a header "
+                                        "value cannot carry a newline or control character)"),
 ])
 def test_bad_connection_flags_exit_2_naming_the_flag(flags, message, tmp_path, capsys):
     # The SDK checks the settings (ConnectionSettingError names its argument); the CLI names the flag.
     (tmp_path / "c.pem").write_text("cert")
     (tmp_path / "k.pem").write_text("key")
+    (tmp_path / "two-lines").write_text("first\nsecond\n")
     flags = [f.format(d=tmp_path) for f in flags]
     assert main(["info", "--server", f"127.0.0.1:{free_port()}", "--timeout", "2", *flags]) == 2
     assert capsys.readouterr().err.strip() == f"grasp-client: {message.format(d=tmp_path)}"

@@ -159,6 +159,30 @@ def test_a_down_server_is_unavailable_quickly():
     assert time.monotonic() - start < 6.0
 
 
+def test_an_endless_or_very_long_timeout_is_no_deadline(grasp_server):
+    # timeout=inf and 1e10 once failed at once with DEADLINE_EXCEEDED (grpc's deadline overflowed).
+    with GraspClient(grasp_server.target, timeout=float("inf")) as endless:
+        assert endless.health() == "SERVING"
+        assert endless.model_info(timeout=1e10).models
+        assert endless.health(timeout=1e300) == "SERVING"
+
+
+@pytest.mark.parametrize("timeout", [-5, 0, float("nan"), "soon"])
+def test_a_timeout_that_is_not_positive_is_a_value_error(grasp_server, timeout):
+    with pytest.raises(ValueError, match="^timeout: must be a number of seconds > 0"):
+        GraspClient(grasp_server.target, timeout=timeout)
+    with GraspClient(grasp_server.target) as client, \
+            pytest.raises(ValueError, match="^timeout: must be a number of seconds > 0"):
+        client.health(timeout=timeout)
+
+
+@pytest.mark.parametrize("token", ["two\nlines", "tab\there", "caf\u00e9"])
+def test_a_token_no_header_can_carry_is_refused_at_construction(token):
+    # A newline once reached grpc at call time: INTERNAL on every call.
+    with pytest.raises(ValueError, match="^token: may hold only printable ASCII"):
+        GraspClient("127.0.0.1:1", token=token)
+
+
 def test_service_config_retries_unavailable_and_sets_the_lb_policy():
     config = json.loads(service_config(retries=2, load_balancing="round_robin"))
     assert config["loadBalancingConfig"] == [{"round_robin": {}}]

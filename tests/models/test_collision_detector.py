@@ -138,3 +138,26 @@ def test_config_validation() -> None:
         CollisionConfig(voxel_size=0.0)
     with pytest.raises(ValueError, match="chunk_pairs"):
         CollisionConfig(chunk_pairs=0)
+
+
+def test_grasps_spread_over_a_wide_scene_cost_about_chunk_pairs() -> None:
+    # A 64 x 48 m plane (a depth image with fx = 1): every grasp once met every voxel, 10 s a frame.
+    rng = np.random.default_rng(0)
+    scene = np.c_[rng.uniform((-32, -24), (32, 24), (60_000, 2)), np.ones(60_000)].astype(np.float32)
+    rotations = bin_rotations().reshape(-1, 3, 3)[rng.integers(0, 3600, 200)]
+    grasps = GraspSet.from_components(scene[rng.integers(0, len(scene), 200)], rotations, 0.05, 0.02)
+    detector = ModelFreeCollisionDetector(scene, CollisionConfig(chunk_pairs=1 << 20))
+    pairs: list[int] = []
+    chunk = detector._chunk
+
+    def counted(rows, centre, reach, points, sq_norms):
+        pairs.append(len(rows) * len(points))
+        return chunk(rows, centre, reach, points, sq_norms)
+
+    detector._chunk = counted
+    result = detector.detect(grasps)
+    assert len(grasps) * len(detector.points) > 10 * detector.config.chunk_pairs  # 12 M pairs in all
+    assert sum(pairs) < 2 * detector.config.chunk_pairs
+    one_pass = ModelFreeCollisionDetector(scene, CollisionConfig(chunk_pairs=1 << 40)).detect(grasps)
+    for a, b in zip(result, one_pass, strict=True):
+        assert np.array_equal(a, b)

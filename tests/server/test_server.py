@@ -181,6 +181,8 @@ def _bad_requests() -> dict[str, tuple[pb.DetectGraspsRequest, str]]:
     far[17] = (0.0, 0.0, 82.0)  # beyond the sparse grid; once refused only if sampled
     far_depth = depth.astype(np.float32) / 1000
     far_depth[:5] = 100.0  # no-return pixels sent as 100 m
+    tiny_scale = wire.depth_to_proto(depth, INTRINSICS)
+    tiny_scale.depth_scale = 1e-40  # every raw value / 1e-40 overflows float32: once "no valid pixel"
     huge_pose = pb.Pose(position=pb.Vec3(x=1e308, y=1e308, z=1e308), orientation=pb.Quaternion(w=1))
     return {
         "no input": (pb.DetectGraspsRequest(), "input"),
@@ -217,6 +219,7 @@ def _bad_requests() -> dict[str, tuple[pb.DetectGraspsRequest, str]]:
                                                                                           INTRINSICS)),
                                   "depth_image.data: 800 points lie beyond 80 m"),
         "pose far away": (cloud_request(camera_to_world=huge_pose), "camera_to_world.position"),
+        "tiny depth scale": (pb.DetectGraspsRequest(depth_image=tiny_scale), "depth_image.depth_scale"),
     }
 
 
