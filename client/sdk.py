@@ -29,6 +29,7 @@ from graspd.client.camera import CameraIntrinsics
 from graspd.client.grasp_set import GraspSet
 from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
 from graspd.client.proto.graspd.v1 import graspd_pb2_grpc as pb_grpc
+from graspd.client.segments import Segment
 
 DEFAULT_TARGET = "localhost:50051"
 DEFAULT_MAX_MESSAGE_BYTES = 64 * 1024 * 1024  # a 640 x 480 float32 cloud is 3.7 MB; leave room
@@ -101,6 +102,7 @@ class Detection:
 
     grasps: ranked best first, positions in metres in ``frame_id`` ("camera" or "world").
     timings_ms: server stage durations in milliseconds, e.g. "inference", "total".
+    objects: the segmented objects (asked for with ``return_objects``), in ``frame_id``.
     """
 
     grasps: GraspSet
@@ -109,12 +111,14 @@ class Detection:
     model_version: str
     timings_ms: dict[str, float]
     request_id: str
+    objects: tuple[Segment, ...] = ()
 
     @classmethod
     def from_proto(cls, response: pb.DetectGraspsResponse) -> Detection:
         return cls(grasps=wire.grasps_from_proto(response.grasps), frame_id=response.frame_id,
                    model_name=response.model_name, model_version=response.model_version,
-                   timings_ms=dict(response.timings_ms), request_id=response.request_id)
+                   timings_ms=dict(response.timings_ms), request_id=response.request_id,
+                   objects=wire.segments_from_proto(response.objects))
 
     def to_json_dict(self) -> dict[str, Any]:
         """Plain JSON types; lengths in metres, rotation row-major (columns: approach, closing, z)."""
@@ -212,7 +216,7 @@ class GraspClient:
                       min_score: float = 0.0, max_width: float = 0.0, collision: bool = True,
                       balanced: bool = False, workspace: np.ndarray | None = None,
                       camera_to_world: np.ndarray | None = None, request_id: str = "",
-                      num_seeds: int = 0, grasps_per_seed: int = 0,
+                      num_seeds: int = 0, grasps_per_seed: int = 0, return_objects: bool = False,
                       timeout: float | None = None) -> Detection:
         """Grasps in a point cloud.
 
@@ -226,10 +230,11 @@ class GraspClient:
         model_info().limits.default_num_seeds); more find better grasps and take longer (at
         most model_info().limits.max_seeds); grasps_per_seed: in-plane
         angles per seed, 45 degrees apart (0 = the server's default, 1 = one a seed; at most
-        model_info().limits.max_grasps_per_seed).
+        model_info().limits.max_grasps_per_seed); return_objects: the server segments the
+        scene and returns ``Detection.objects`` (each grasp's object_id names one).
         """
         request = self._request(top_k, min_score, max_width, collision, balanced, workspace,
-                                camera_to_world, request_id, num_seeds, grasps_per_seed)
+                                camera_to_world, request_id, num_seeds, grasps_per_seed, return_objects)
         request.point_cloud.CopyFrom(wire.points_to_proto(points, rgb))
         return self.detect(request, timeout=timeout)
 
@@ -239,7 +244,7 @@ class GraspClient:
                      max_width: float = 0.0, collision: bool = True, balanced: bool = False,
                      workspace: np.ndarray | None = None, camera_to_world: np.ndarray | None = None,
                      request_id: str = "", num_seeds: int = 0, grasps_per_seed: int = 0,
-                     timeout: float | None = None) -> Detection:
+                     return_objects: bool = False, timeout: float | None = None) -> Detection:
         """Grasps in a depth image, back-projected by the server.
 
         depth: (H, W) uint16 raw (``depth_scale`` units per metre) or float32 metres along z,
@@ -247,7 +252,7 @@ class GraspClient:
         keep_instance_ids: only return grasps on these instances. Other options: detect_points.
         """
         request = self._request(top_k, min_score, max_width, collision, balanced, workspace,
-                                camera_to_world, request_id, num_seeds, grasps_per_seed)
+                                camera_to_world, request_id, num_seeds, grasps_per_seed, return_objects)
         request.depth_image.CopyFrom(wire.depth_to_proto(depth, intrinsics, depth_scale))
         if instance_mask is not None:
             request.instance_mask = wire.mask_to_proto(instance_mask)
@@ -295,11 +300,13 @@ class GraspClient:
     @staticmethod
     def _request(top_k: int, min_score: float, max_width: float, collision: bool, balanced: bool,
                  workspace: np.ndarray | None, camera_to_world: np.ndarray | None,
-                 request_id: str, num_seeds: int, grasps_per_seed: int) -> pb.DetectGraspsRequest:
+                 request_id: str, num_seeds: int, grasps_per_seed: int,
+                 return_objects: bool) -> pb.DetectGraspsRequest:
         request = pb.DetectGraspsRequest(max_grasps=top_k, min_score=min_score, max_gripper_width=max_width,
                                          disable_collision_detection=not collision,
                                          balanced_sampling=balanced, request_id=request_id,
-                                         num_seeds=num_seeds, grasps_per_seed=grasps_per_seed)
+                                         num_seeds=num_seeds, grasps_per_seed=grasps_per_seed,
+                                         return_objects=return_objects)
         if workspace is not None:
             request.workspace.CopyFrom(wire.box_to_proto(workspace))
         if camera_to_world is not None:

@@ -21,6 +21,7 @@ from graspd.client.grasp_set import (
     rotation_to_quaternion_xyzw,
 )
 from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
+from graspd.client.segments import Segment
 
 _XYZ = np.dtype("<f4")
 _F32 = np.dtype("<f4")
@@ -242,12 +243,12 @@ def mask_from_proto(data: bytes, shape: tuple[int, int], field: str = "instance_
     return np.frombuffer(data, dtype=np.uint8).reshape(h, w).copy()
 
 
-def box_to_proto(box: np.ndarray) -> pb.Box:
+def box_to_proto(box: np.ndarray, field: str = "workspace") -> pb.Box:
     """(2, 3) metres, rows min and max corner -> Box."""
     b = np.asarray(box, dtype=np.float64)
     if b.shape != (2, 3):
-        raise ValueError(f"workspace: box must be (2, 3), rows min and max, got {b.shape}")
-    (x0, y0, z0), (x1, y1, z1) = _check_box(b, "workspace").tolist()
+        raise ValueError(f"{field}: box must be (2, 3), rows min and max, got {b.shape}")
+    (x0, y0, z0), (x1, y1, z1) = _check_box(b, field).tolist()
     return pb.Box(min=pb.Vec3(x=x0, y=y0, z=z0), max=pb.Vec3(x=x1, y=y1, z=z1))
 
 
@@ -263,6 +264,24 @@ def _check_box(b: np.ndarray, field: str) -> np.ndarray:
         axis = "xyz"[int(np.flatnonzero(b[0] > b[1])[0])]
         raise ValueError(f"{field}: min.{axis} > max.{axis}: the box is empty")
     return b
+
+
+def segments_to_proto(segments: Iterable[Segment]) -> list[pb.DetectedObject]:
+    out = []
+    for s in segments:
+        x, y, z = (float(v) for v in s.centroid)
+        out.append(pb.DetectedObject(id=s.id, num_points=s.num_points, centroid=pb.Vec3(x=x, y=y, z=z),
+                                     bounds=box_to_proto(np.stack([s.min_corner, s.max_corner]), "objects")))
+    return out
+
+
+def segments_from_proto(objects: Iterable[pb.DetectedObject]) -> tuple[Segment, ...]:
+    out = []
+    for o in objects:
+        bounds = box_from_proto(o.bounds, "objects")
+        out.append(Segment(int(o.id), int(o.num_points), np.array([o.centroid.x, o.centroid.y, o.centroid.z]),
+                           bounds[0], bounds[1]))
+    return tuple(out)
 
 
 def pose_to_proto(T: np.ndarray) -> pb.Pose:

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from graspd.client.grasp_set import GraspSet
+from graspd.client.segments import Segment, summarize_segments
 from graspd.models.checkpoint_io import file_version
 from graspd.models.collision_detector import CollisionConfig
 from graspd.models.detector import DetectOptions, GraspDetector
@@ -52,6 +53,7 @@ class EngineResult:
     grasps: GraspSet
     frame_id: str
     timings_ms: dict[str, float]
+    objects: tuple[Segment, ...] = ()
 
 
 class DetectionEngine:
@@ -140,7 +142,7 @@ class DetectionEngine:
         check()
         timings = {"queue": queued_ms}
         instance = request.instance
-        if instance is None and (request.balanced or request.keep_ids):
+        if instance is None and (request.balanced or request.keep_ids or request.return_objects):
             t0 = time.perf_counter()
             instance = self.segmenter.segment(request.points)
             timings["segmentation"] = 1e3 * (time.perf_counter() - t0)
@@ -154,8 +156,10 @@ class DetectionEngine:
         frame_id = "camera"
         if request.camera_to_world is not None:
             grasps, frame_id = grasps.transformed(request.camera_to_world), "world"
+        objects = (summarize_segments(request.points, instance, request.camera_to_world)
+                   if request.return_objects else ())
         timings.update(detection.timings_ms)
-        return EngineResult(grasps, frame_id, timings)
+        return EngineResult(grasps, frame_id, timings, objects)
 
     def warm_up(self) -> None:
         """One detection (with segmentation and GBS) on a synthetic box on a table, so the

@@ -60,6 +60,7 @@ class DetectInput:
     input_points: int  # before the workspace crop, for metrics
     num_seeds: int = NUM_SEEDS
     grasps_per_seed: int = GRASPS_PER_SEED
+    return_objects: bool = False
 
 
 def decode_request(request: pb.DetectGraspsRequest, limits: InputLimits, gripper: GripperSpec) -> DetectInput:
@@ -133,5 +134,6 @@ def _decode(request: pb.DetectGraspsRequest, limits: InputLimits, gripper: Gripp
                        balanced=request.balanced_sampling, keep_ids=tuple(request.keep_instance_ids),
                        camera_to_world=camera_to_world, request_id=request.request_id,
                        input_points=input_points, num_seeds=request.num_seeds or limits.default_num_seeds,
-                       grasps_per_seed=request.grasps_per_seed or limits.default_grasps_per_seed)
+                       grasps_per_seed=request.grasps_per_seed or limits.default_grasps_per_seed,
+                       return_objects=request.return_objects)
 

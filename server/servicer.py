@@ -91,7 +91,8 @@ class GraspDetectorServicer:
             return pb.DetectGraspsResponse(
                 grasps=wire.grasps_to_proto(result.grasps), frame_id=result.frame_id,
                 model_name=self._grasp_model.name, model_version=self._grasp_model.version,
-                timings_ms=timings, request_id=request.request_id)
+                timings_ms=timings, request_id=request.request_id,
+                objects=wire.segments_to_proto(result.objects))
 
     def get_model_info(self, request: pb.GetModelInfoRequest, context: RequestCall):
         g = self.gripper

@@ -90,7 +90,7 @@ class DepthImage(_message.Message):
     def __init__(self, width: _Optional[int] = ..., height: _Optional[int] = ..., encoding: _Optional[_Union[DepthImage.Encoding, str]] = ..., data: _Optional[bytes] = ..., depth_scale: _Optional[float] = ..., intrinsics: _Optional[_Union[Intrinsics, _Mapping]] = ...) -> None: ...
 
 class DetectGraspsRequest(_message.Message):
-    __slots__ = ("point_cloud", "depth_image", "camera_to_world", "workspace", "max_grasps", "min_score", "max_gripper_width", "disable_collision_detection", "balanced_sampling", "keep_instance_ids", "instance_mask", "request_id", "num_seeds", "grasps_per_seed")
+    __slots__ = ("point_cloud", "depth_image", "camera_to_world", "workspace", "max_grasps", "min_score", "max_gripper_width", "disable_collision_detection", "balanced_sampling", "keep_instance_ids", "instance_mask", "request_id", "num_seeds", "grasps_per_seed", "return_objects")
     POINT_CLOUD_FIELD_NUMBER: _ClassVar[int]
     DEPTH_IMAGE_FIELD_NUMBER: _ClassVar[int]
     CAMERA_TO_WORLD_FIELD_NUMBER: _ClassVar[int]
@@ -105,6 +105,7 @@ class DetectGraspsRequest(_message.Message):
     REQUEST_ID_FIELD_NUMBER: _ClassVar[int]
     NUM_SEEDS_FIELD_NUMBER: _ClassVar[int]
     GRASPS_PER_SEED_FIELD_NUMBER: _ClassVar[int]
+    RETURN_OBJECTS_FIELD_NUMBER: _ClassVar[int]
     point_cloud: PointCloud
     depth_image: DepthImage
     camera_to_world: Pose
@@ -119,7 +120,20 @@ class DetectGraspsRequest(_message.Message):
     request_id: str
     num_seeds: int
     grasps_per_seed: int
-    def __init__(self, point_cloud: _Optional[_Union[PointCloud, _Mapping]] = ..., depth_image: _Optional[_Union[DepthImage, _Mapping]] = ..., camera_to_world: _Optional[_Union[Pose, _Mapping]] = ..., workspace: _Optional[_Union[Box, _Mapping]] = ..., max_grasps: _Optional[int] = ..., min_score: _Optional[float] = ..., max_gripper_width: _Optional[float] = ..., disable_collision_detection: _Optional[bool] = ..., balanced_sampling: _Optional[bool] = ..., keep_instance_ids: _Optional[_Iterable[int]] = ..., instance_mask: _Optional[bytes] = ..., request_id: _Optional[str] = ..., num_seeds: _Optional[int] = ..., grasps_per_seed: _Optional[int] = ...) -> None: ...
+    return_objects: bool
+    def __init__(self, point_cloud: _Optional[_Union[PointCloud, _Mapping]] = ..., depth_image: _Optional[_Union[DepthImage, _Mapping]] = ..., camera_to_world: _Optional[_Union[Pose, _Mapping]] = ..., workspace: _Optional[_Union[Box, _Mapping]] = ..., max_grasps: _Optional[int] = ..., min_score: _Optional[float] = ..., max_gripper_width: _Optional[float] = ..., disable_collision_detection: _Optional[bool] = ..., balanced_sampling: _Optional[bool] = ..., keep_instance_ids: _Optional[_Iterable[int]] = ..., instance_mask: _Optional[bytes] = ..., request_id: _Optional[str] = ..., num_seeds: _Optional[int] = ..., grasps_per_seed: _Optional[int] = ..., return_objects: _Optional[bool] = ...) -> None: ...
+
+class DetectedObject(_message.Message):
+    __slots__ = ("id", "num_points", "centroid", "bounds")
+    ID_FIELD_NUMBER: _ClassVar[int]
+    NUM_POINTS_FIELD_NUMBER: _ClassVar[int]
+    CENTROID_FIELD_NUMBER: _ClassVar[int]
+    BOUNDS_FIELD_NUMBER: _ClassVar[int]
+    id: int
+    num_points: int
+    centroid: Vec3
+    bounds: Box
+    def __init__(self, id: _Optional[int] = ..., num_points: _Optional[int] = ..., centroid: _Optional[_Union[Vec3, _Mapping]] = ..., bounds: _Optional[_Union[Box, _Mapping]] = ...) -> None: ...
 
 class Grasp(_message.Message):
     __slots__ = ("score", "width", "height", "depth", "position", "orientation", "approach", "closing", "object_id")
@@ -144,7 +158,7 @@ class Grasp(_message.Message):
     def __init__(self, score: _Optional[float] = ..., width: _Optional[float] = ..., height: _Optional[float] = ..., depth: _Optional[float] = ..., position: _Optional[_Union[Vec3, _Mapping]] = ..., orientation: _Optional[_Union[Quaternion, _Mapping]] = ..., approach: _Optional[_Union[Vec3, _Mapping]] = ..., closing: _Optional[_Union[Vec3, _Mapping]] = ..., object_id: _Optional[int] = ...) -> None: ...
 
 class DetectGraspsResponse(_message.Message):
-    __slots__ = ("grasps", "frame_id", "model_name", "model_version", "timings_ms", "request_id")
+    __slots__ = ("grasps", "frame_id", "model_name", "model_version", "timings_ms", "request_id", "objects")
     class TimingsMsEntry(_message.Message):
         __slots__ = ("key", "value")
         KEY_FIELD_NUMBER: _ClassVar[int]
@@ -158,13 +172,15 @@ class DetectGraspsResponse(_message.Message):
     MODEL_VERSION_FIELD_NUMBER: _ClassVar[int]
     TIMINGS_MS_FIELD_NUMBER: _ClassVar[int]
     REQUEST_ID_FIELD_NUMBER: _ClassVar[int]
+    OBJECTS_FIELD_NUMBER: _ClassVar[int]
     grasps: _containers.RepeatedCompositeFieldContainer[Grasp]
     frame_id: str
     model_name: str
     model_version: str
     timings_ms: _containers.ScalarMap[str, float]
     request_id: str
-    def __init__(self, grasps: _Optional[_Iterable[_Union[Grasp, _Mapping]]] = ..., frame_id: _Optional[str] = ..., model_name: _Optional[str] = ..., model_version: _Optional[str] = ..., timings_ms: _Optional[_Mapping[str, float]] = ..., request_id: _Optional[str] = ...) -> None: ...
+    objects: _containers.RepeatedCompositeFieldContainer[DetectedObject]
+    def __init__(self, grasps: _Optional[_Iterable[_Union[Grasp, _Mapping]]] = ..., frame_id: _Optional[str] = ..., model_name: _Optional[str] = ..., model_version: _Optional[str] = ..., timings_ms: _Optional[_Mapping[str, float]] = ..., request_id: _Optional[str] = ..., objects: _Optional[_Iterable[_Union[DetectedObject, _Mapping]]] = ...) -> None: ...
 
 class GetModelInfoRequest(_message.Message):
     __slots__ = ()
