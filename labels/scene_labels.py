@@ -54,12 +54,14 @@ def nearby_obstacles(target: int, meshes: dict[int, ObjectMesh], poses: dict[int
 
 
 def scene_collision_masks(annotations: dict[int, ObjectAnnotation], meshes: dict[int, ObjectMesh],
-                          poses: dict[int, np.ndarray], resolution: float = 0.002) -> dict[int, np.ndarray]:
+                          poses: dict[int, np.ndarray], resolution: float = 0.002,
+                          other_objects: bool = True) -> dict[int, np.ndarray]:
     """instance id -> (P, V, A, D) bool: label grasps hitting other objects or the table.
 
     Only grasps valid on their own object are checked; the rest read True (colliding).
     poses: instance id -> T_world_obj of the (scaled) mesh frame; the table top is the world
-    plane z = 0, checked exactly (half_space_collisions); other objects by ray-cast maps.
+    plane z = 0, checked exactly (half_space_collisions); other objects by ray-cast maps
+    (``other_objects=False``: the table only, for a caller that checks its few grasps itself).
     """
     masks = {}
     for inst, ann in annotations.items():
@@ -72,7 +74,8 @@ def scene_collision_masks(annotations: dict[int, ObjectAnnotation], meshes: dict
         collides = half_space_collisions(up, float(-poses[inst][2, 3]), centre, radius, gripper,
                                          ann.points, widths)
         needed &= ~collides
-        obstacles = nearby_obstacles(inst, meshes, poses, SweptVolumeMaps.reach(radius, gripper, resolution))
+        obstacles = (nearby_obstacles(inst, meshes, poses, SweptVolumeMaps.reach(radius, gripper, resolution))
+                     if other_objects else None)
         if obstacles is not None:
             maps = SweptVolumeMaps(obstacles, centre, radius, gripper, resolution)
             collides |= swept_collisions(maps, ann.points, widths, needed) & needed

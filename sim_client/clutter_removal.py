@@ -4,7 +4,10 @@ Scenes (paper Sec. IV-E, Table V; VGN's pile and packed):
 - "small": 6 objects drawn from the paper's small-scale YCB objects, dropped in a pile;
 - "mixed": 6 drawn from all of the paper's YCB objects (small and medium-to-large);
 - "pile" / "packed": 6 pybullet_data random_urdfs held out of graspd's training ("similar"),
-  dropped in a pile or standing packed: they need nothing downloaded.
+  dropped in a pile or standing packed: they need nothing downloaded;
+- "household": 6 of the household objects (sim_client.household: mugs, staplers, bottles,
+  ..., none of a YCB test object's category), dropped in a pile: the hand's choices are
+  made on these and on pile / packed, and only reported on the YCB kinds.
 A round: observe, plan, choose (reach, width, fcl collision), execute; a held object is
 removed and the scene settles; the round ends when the table is clear, after
 ``max_failures_in_row`` failures in a row (VGN's rule: 2) or after ``max_attempts``.
@@ -23,6 +26,7 @@ import numpy as np
 import trimesh
 
 from graspd.client.camera import depth_to_points
+from graspd.client.files import cache_dir
 from graspd.client.grasp_set import GraspSet
 from graspd.sim_client.grasp_choice import ChoiceConfig, approach_angles_deg, choose_grasp
 from graspd.sim_client.grasp_execution import (
@@ -33,12 +37,20 @@ from graspd.sim_client.grasp_execution import (
     execute_grasp,
 )
 from graspd.sim_client.hand_collision import HandCheckConfig, HandCollisionChecker
-from graspd.sim_client.objects import ObjectModel, random_urdf_ids, random_urdf_model, ycb_models
-from graspd.sim_client.observation import Observation, fixed_camera, observe
+from graspd.sim_client.household import HOUSEHOLD_OBJECTS
+from graspd.sim_client.objects import (
+    ObjectModel,
+    household_model,
+    random_urdf_ids,
+    random_urdf_model,
+    ycb_models,
+)
+from graspd.sim_client.observation import fixed_camera, observe
+from graspd.sim_client.planners import Planner, TruthPlanner, as_plan
 from graspd.sim_client.rendering import DepthNoise, RenderedFrame
 from graspd.sim_client.scene import Scene, SceneConfig, build_scene
 
-SCENE_KINDS = ("small", "mixed", "pile", "packed")
+SCENE_KINDS = ("small", "mixed", "pile", "packed", "household")
 YCB_KINDS = ("small", "mixed")
 # The paper's Table V (072-f and 072-i have no google_16k scan, so they are not in YCB's release).
 YCB_SMALL = ("011_banana", "012_strawberry", "031_spoon", "037_scissors", "038_padlock",
@@ -50,6 +62,7 @@ MAX_FAILURES_IN_ROW = 2  # VGN's clutter-removal rule
 SMALL_OBJECT_EXTENT = 0.04  # m: a non-YCB object whose middle extent is under this takes small grasps
 TARGET_RADIUS = 0.02  # m: the grasped object is the one with a pixel this close to the contact line
 _CAMERA_STREAM, _NOISE_STREAM = 0, 1  # sub-seeds of a round's seed
+OBJECT_CACHE_ENV = "GRASPD_SIM_OBJECTS"  # where the household objects' URDFs are written
 
 
 @dataclass(frozen=True)
@@ -113,6 +126,9 @@ def scene_models(kind: str, ycb_dir: Path | None) -> list[ObjectModel]:
     """The object pool a scene kind draws from (YCB kinds need ``ycb_dir``)."""
     if kind not in SCENE_KINDS:
         raise ValueError(f"unknown scene kind {kind!r}: expected one of {SCENE_KINDS}")
+    if kind == "household":
+        folder = cache_dir(OBJECT_CACHE_ENV, "sim-objects")
+        return [household_model(name, cache_dir=folder) for name in HOUSEHOLD_OBJECTS]
     if kind not in YCB_KINDS:
         return [random_urdf_model(i) for i in random_urdf_ids("similar")]
     if ycb_dir is None:
@@ -144,7 +160,7 @@ def build_round_scene(kind: str, seed: int, models: list[ObjectModel], objects: 
     return build_scene(models, config, seed=seed, gui=gui)
 
 
-def run_round(kind: str, seed: int, planner: Callable[[Observation], GraspSet], models: list[ObjectModel],
+def run_round(kind: str, seed: int, planner: Planner, models: list[ObjectModel],
               config: BenchmarkConfig = BenchmarkConfig(),
               on_attempt: Callable[[AttemptRecord], None] | None = None,
               hook_factory: Callable[[Scene, int], StepHook | None] | None = None,
@@ -177,7 +193,7 @@ def run_round(kind: str, seed: int, planner: Callable[[Observation], GraspSet], 
         return RoundRecord(kind, seed, sorted(names.values()), removed, ended_by, attempts)
 
 
-def _attempt(scene: Scene, kind: str, seed: int, n: int, planner: Callable[[Observation], GraspSet],
+def _attempt(scene: Scene, kind: str, seed: int, n: int, planner: Planner,
              T_world_cam: np.ndarray, names: dict[int, str], classes: dict[int, str],
              config: BenchmarkConfig, hook: StepHook | None) -> AttemptRecord:
     seconds: dict[str, float] = {}
@@ -185,11 +201,13 @@ def _attempt(scene: Scene, kind: str, seed: int, n: int, planner: Callable[[Obse
     rng = np.random.default_rng([seed, _NOISE_STREAM, n])
     observation, frame = observe(scene, T_world_cam, rng, f"{kind}-{seed}-{n}", config.noise)
     seconds["render"], clock = _lap(clock)
-    grasps = planner(observation)
+    truth = isinstance(planner, TruthPlanner)
+    plan = as_plan(planner.plan_from_truth(observation, scene) if truth else planner(observation))
+    grasps = plan.grasps
     seconds["detect"], clock = _lap(clock)
     detector_ms = dict(getattr(planner, "timings_ms", {}))
-    checker = HandCollisionChecker(observation.points_world(), config.check)
-    choice = choose_grasp(grasps, checker, config.choice)
+    checker = HandCollisionChecker.from_observation(observation, config.check)
+    choice = choose_grasp(grasps, checker, config.choice, plan.segments)
     seconds["check"], clock = _lap(clock)
     common = dict(scene=kind, seed=seed, attempt=n, candidates=len(grasps), rejected=choice.rejected,
                   detector_ms=detector_ms)

@@ -62,7 +62,7 @@ def run_demo(client: GraspClient, out: Path, num_objects: int, seed: int, top_k:
         T_world_cam = observation.T_world_cam
         detection = client.detect_depth(observation.depth, observation.intrinsics, top_k=top_k, balanced=True,
                                         workspace=observation.workspace, camera_to_world=T_world_cam,
-                                        request_id=observation.label)
+                                        request_id=observation.label, return_objects=True)
         points = observation.points_camera()
         camera_grasps = detection.grasps.transformed(np.linalg.inv(T_world_cam))
         render_grasps(points, camera_grasps[:SHOWN], out / "grasps.png")
@@ -80,7 +80,8 @@ def run_demo(client: GraspClient, out: Path, num_objects: int, seed: int, top_k:
 
 def execute_best(scene: Scene, observation: Observation, detection: Detection, out: Path) -> None:
     """The Panda hand executes the best grasp that passes the reach, width and fcl checks."""
-    choice = choose_grasp(detection.grasps, HandCollisionChecker(observation.points_world()))
+    choice = choose_grasp(detection.grasps, HandCollisionChecker.from_observation(observation),
+                          segments=detection.objects)
     if choice.index is None:
         print(f"no feasible grasp for the Panda hand among {len(detection.grasps)} "
               f"(rejected: {choice.rejected})")

@@ -15,6 +15,8 @@ does), else to the grasp's width: a network's width is an estimate, and closing 
 forgives one that is too small, which on 6-10 cm objects is the common error.
 The default angle, 60 degrees, is where VGN's simulation stops treating a grasp as top-down
 (it lifts grasps beyond it sideways): a wrist over a table reaches that cone comfortably.
+The grasps are tried in the order of ``grasp_ranking.rank_scores`` (the score with what
+lifting the object asks) where ``ChoiceConfig.ranking`` is set, else in score order.
 """
 
 from __future__ import annotations
@@ -24,6 +26,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from graspd.client.grasp_set import GraspSet
+from graspd.client.segments import Segment
+from graspd.sim_client.grasp_ranking import RankingWeights, rank_scores
 from graspd.sim_client.hand_collision import HandCollisionChecker, fingertip_reach
 from graspd.sim_client.panda_hand import PANDA_MAX_OPENING, hand_poses
 
@@ -37,6 +41,7 @@ class ChoiceConfig:
     pregrasp_distance: float = 0.10  # m: the approach checked, as executed
     pad_shift_steps: int = 6  # backed-off poses tried after the nominal one, 1.2 mm apart (0 = none)
     open_wide: bool = True  # try the full stroke before the grasp's own width
+    ranking: RankingWeights | None = RankingWeights()  # None: the planner's score order
 
     def __post_init__(self) -> None:
         angle = self.max_approach_angle_deg
@@ -73,9 +78,12 @@ def approach_angles_deg(grasps: GraspSet) -> np.ndarray:
 
 
 def choose_grasp(grasps_world: GraspSet, checker: HandCollisionChecker,
-                 config: ChoiceConfig = ChoiceConfig()) -> Choice:
-    """The first grasp in score order that passes every filter (grasps in the world frame)."""
-    order = np.argsort(-grasps_world.scores, kind="stable")
+                 config: ChoiceConfig = ChoiceConfig(), segments: tuple[Segment, ...] = ()) -> Choice:
+    """The first grasp in rank order that passes every filter (grasps and segments in the world
+    frame; the segments are the planner's, for the ranking's centre term)."""
+    rank = grasps_world.scores if config.ranking is None else rank_scores(grasps_world, segments,
+                                                                          config.ranking, config.max_width)
+    order = np.argsort(-rank, kind="stable")
     upright = approach_angles_deg(grasps_world) <= config.max_approach_angle_deg
     narrow = grasps_world.widths <= config.max_width
     rejected = {"approach_angle": 0, "width": 0, "collision": 0}

@@ -2,7 +2,9 @@
 
 The hand is its three collision meshes from pybullet_data (palm and two fingers), each as
 its convex hull, which is what pybullet simulates too; the scene is the table (a box below
-z = 0) and the observed cloud, each point a small tetrahedron in one BVH. A grasp passes
+z = 0), the observed cloud, each point a small tetrahedron in one BVH, and, where
+``HandCheckConfig.shadow`` is set, the space the camera cannot see behind the observed
+surfaces (``sim_client.occupancy``), each voxel a tetrahedron spanning it. A grasp passes
 when the hand, its fingers open at the grasp's width, touches neither at the pre-grasp pose,
 at poses along the approach no further apart than ``approach_step``, and at the grasp pose.
 A convex part against a triangle is a volume test (GJK), so a point deep inside the palm
@@ -20,6 +22,8 @@ import numpy as np
 import trimesh
 
 from graspd.sim_client.objects import rotation_from_rpy
+from graspd.sim_client.observation import Observation
+from graspd.sim_client.occupancy import ShadowConfig, shadow_voxels
 from graspd.sim_client.panda_hand import hand_urdf
 
 TABLE_HALF_SIZE = 1.5  # m: the planning scene's table, the simulated one's size (scene.py)
@@ -32,11 +36,14 @@ TABLE_POINT_HEIGHT = 0.005  # m
 class HandCheckConfig:
     """voxel_size: the cloud is thinned to one point per voxel of this edge (m); point_size:
     the edge of the tetrahedron that stands for each point (m); approach_step: the largest
-    gap between checked poses along the approach (m), under the fingers' 2 cm width."""
+    gap between checked poses along the approach (m), under the fingers' 2 cm width;
+    shadow: the unseen space behind observed surfaces counted as occupied (None: the
+    observed cloud only)."""
 
     voxel_size: float = 0.003
     point_size: float = 0.002
     approach_step: float = 0.005
+    shadow: ShadowConfig | None = ShadowConfig()
 
     def __post_init__(self) -> None:
         for name in ("voxel_size", "point_size", "approach_step"):
@@ -133,22 +140,41 @@ def _point_cloud_bvh(points: np.ndarray, size: float) -> fcl.BVHModel:
 
 
 class HandCollisionChecker:
-    """fcl planning scene: the table (top at z = 0) and an observed cloud, world frame (N, 3)."""
+    """fcl planning scene: the table (top at z = 0), an observed cloud, world frame (N, 3), and
+    optionally the centres of unseen voxels of edge ``unseen_voxel_size`` (M, 3)."""
 
-    def __init__(self, points_world: np.ndarray, config: HandCheckConfig = HandCheckConfig()) -> None:
+    def __init__(self, points_world: np.ndarray, config: HandCheckConfig = HandCheckConfig(),
+                 unseen_world: np.ndarray | None = None, unseen_voxel_size: float = 0.0) -> None:
         self.config = config
         points = np.asarray(points_world, dtype=np.float64).reshape(-1, 3)
         self.points = thin_points(points[points[:, 2] > TABLE_POINT_HEIGHT], config.voxel_size)
+        self.unseen = np.zeros((0, 3)) if unseen_world is None else np.asarray(unseen_world, np.float64)
         self.scene: list[tuple[str, fcl.CollisionObject]] = [
             ("table", fcl.CollisionObject(fcl.Box(2 * TABLE_HALF_SIZE, 2 * TABLE_HALF_SIZE, 0.1),
                                           fcl.Transform(np.array([0.0, 0.0, -0.05]))))]
         if len(self.points):
             cloud = _point_cloud_bvh(self.points, config.point_size)
             self.scene.append(("cloud", fcl.CollisionObject(cloud)))
+        if len(self.unseen):
+            # A tetrahedron of edge a sqrt(2) has its corners on four corners of the voxel of edge a.
+            unseen = _point_cloud_bvh(self.unseen, unseen_voxel_size * np.sqrt(2.0))
+            self.scene.append(("unseen", fcl.CollisionObject(unseen)))
         self._hand = {part.name: fcl.CollisionObject(part.geometry) for part in _hand_parts()}
 
+    @classmethod
+    def from_observation(cls, observation: Observation,
+                         config: HandCheckConfig = HandCheckConfig()) -> HandCollisionChecker:
+        """The planning scene of one view: its cloud and, with ``config.shadow``, its shadow."""
+        points = observation.points_world()
+        if config.shadow is None:
+            return cls(points, config)
+        surface = points[points[:, 2] > TABLE_POINT_HEIGHT]
+        unseen = shadow_voxels(observation.depth, observation.intrinsics, observation.T_world_cam, surface,
+                               config.shadow)
+        return cls(points, config, unseen, config.shadow.voxel_size)
+
     def collision(self, T_world_hand: np.ndarray, opening: float) -> tuple[str, str] | None:
-        """(hand link, "table" | "cloud") of the first collision of the hand at one pose, else None."""
+        """(hand link, "table" | "cloud" | "unseen") of the hand's first collision at one pose, else None."""
         request = fcl.CollisionRequest()
         for name, T in hand_part_poses(np.asarray(T_world_hand, dtype=np.float64), opening):
             part = self._hand[name]

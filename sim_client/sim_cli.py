@@ -4,6 +4,7 @@
     grasp-sim --scenes pile --rounds 5 --checkpoint models/checkpoints/gsnet-cpu.pt
     grasp-sim --scenes packed --server localhost:50051 --balanced
     grasp-sim --scenes pile --planner my_pkg.planners:plan
+    grasp-sim --scenes mixed --planner oracle --ycb ../shared/ycb
 
 Rounds use the scene seeds S, S+1, ..., S+N-1, so two runs with the same --seed meet the
 same scenes. Without --server or --planner a grasp-server is started here on the shipped
@@ -39,7 +40,10 @@ from graspd.sim_client.clutter_removal import (
 )
 from graspd.sim_client.grasp_choice import MAX_APPROACH_ANGLE_DEG, ChoiceConfig
 from graspd.sim_client.grasp_execution import ExecutionConfig
+from graspd.sim_client.grasp_ranking import RankingWeights
+from graspd.sim_client.hand_collision import HandCheckConfig
 from graspd.sim_client.objects import ObjectModel
+from graspd.sim_client.occupancy import ShadowConfig
 from graspd.sim_client.panda_hand import FINGER_FORCE
 from graspd.sim_client.planners import Planner, ServerPlanner, load_planner
 from graspd.sim_client.rendering import DepthNoise
@@ -58,7 +62,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     add_version_flag(parser)
     parser.add_argument("--scenes", choices=SCENE_KINDS, default="pile",
                         help="small / mixed: YCB objects (paper Table V, needs --ycb); pile / packed: "
-                             "pybullet_data objects (default pile)")
+                             "pybullet_data objects (default pile); household: the household objects "
+                             "(pip install 'graspd[household]')")
     parser.add_argument("--rounds", type=at_least(int, 1), default=5, help="scenes to clear (default 5)")
     parser.add_argument("--seed", type=at_least(int, 0), default=0, help="first scene seed (default 0)")
     parser.add_argument("--ycb", type=Path, default=None, help="YCB folder (<name>/model.urdf)")
@@ -67,7 +72,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     source.add_argument("--checkpoint", type=Path, default=None,
                         help="start a grasp-server here on this grasp network (default: the shipped erf-cpu)")
     source.add_argument("--planner", default=None, metavar="MODULE:FUNCTION",
-                        help="any planner: a callable (Observation) -> world-frame GraspSet")
+                        help="any planner: a callable (Observation) -> world-frame GraspSet; 'oracle' = "
+                             "graspd's force-closure labels of the objects at their true poses, which "
+                             "only a simulator knows (the benchmark's ceiling, not a robot's planner)")
     parser.add_argument("--balanced", action="store_true", help="graspable balance sampling on the server")
     parser.add_argument("--seeds", type=at_least(int, 0), default=0,
                         help="seed points per detection (0 = the server's default)")
@@ -82,6 +89,17 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--no-open-wide", action="store_true",
                         help="open the fingers to the grasp's width only "
                              "(default: the full stroke where the collision check allows it)")
+    ranking = parser.add_mutually_exclusive_group()
+    ranking.add_argument("--rank-weights", type=_weights, default=RankingWeights(), metavar="C,G,W",
+                         help="the hand's ranking: weights of the centre, gravity and width terms "
+                              "against the score (sim_client/grasp_ranking.py; default "
+                              f"{RankingWeights.centre:g},{RankingWeights.gravity:g},{RankingWeights.width:g})")
+    ranking.add_argument("--no-ranking", action="store_true",
+                         help="try the grasps in the planner's score order")
+    parser.add_argument("--shadow-depth", type=at_least(float, 0.0), default=ShadowConfig.shadow_depth,
+                        help="how far (m) behind the observed surfaces the planning scene counts the unseen "
+                             f"space as occupied (default {ShadowConfig.shadow_depth:g}; 0 = the observed "
+                             "cloud only)")
     parser.add_argument("--max-attempts", type=at_least(int, 1), default=BenchmarkConfig.max_attempts,
                         help=f"attempts per round at most (default {BenchmarkConfig.max_attempts})")
     parser.add_argument("--no-noise", action="store_true", help="perfect depth (default: D435-like noise)")
@@ -98,6 +116,16 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     if args.planner is not None and (args.balanced or args.seeds or args.server_flag):
         parser.error("--balanced, --seeds and --server-flag are options of graspd's server, not of --planner")
     return args
+
+
+def _weights(text: str) -> RankingWeights:
+    parts = text.split(",")
+    if len(parts) != 3:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected CENTRE,GRAVITY,WIDTH, three numbers in [0, 1]")
+    try:
+        return RankingWeights(*(float(p) for p in parts))
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"{text!r}: {err}") from None
 
 
 @contextmanager
@@ -119,7 +147,8 @@ def _planner(args: argparse.Namespace, user_planner: Planner | None) -> Iterator
         with GraspClient(target, timeout=120.0) as client:
             model = next(m for m in client.model_info().models if m.kind == "grasp")
             label = args.label or model.name + ("+GBS" if args.balanced else "")
-            yield ServerPlanner(client, balanced=args.balanced, num_seeds=args.seeds), label
+            yield ServerPlanner(client, balanced=args.balanced, num_seeds=args.seeds,
+                                segments=not args.no_ranking), label
     finally:
         if server is not None:
             server.stop()
@@ -187,10 +216,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         ensure_writable(args.out, "--out", directory=True)
         choice = ChoiceConfig(max_approach_angle_deg=args.max_angle, pad_shift_steps=args.pad_shift_steps,
-                              open_wide=not args.no_open_wide)
+                              open_wide=not args.no_open_wide,
+                              ranking=None if args.no_ranking else args.rank_weights)
+        shadow = ShadowConfig(shadow_depth=args.shadow_depth) if args.shadow_depth > 0 else None
         config = BenchmarkConfig(scenes=args.scenes, max_attempts=args.max_attempts,
                                  noise=DepthNoise(enabled=not args.no_noise), choice=choice,
-                                 execution=ExecutionConfig(finger_force=args.finger_force))
+                                 execution=ExecutionConfig(finger_force=args.finger_force),
+                                 check=HandCheckConfig(shadow=shadow))
         models = scene_models(args.scenes, args.ycb)
         user_planner = load_planner(args.planner) if args.planner is not None else None
     except (ValueError, FileNotFoundError) as err:

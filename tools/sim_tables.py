@@ -23,7 +23,7 @@ import numpy as np
 from graspd.sim_client.clutter_removal import SCENE_KINDS
 from graspd.sim_client.sim_metrics import markdown_table, paired_by_scene
 
-PAIRS = (("erf-cpu", "gsnet-cpu"), ("erf-cpu+GBS", "erf-cpu"))
+PAIRS = (("erf-cpu", "gsnet-cpu"), ("erf-cpu+GBS", "erf-cpu"), ("oracle", "erf-cpu"))
 STAGES = ("render", "detect", "check", "physics")
 
 

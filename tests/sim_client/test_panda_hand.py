@@ -57,3 +57,25 @@ def test_the_fingertips_reach_past_the_contact_line():
         lowest = [scene.client.getAABB(hand.body_id, j)[0][2] for j in hand.fingers]
     tip_beyond = contact[2] - np.array(lowest)
     assert np.all((tip_beyond > 0.006) & (tip_beyond < 0.012)), tip_beyond
+
+
+def test_the_finger_pads_carry_panda_urdfs_contact_friction_and_stiffness():
+    """Lateral and spinning (torsional) friction, stiffness and damping of the pads are what
+    pybullet_data's panda.urdf gives them, as simulated (docs/CONVENTIONS.md "Contact")."""
+    import xml.etree.ElementTree as ET
+
+    from graspd.sim_client.panda_hand import PANDA_URDF
+
+    root = ET.parse(PANDA_URDF).getroot()
+    with Scene() as scene:
+        hand = PandaHand(scene.client, np.eye(4), 0.04)
+        for joint in hand.fingers:
+            name = scene.client.getJointInfo(hand.body_id, joint)[12].decode()
+            contact = root.find(f"link[@name='{name}']/contact")
+            expected = {tag: float(contact.find(tag).get("value"))
+                        for tag in ("lateral_friction", "spinning_friction", "stiffness", "damping")}
+            info = scene.client.getDynamicsInfo(hand.body_id, joint)
+            simulated = {"lateral_friction": info[1], "spinning_friction": info[7], "damping": info[8],
+                         "stiffness": info[9]}
+            assert simulated == pytest.approx(expected)
+            assert expected["spinning_friction"] > 0
