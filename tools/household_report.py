@@ -53,7 +53,9 @@ def report(label_dirs: list[Path]) -> str:
              f"Mass = {HOUSEHOLD_DENSITY:g} kg/m^3 x the volume of object_sim's convex collision pieces "
              "(its MuJoCo class object_col; overlapping pieces count twice, as in MuJoCo). "
              f"Labels: valid grasps (force closure at mu <= {GRASPNESS_MAX_MU}, collision-free) "
-             "of the grasp-datagen annotation; graspable points: label points with at least one.\n",
+             "of the grasp-datagen annotation; graspable points: label points with at least one. "
+             "Open edges: edges of one face (holes left after repair); a mesh with none that is still "
+             "not watertight has edges of three or more faces (where joined parts or shells meet).\n",
              "| id | object | split | parts | watertight shipped | watertight repaired | open edges | faces "
              "| size (cm) | convex pieces | mass (g) | label points | valid grasps | graspable points |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
