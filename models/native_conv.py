@@ -45,7 +45,7 @@ LOG = logging.getLogger(__name__)
 SOURCES = tuple(Path(__file__).with_name(name) for name in ("kernel_map_conv.cpp", "cylinder_query.cpp"))
 DISABLE_ENV = "GRASPD_NATIVE_CONV"  # "0": always the torch path
 CACHE_ENV = "GRASPD_KERNEL_CACHE"
-FLAGS = ("-O3", "-march=native", "-ffp-contract=fast", "-fopenmp", "-shared", "-fPIC", "-std=c++17")
+NATIVE = "native"  # -march: the CPU the library runs on (tests also build a baseline target)
 LANES = 8  # output columns a vector holds (kernel_map_conv.cpp kLanes)
 # Where W[k] is large and every offset has many pairs, MKL's per-offset matmuls on the gathered
 # rows match or beat the fused loop (the paper-size erf's 192-320 x 192 layers at 1.3k-12.7k
@@ -76,10 +76,15 @@ def _check_private(path: Path) -> None:
         raise RuntimeError(f"{path} is writable by other users (mode {info.st_mode & 0o777:o})")
 
 
-def _build(compiler: str) -> Path:
+def _flags(march: str) -> tuple[str, ...]:
+    return ("-O3", f"-march={march}", "-ffp-contract=fast", "-fopenmp", "-shared", "-fPIC", "-std=c++17")
+
+
+def _build(compiler: str, march: str) -> Path:
+    flags = _flags(march)
     version = subprocess.run([compiler, "--version"], capture_output=True, text=True, check=True,
                              timeout=_BUILD_TIMEOUT_S).stdout
-    key = hashlib.sha256("\0".join([*(source.read_text() for source in SOURCES), " ".join(FLAGS), version,
+    key = hashlib.sha256("\0".join([*(source.read_text() for source in SOURCES), " ".join(flags), version,
                                     platform.machine(), _cpu_identity()]).encode()).hexdigest()[:16]
     target = cache_dir(CACHE_ENV, "kernels") / f"kernel_map_conv-{key}.so"
     target.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
@@ -90,7 +95,7 @@ def _build(compiler: str) -> Path:
     # Build beside the target and rename: processes that start together never load half a file.
     with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
         built = Path(tmp) / target.name
-        run = subprocess.run([compiler, *FLAGS, *map(str, SOURCES), "-o", str(built)], capture_output=True,
+        run = subprocess.run([compiler, *flags, *map(str, SOURCES), "-o", str(built)], capture_output=True,
                              text=True, timeout=_BUILD_TIMEOUT_S)
         if run.returncode:
             raise RuntimeError(f"{compiler} exited {run.returncode}: {run.stderr.strip()[-2000:]}")
@@ -110,8 +115,9 @@ class _Library:
 
 
 @functools.cache
-def _library() -> _Library | None:
-    """The loaded library, or None (and one warning) where it cannot be had."""
+def _library(march: str = NATIVE) -> _Library | None:
+    """The library built for ``march`` (a -march value) and loaded, or None (and one warning)
+    where it cannot be had."""
     if os.environ.get(DISABLE_ENV, "1") == "0":
         return None
     compiler = os.environ.get("CXX") or shutil.which("c++") or shutil.which("g++")
@@ -120,7 +126,7 @@ def _library() -> _Library | None:
                     "a detection 1.25-1.45x slower on the CPU")
         return None
     try:
-        cdll = ctypes.CDLL(str(_build(compiler)))
+        cdll = ctypes.CDLL(str(_build(compiler, march)))
     except (OSError, RuntimeError, subprocess.SubprocessError) as error:
         LOG.warning("the sparse conv's native kernel is not used, torch ops run instead: %s", error)
         return None

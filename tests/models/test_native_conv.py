@@ -3,6 +3,7 @@ as the torch ops, the same bits run after run, and a clean fallback where it can
 
 from __future__ import annotations
 
+import copy
 import logging
 import shutil
 
@@ -11,6 +12,8 @@ import torch
 
 from graspd.models import native_conv
 from graspd.models.sparse_conv import MapCache, SparseConv3d, SparseTensor, sparse_quantize
+
+from .dense_reference import assert_within_rounding
 
 
 @pytest.fixture
@@ -41,28 +44,38 @@ def test_builds_where_a_compiler_is() -> None:
 
 @pytest.mark.skipif(not native_conv.available(), reason="the native kernel did not build here")
 def test_same_sums_as_the_torch_ops_and_deterministic(monkeypatch) -> None:
+    """Three layers, forward and backward: the same bits twice, and within the rounding bound of
+    the torch ops' sums. The chain's is the sum of its sums' term counts (to first order an
+    error passes on through the layers after it, scaled as the magnitudes are)."""
     torch.manual_seed(0)
     x = surface_tensor(32)
     layers = [SparseConv3d(32, 48, 3), SparseConv3d(48, 64, 3, stride=2), SparseConv3d(64, 40, 2, stride=2,
                                                                                         transposed=True)]
+    grad = torch.randn(len(x.coords), 40)
 
-    def run() -> tuple[torch.Tensor, torch.Tensor, list[torch.Tensor]]:
-        feats = x.feats.clone().requires_grad_(True)
+    def run(layers: list[SparseConv3d], feats: torch.Tensor, grad: torch.Tensor) -> list[torch.Tensor]:
+        feats = feats.clone().requires_grad_(True)
         a = layers[0](x.with_feats(feats))
         out = layers[2](layers[1](a), target=a).feats
-        out.square().sum().backward()
+        (out * grad).sum().backward()
         grads = [layer.weight.grad.clone() for layer in layers]
         for layer in layers:
             layer.weight.grad = None
-        return out.detach(), feats.grad, grads
+        return [out.detach(), feats.grad, *grads]
 
-    one, two = run(), run()
-    for a, b in zip(one[:2] + tuple(one[2]), two[:2] + tuple(two[2]), strict=True):
-        assert torch.equal(a, b)
+    one, two = run(layers, x.feats, grad), run(layers, x.feats, grad)
+    assert all(torch.equal(a, b) for a, b in zip(one, two, strict=True))
+    magnitude_layers = copy.deepcopy(layers)
+    for layer in magnitude_layers:
+        layer.weight.data.abs_()
+    magnitude = run(magnitude_layers, x.feats.abs(), grad.abs())
     monkeypatch.setattr(native_conv, "applies", lambda *_: False)
-    reference = run()
-    for a, b in zip(one[:2] + tuple(one[2]), reference[:2] + tuple(reference[2]), strict=True):
-        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5 * float(b.abs().max()))
+    reference = run(layers, x.feats, grad)
+    terms = sum((conv.in_channels + conv.out_channels) * conv.kernel_size**3 for conv in layers)
+    terms += len(x.coords)  # the most pairs an offset of a weight gradient sums
+    names = ["output", "input gradient", *(f"layer {i} weight gradient" for i in (1, 2, 3))]
+    for name, got, expected, size in zip(names, one, reference, magnitude, strict=True):
+        assert_within_rounding(got, expected, size, torch.full_like(size, terms), name)
 
 
 @pytest.mark.skipif(not native_conv.available(), reason="the native kernel did not build here")

@@ -1,12 +1,12 @@
-"""Sparse conv against dense torch conv3d / conv_transpose3d, forward and gradients: the torch
-ops in float64, the native kernel (models/native_conv.py) in float32.
-
-The dense reference scatters the sparse sites into a (B, C, D, D, D) grid whose index is
-coords / tensor_stride - LOW; LOW is even so that stride-2 grid cells line up with the sparse
-cells floor(c / 2s) * 2s, also for negative coordinates.
+"""Sparse conv against dense torch conv3d / conv_transpose3d, forward and gradients, each
+element within its rounding bound (tests/models/dense_reference.py): the torch ops in float64,
+the native kernel (models/native_conv.py) in float32, built afresh for this CPU and for a
+baseline target of its architecture, so that the bound holds for the sums of either.
 """
 
 from __future__ import annotations
+
+import platform
 
 import pytest
 import torch
@@ -29,88 +29,7 @@ from graspd.models.sparse_conv import (
     voxel_mean,
 )
 
-BATCH = 2
-
-
-def random_coords(gen: torch.Generator, size: int, per_batch: int, stride: int = 1) -> torch.Tensor:
-    """(BATCH * per_batch, 4) int64 unique sites in a size^3 grid centred on 0, at ``stride``."""
-    rows = []
-    for b in range(BATCH):
-        cells = torch.randperm(size**3, generator=gen)[:per_batch]
-        xyz = torch.stack([cells // size**2, cells // size % size, cells % size], dim=1) - size // 2
-        rows.append(torch.cat([torch.full((per_batch, 1), b), xyz * stride], dim=1))
-    coords = torch.cat(rows)
-    return coords[torch.randperm(len(coords), generator=gen)]  # any order is allowed
-
-
-def densify(coords: torch.Tensor, feats: torch.Tensor, stride: int, size: int) -> torch.Tensor:
-    """Differentiable scatter of feats (N, C) into (BATCH, C, size, size, size)."""
-    g = coords[:, 1:] // stride + size // 2
-    dense = feats.new_zeros((BATCH, size, size, size, feats.shape[1]))
-    dense = dense.index_put((coords[:, 0], g[:, 0], g[:, 1], g[:, 2]), feats)
-    return dense.permute(0, 4, 1, 2, 3)
-
-
-def read_dense(dense: torch.Tensor, coords: torch.Tensor, stride: int, size: int) -> torch.Tensor:
-    """dense (BATCH, C, size^3) at sites coords (M, 4) on a grid of spacing ``stride`` -> (M, C)."""
-    g = coords[:, 1:] // stride + size // 2
-    return dense.permute(0, 2, 3, 4, 1)[coords[:, 0], g[:, 0], g[:, 1], g[:, 2]]
-
-
-def dense_weight(conv: SparseConv3d) -> torch.Tensor:
-    """conv3d weight (Cout, Cin, K, K, K) or conv_transpose3d weight (Cin, Cout, K, K, K)."""
-    k = conv.kernel_size
-    w = conv.weight.detach().reshape(k, k, k, conv.in_channels, conv.out_channels)
-    perm = (3, 4, 0, 1, 2) if conv.transposed else (4, 3, 0, 1, 2)
-    return w.permute(*perm).contiguous().requires_grad_(True)
-
-
-def sparse_weight_grad(dense_grad: torch.Tensor, conv: SparseConv3d) -> torch.Tensor:
-    perm = (2, 3, 4, 0, 1) if conv.transposed else (2, 3, 4, 1, 0)
-    return dense_grad.permute(*perm).reshape(conv.weight.shape)
-
-
-def run_both(conv: SparseConv3d, x: SparseTensor, size: int, target: torch.Tensor | None = None):
-    """Sparse and dense outputs at the output sites and the gradients of a random loss."""
-    gen = torch.Generator().manual_seed(1)
-    feats = x.feats.detach().clone().requires_grad_(True)
-    out = conv(x.with_feats(feats), target=target)
-    grad_out = torch.randn(out.feats.shape, generator=gen, dtype=out.feats.dtype)
-    (out.feats * grad_out).sum().backward()
-
-    w = dense_weight(conv)
-    dense_feats = x.feats.detach().clone().requires_grad_(True)
-    dense_in = densify(x.coords, dense_feats, x.tensor_stride, size)
-    k, s = conv.kernel_size, x.tensor_stride
-    if conv.stride == 1:
-        dense_out = functional.conv3d(dense_in, w, padding=k // 2)
-        out_spacing, out_size = s, size
-    elif not conv.transposed:
-        dense_out = functional.conv3d(dense_in, w, stride=2, padding=k // 2 if k % 2 else 0)
-        out_spacing, out_size = 2 * s, size // 2
-    else:
-        pad = k // 2 if k % 2 else 0
-        dense_out = functional.conv_transpose3d(dense_in, w, stride=2, padding=pad,
-                                                output_padding=2 * pad + 2 - k)
-        out_spacing, out_size = s // 2, 2 * size
-    ref = read_dense(dense_out, out.coords, out_spacing, out_size)
-    bias = None
-    if conv.bias is not None:
-        bias = conv.bias.detach().clone().requires_grad_(True)
-        ref = ref + bias
-    (ref * grad_out).sum().backward()
-    grads = [(feats.grad, dense_feats.grad), (conv.weight.grad, sparse_weight_grad(w.grad, conv))]
-    if bias is not None:
-        grads.append((conv.bias.grad, bias.grad))
-    return out, ref, grads
-
-
-def assert_same(out, ref, grads) -> None:
-    tol = 1e-10 if out.feats.dtype == torch.float64 else 2e-5
-    torch.testing.assert_close(out.feats, ref, rtol=tol, atol=tol)
-    for got, expected in grads:
-        torch.testing.assert_close(got, expected, rtol=tol, atol=tol)
-
+from .dense_reference import random_coords, run_both
 
 # grid size, sites per batch, Cin, Cout; the full 4^3 block puts a site in every cell (every
 # kernel offset of an inner site is taken).
@@ -118,18 +37,40 @@ SIZES = [(8, 60, 3, 4), (12, 400, 5, 6), (4, 64, 2, 3)]
 # The native kernel takes Cout in multiples of 8 (1, 2 and 3 vectors of columns a block, and
 # 24 + 16 + 8); its input gradient takes Cin in multiples of 8 (Cin 5: the torch ops' instead).
 NATIVE_SIZES = [(8, 60, 8, 16), (12, 400, 16, 56), (4, 64, 5, 8), (12, 300, 24, 40)]
-CASES = [("torch", *s) for s in SIZES] + [("native", *s) for s in NATIVE_SIZES]
+# Build targets of the native kernel: the CPU here, as the server builds it, and the oldest
+# CPUs of the architecture (x86-64-v2: SSE4.2, no AVX, no FMA), whose sums round otherwise.
+TARGETS = {"native": native_conv.NATIVE, "baseline": {"x86_64": "x86-64-v2", "aarch64": "armv8-a"}.get(
+    platform.machine())}
+# The baseline's two sizes take every block width of columns (3 + 3 + 1 and 3 + 2 vectors).
+CASES = ([("torch", *s) for s in SIZES] + [("native", *s) for s in NATIVE_SIZES]
+         + [("baseline", *s) for s in NATIVE_SIZES if s[0] == 12])
+
+
+@pytest.fixture(scope="session")
+def kernel_builds(tmp_path_factory) -> dict:
+    """The native kernel built for each of TARGETS into a cache of its own (None where it does
+    not build), beside the process's own library."""
+    builds = {}
+    with pytest.MonkeyPatch.context() as env:
+        for path, march in TARGETS.items():
+            env.setenv(native_conv.CACHE_ENV, str(tmp_path_factory.mktemp(f"kernels-{path}")))
+            builds[path] = march and native_conv._library.__wrapped__(march)
+    return builds
 
 
 @pytest.fixture
 def native_calls(request, monkeypatch) -> list[int]:
     """The conv path of a case: "torch" runs float64 (which the native kernel never takes),
-    "native" float32 through the compiled kernel, whose calls are counted."""
+    "native" and "baseline" float32 through the kernel built for that target, whose calls are
+    counted."""
     path = request.node.callspec.params["path"]
     calls: list[int] = []
-    if path == "native":
-        if not native_conv.available():
-            pytest.skip("the native sparse conv kernel did not build here (no C++ compiler?)")
+    if path != "torch":
+        library = request.getfixturevalue("kernel_builds")[path]
+        if library is None:
+            pytest.skip(f"the native sparse conv kernel did not build for -march={TARGETS[path]} here "
+                        "(no C++ compiler, or one that does not know the target?)")
+        monkeypatch.setattr(native_conv, "_library", lambda *_: library)
         real = native_conv.kernel_map_conv_
         monkeypatch.setattr(native_conv, "kernel_map_conv_", lambda *a: calls.append(1) or real(*a))
     return calls
@@ -159,10 +100,9 @@ def test_submanifold_matches_dense(path, size, per_batch, cin, cout, kernel, str
     x = SparseTensor(coords, torch.randn(len(coords), cin, generator=gen, dtype=dtype), stride)
     conv = SparseConv3d(cin, cout, kernel, bias=True).to(dtype)
     torch.nn.init.normal_(conv.bias)
-    out, *rest = run_both(conv, x, size)
+    out = run_both(conv, x, size)
     assert out.coords is x.coords and out.tensor_stride == stride
-    assert_same(out, *rest)
-    assert bool(native_calls) == (path == "native" and kernel > 1)
+    assert bool(native_calls) == (path != "torch" and kernel > 1)
 
 
 @pytest.mark.parametrize("path,size,per_batch,cin,cout", CASES)
@@ -175,14 +115,13 @@ def test_downsample_matches_dense(path, size, per_batch, cin, cout, kernel, stri
     coords = random_coords(gen, size, per_batch, stride)
     x = SparseTensor(coords, torch.randn(len(coords), cin, generator=gen, dtype=dtype), stride)
     conv = SparseConv3d(cin, cout, kernel, stride=2).to(dtype)
-    out, *rest = run_both(conv, x, size)
+    out = run_both(conv, x, size)
     step = 2 * stride
     expected = torch.unique(torch.cat([coords[:, :1], torch.div(coords[:, 1:], step, rounding_mode="floor")
                                        * step], dim=1), dim=0)
     assert out.tensor_stride == step
     assert torch.equal(torch.unique(out.coords, dim=0), expected) and len(out.coords) == len(expected)
-    assert_same(out, *rest)
-    assert bool(native_calls) == (path == "native")
+    assert bool(native_calls) == (path != "torch")
 
 
 @pytest.mark.parametrize("path,size,per_batch,cin,cout", CASES)
@@ -198,10 +137,23 @@ def test_transposed_matches_dense(path, size, per_batch, cin, cout, kernel, fine
     coarse = coarse[torch.randperm(len(coarse), generator=gen)]
     x = SparseTensor(coarse, torch.randn(len(coarse), cin, generator=gen, dtype=dtype), 2 * fine_stride)
     conv = SparseConv3d(cin, cout, kernel, stride=2, transposed=True).to(dtype)
-    out, *rest = run_both(conv, x, size, target=target)
+    out = run_both(conv, x, size, target=target)
     assert out.coords is target and out.tensor_stride == fine_stride
-    assert_same(out, *rest)
-    assert bool(native_calls) == (path == "native")
+    assert bool(native_calls) == (path != "torch")
+
+
+@pytest.mark.parametrize("path", list(TARGETS))
+def test_a_layer_of_the_network_size_keeps_the_bound(path, native_calls) -> None:
+    """32 -> 64 channels (a stage of the shipped erf-cpu backbone) on 3000 sites: a weight
+    gradient sums 3000 products, more rounding than a fixed tolerance fit for the small cases
+    (2e-5) allows; the bound grows with the terms."""
+    gen = torch.Generator().manual_seed(7)
+    coords = random_coords(gen, 16, 1500)
+    x = SparseTensor(coords, torch.randn(len(coords), 32, generator=gen))
+    conv = SparseConv3d(32, 64, 3, bias=True)
+    torch.nn.init.normal_(conv.bias)
+    run_both(conv, x, 16)
+    assert native_calls
 
 
 def test_transposed_target_as_sparse_tensor() -> None:
