@@ -15,9 +15,12 @@ it runs on (-march=native) and cached in ``$GRASPD_KERNEL_CACHE`` (default
 ``$XDG_CACHE_HOME/graspd/kernels``, else ``~/.cache/graspd/kernels``), keyed by the source,
 the flags, the compiler and the CPU, so a shared home directory never hands one CPU's build
 to another. The cache folder and the library must be this user's and writable by no one
-else, or the library is not loaded. Where there is no compiler or the build fails,
-``available()`` is False, one warning says why, and the torch path runs (same sums up to
-float order). ``GRASPD_NATIVE_CONV=0`` turns the library off. It is linked with -fopenmp;
+else, or the library is not loaded. Each build records the library's size and SHA-256 beside
+it; a cached library unlike its record (truncated, overwritten, or built before records were
+kept) is built again, never loaded: mapping half a library kills the process with SIGBUS.
+Where there is no compiler, the build fails or the library lacks a function, ``available()``
+is False, one warning names the path and the reason, and the torch path runs (same sums up
+to float order). ``GRASPD_NATIVE_CONV=0`` turns the library off. It is linked with -fopenmp;
 torch has loaded its OpenMP runtime (same soname) before, so the kernel's threads are
 torch's own pool, sized by ``torch.get_num_threads()``.
 """
@@ -27,6 +30,7 @@ from __future__ import annotations
 import ctypes
 import functools
 import hashlib
+import json
 import logging
 import os
 import platform
@@ -39,7 +43,7 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
-from graspd.client.files import cache_dir
+from graspd.client.files import cache_dir, write_bytes_atomic
 
 LOG = logging.getLogger(__name__)
 SOURCES = tuple(Path(__file__).with_name(name) for name in ("kernel_map_conv.cpp", "cylinder_query.cpp"))
@@ -80,6 +84,40 @@ def _flags(march: str) -> tuple[str, ...]:
     return ("-O3", f"-march={march}", "-ffp-contract=fast", "-fopenmp", "-shared", "-fPIC", "-std=c++17")
 
 
+def _fingerprint(data: bytes) -> dict[str, int | str]:
+    return {"size": len(data), "sha256": hashlib.sha256(data).hexdigest()}
+
+
+def _record_of(library: Path) -> Path:
+    """Where the size and SHA-256 of a library, as its build wrote it, are kept."""
+    return library.with_suffix(".json")
+
+
+def _mismatch(library: Path) -> str | None:
+    """Why the cached library is not the file its build wrote, or None where it is."""
+    record = _record_of(library)
+    try:
+        recorded = json.loads(record.read_text())
+        size, digest = int(recorded["size"]), str(recorded["sha256"])
+    except FileNotFoundError:
+        return f"no size and SHA-256 recorded at its build ({record})"
+    except (OSError, ValueError, TypeError, KeyError) as error:
+        return f"its build record {record} is unreadable ({error!r})"
+    found = _fingerprint(library.read_bytes())
+    if found["size"] != size:
+        return f"{found['size']} bytes where its build wrote {size}"
+    if found["sha256"] != digest:
+        return "its SHA-256 differs from the one recorded at its build"
+    return None
+
+
+def _build_error(compiler: str, run: subprocess.CompletedProcess) -> str:
+    """One line: the compiler's first error, else its last line of output."""
+    lines = run.stderr.strip().splitlines() or ["no output"]
+    reason = next((line for line in lines if "error" in line), lines[-1])
+    return f"{compiler} exited {run.returncode}: {reason}"
+
+
 def _build(compiler: str, march: str) -> Path:
     flags = _flags(march)
     version = subprocess.run([compiler, "--version"], capture_output=True, text=True, check=True,
@@ -91,15 +129,19 @@ def _build(compiler: str, march: str) -> Path:
     _check_private(target.parent)
     if target.exists():
         _check_private(target)
-        return target
+        if (mismatch := _mismatch(target)) is None:
+            return target
+        LOG.warning("%s is not loaded, %s: building it again", target, mismatch)
     # Build beside the target and rename: processes that start together never load half a file.
     with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
         built = Path(tmp) / target.name
         run = subprocess.run([compiler, *flags, *map(str, SOURCES), "-o", str(built)], capture_output=True,
                              text=True, timeout=_BUILD_TIMEOUT_S)
         if run.returncode:
-            raise RuntimeError(f"{compiler} exited {run.returncode}: {run.stderr.strip()[-2000:]}")
+            raise RuntimeError(_build_error(compiler, run))
+        fingerprint = _fingerprint(built.read_bytes())
         os.replace(built, target)
+    write_bytes_atomic(_record_of(target), json.dumps(fingerprint).encode())
     LOG.info("built the sparse conv's native kernel: %s", target)
     return target
 
@@ -114,22 +156,8 @@ class _Library:
     cylinder_query: ctypes._CFuncPtr
 
 
-@functools.cache
-def _library(march: str = NATIVE) -> _Library | None:
-    """The library built for ``march`` (a -march value) and loaded, or None (and one warning)
-    where it cannot be had."""
-    if os.environ.get(DISABLE_ENV, "1") == "0":
-        return None
-    compiler = os.environ.get("CXX") or shutil.which("c++") or shutil.which("g++")
-    if compiler is None:
-        LOG.warning("no C++ compiler (set CXX or install g++): the sparse conv runs on torch ops, "
-                    "a detection 1.25-1.45x slower on the CPU")
-        return None
-    try:
-        cdll = ctypes.CDLL(str(_build(compiler, march)))
-    except (OSError, RuntimeError, subprocess.SubprocessError) as error:
-        LOG.warning("the sparse conv's native kernel is not used, torch ops run instead: %s", error)
-        return None
+def _bind(cdll: ctypes.CDLL) -> _Library:
+    """The library's functions with their signatures; AttributeError where one is missing."""
     p, i, f, threads = ctypes.c_void_p, ctypes.c_int64, ctypes.c_float, ctypes.c_int
     signatures = {"graspd_kernel_map_conv": [p, i, p, i, p, p, p, p, i, p, i, threads],
                   "graspd_kernel_map_weight_grad": [p, i, p, i, p, p, p, p, i, p, threads],
@@ -142,6 +170,24 @@ def _library(march: str = NATIVE) -> _Library | None:
         getattr(cdll, name).restype = ctypes.c_int if name == "graspd_table_cells" else None
     return _Library(cdll.graspd_kernel_map_conv, cdll.graspd_kernel_map_weight_grad, cdll.graspd_match_pairs,
                     cdll.graspd_occupancy, cdll.graspd_table_cells, cdll.graspd_cylinder_query)
+
+
+@functools.cache
+def _library(march: str = NATIVE) -> _Library | None:
+    """The library built for ``march`` (a -march value) and loaded, or None (and one warning)
+    where it cannot be had."""
+    if os.environ.get(DISABLE_ENV, "1") == "0":
+        return None
+    compiler = os.environ.get("CXX") or shutil.which("c++") or shutil.which("g++")
+    if compiler is None:
+        LOG.warning("no C++ compiler (set CXX or install g++): the sparse conv runs on torch ops, "
+                    "a detection 1.25-1.45x slower on the CPU")
+        return None
+    try:
+        return _bind(ctypes.CDLL(str(_build(compiler, march))))
+    except (OSError, RuntimeError, AttributeError, subprocess.SubprocessError) as error:
+        LOG.warning("the sparse conv's native kernel is not used, torch ops run instead: %s", error)
+        return None
 
 
 def available() -> bool:

@@ -1,11 +1,17 @@
 """The compiled kernel-map sum (models/native_conv.py): built where a compiler is, the same sums
-as the torch ops, the same bits run after run, and a clean fallback where it cannot build."""
+as the torch ops, the same bits run after run, a cached library loaded only where it is the
+file its build wrote, and a clean fallback where it cannot be had."""
 
 from __future__ import annotations
 
 import copy
+import json
 import logging
+import os
 import shutil
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 import torch
@@ -14,6 +20,8 @@ from graspd.models import native_conv
 from graspd.models.sparse_conv import MapCache, SparseConv3d, SparseTensor, sparse_quantize
 
 from .dense_reference import assert_within_rounding
+
+HAS_COMPILER = bool(shutil.which("c++") or shutil.which("g++"))
 
 
 @pytest.fixture
@@ -37,7 +45,7 @@ def surface_tensor(channels: int) -> SparseTensor:
 
 
 def test_builds_where_a_compiler_is() -> None:
-    if not (shutil.which("c++") or shutil.which("g++")):
+    if not HAS_COMPILER:
         pytest.skip("no C++ compiler on this machine: the torch ops serve")
     assert native_conv.available()
 
@@ -119,11 +127,21 @@ def test_switched_off_by_the_environment(monkeypatch, fresh_build) -> None:
     assert not fresh_build.exists()
 
 
-def test_a_failed_build_falls_back_with_a_warning(monkeypatch, fresh_build, caplog) -> None:
-    monkeypatch.setenv("CXX", "false")  # exits 1 to everything
+@pytest.mark.parametrize("failure", ["no compiler", "unknown target"])
+def test_a_failed_build_falls_back_with_a_warning(failure, monkeypatch, fresh_build, caplog) -> None:
+    if failure == "no compiler":
+        monkeypatch.setenv("CXX", "false")  # exits 1 to everything
+        reasons = ["returned non-zero exit status 1"]
+    elif not HAS_COMPILER:
+        pytest.skip("no C++ compiler")
+    else:  # the compiler's error and its notes, many lines: the warning quotes the error line
+        monkeypatch.setattr(native_conv, "available", lambda: native_conv._library("no-such-cpu") is not None)
+        reasons = ["error", "no-such-cpu"]
     with caplog.at_level(logging.WARNING, logger=native_conv.__name__):
         assert not native_conv.available()
-    assert "is not used" in caplog.text
+    (warning,) = one_line_warnings(caplog)
+    assert warning.startswith("the sparse conv's native kernel is not used, torch ops run instead: ")
+    assert all(reason in warning for reason in reasons), warning
     x = surface_tensor(8)
     conv = SparseConv3d(8, 16, 3)
     assert not native_conv.applies(x.feats, conv.weight, 100)
@@ -131,7 +149,7 @@ def test_a_failed_build_falls_back_with_a_warning(monkeypatch, fresh_build, capl
     assert out.shape == (len(x.coords), 16) and torch.isfinite(out).all()
 
 
-@pytest.mark.skipif(not (shutil.which("c++") or shutil.which("g++")), reason="no C++ compiler")
+@pytest.mark.skipif(not HAS_COMPILER, reason="no C++ compiler")
 def test_a_cache_others_may_write_is_not_loaded(fresh_build, caplog) -> None:
     fresh_build.mkdir()
     fresh_build.chmod(0o777)  # e.g. GRASPD_KERNEL_CACHE pointed at a shared folder
@@ -140,12 +158,106 @@ def test_a_cache_others_may_write_is_not_loaded(fresh_build, caplog) -> None:
     assert "writable by other users" in caplog.text and not list(fresh_build.iterdir())
 
 
-@pytest.mark.skipif(not (shutil.which("c++") or shutil.which("g++")), reason="no C++ compiler")
+def one_line_warnings(caplog) -> list[str]:
+    """The native_conv warnings logged, each checked to be one line."""
+    messages = [record.getMessage() for record in caplog.records
+                if record.name == native_conv.__name__ and record.levelno >= logging.WARNING]
+    assert all("\n" not in message for message in messages), messages
+    return messages
+
+
+def cached_library(cache: Path) -> Path:
+    (library,) = cache.glob("*.so")
+    return library
+
+
+def available_in_a_new_process(cache: Path) -> subprocess.CompletedProcess:
+    """``available()`` in a new process with this cache: builds there leave this process
+    without the library mapped (damaging a mapped library crashes its process, and a path
+    once loaded is loaded again from memory)."""
+    script = ("import logging; logging.basicConfig(); from graspd.models import native_conv; "
+              "print(native_conv.available())")
+    env = {**os.environ, native_conv.CACHE_ENV: str(cache)}
+    return subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True,
+                          timeout=300)
+
+
+def build_unloaded(cache: Path) -> Path:
+    assert available_in_a_new_process(cache).stdout.split() == ["True"]
+    return cached_library(cache)
+
+
+def matches_its_record(library: Path) -> bool:
+    recorded = json.loads(native_conv._record_of(library).read_text())
+    return recorded == native_conv._fingerprint(library.read_bytes())
+
+
+@pytest.mark.skipif(not HAS_COMPILER, reason="no C++ compiler")
 def test_built_once_into_the_cache(fresh_build) -> None:
     assert native_conv.available()
     assert fresh_build.stat().st_mode & 0o777 == 0o700
-    (built,) = fresh_build.iterdir()
+    built = cached_library(fresh_build)
+    assert sorted(fresh_build.iterdir()) == [native_conv._record_of(built), built]
+    assert matches_its_record(built)
     stamp = built.stat().st_mtime_ns
     native_conv._library.cache_clear()
     assert native_conv.available()
-    assert list(fresh_build.iterdir()) == [built] and built.stat().st_mtime_ns == stamp
+    assert built.stat().st_mtime_ns == stamp and len(list(fresh_build.iterdir())) == 2
+
+
+@pytest.mark.skipif(not HAS_COMPILER, reason="no C++ compiler")
+def test_a_truncated_cached_library_is_rebuilt_not_loaded(fresh_build) -> None:
+    """Half a library (a full disk, a copy cut short) kills the process that maps it with SIGBUS:
+    a fresh process given one warns, builds it again and runs the native kernel."""
+    library = build_unloaded(fresh_build)
+    size = library.stat().st_size
+    library.write_bytes(library.read_bytes()[:4096])
+    run = available_in_a_new_process(fresh_build)
+    assert run.returncode == 0, f"exit {run.returncode}: {run.stderr}"
+    assert run.stdout.split() == ["True"]
+    (warning,) = [line for line in run.stderr.splitlines() if line.startswith("WARNING")]
+    assert f"{library} is not loaded, 4096 bytes where its build wrote {size}: building it again" in warning
+    assert library.stat().st_size == size and matches_its_record(library)
+
+
+@pytest.mark.skipif(not HAS_COMPILER, reason="no C++ compiler")
+@pytest.mark.parametrize("damage", ["altered", "unrecorded"])
+def test_a_cached_library_unlike_its_record_is_rebuilt(damage, fresh_build, caplog) -> None:
+    library = build_unloaded(fresh_build)
+    if damage == "altered":  # same size, one byte of the code changed
+        data = bytearray(library.read_bytes())
+        data[len(data) // 2] ^= 0xFF
+        library.write_bytes(bytes(data))
+        reason = "its SHA-256 differs from the one recorded at its build"
+    else:  # built by a graspd that kept no records
+        native_conv._record_of(library).unlink()
+        reason = "no size and SHA-256 recorded at its build"
+    with caplog.at_level(logging.WARNING, logger=native_conv.__name__):
+        assert native_conv.available()
+    (warning,) = one_line_warnings(caplog)
+    assert warning.startswith(f"{library} is not loaded, {reason}") and matches_its_record(library)
+    assert f"{library} (deleted)" not in Path("/proc/self/maps").read_text()  # the old file never mapped
+
+
+@pytest.mark.skipif(not HAS_COMPILER, reason="no C++ compiler")
+def test_a_library_without_the_functions_falls_back_with_a_warning(monkeypatch, fresh_build, tmp_path,
+                                                                    caplog) -> None:
+    """A compiler that builds something else (here: a library of one unrelated function)."""
+    compiler = tmp_path / "other-c++"
+    compiler.write_text("#!/bin/sh\n"
+                        "if [ \"$1\" = --version ]; then exec c++ --version; fi\n"
+                        "while [ $# -gt 1 ]; do [ \"$1\" = -o ] && out=$2; shift; done\n"
+                        "echo 'extern \"C\" int unrelated() { return 0; }' |\n"
+                        "  exec c++ -shared -fPIC -x c++ - -o \"$out\"\n")
+    compiler.chmod(0o755)
+    monkeypatch.setenv("CXX", str(compiler))
+    with caplog.at_level(logging.WARNING, logger=native_conv.__name__):
+        assert not native_conv.available()
+    (warning,) = one_line_warnings(caplog)
+    library = cached_library(fresh_build)
+    assert warning == (f"the sparse conv's native kernel is not used, torch ops run instead: {library}: "
+                       "undefined symbol: graspd_kernel_map_conv")
+    x = surface_tensor(8)
+    conv = SparseConv3d(8, 16, 3)
+    assert not native_conv.applies(x.feats, conv.weight, 100)
+    assert torch.isfinite(conv(x).feats).all()  # the torch ops
