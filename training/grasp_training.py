@@ -2,7 +2,7 @@
 
 Adam at lr 0.001 x 0.95 per epoch, batch 4 (docs/CONVENTIONS.md "Training"). Under ``torchrun`` each
 process trains on its shard with DistributedDataParallel (gloo on the CPU, nccl on CUDA).
-The loop is training/loop.py's: out/last.pt holds everything needed to resume (model,
+The trainer is training/trainer.py's: out/last.pt holds everything needed to resume (model,
 optimizer, epoch, step, RNG) and is rewritten every ``checkpoint_every`` steps and at each
 epoch end; out/curves.csv gets one row per logged step; out/<config>.pt is the final float16
 weights. ``init`` starts a new run from trained weights (e.g. committed ones, when the run's
@@ -14,7 +14,7 @@ frames spread over the training data (the counts go into the metadata).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
@@ -25,17 +25,9 @@ from graspd.datasets.samples import SampleConfig, collate, training_frames
 from graspd.models.checkpoint_io import file_version, load_checkpoint
 from graspd.models.config import ModelConfig, model_config
 from graspd.models.network import GraspNetwork
-from graspd.training.loop import (
-    BATCH_SIZE,
-    EXPONENTIAL,
-    LEARNING_RATE,
-    LR_DECAY,  # noqa: F401 - part of this module's recipe
-    distributed,
-    finish_distributed,
-    run_training,
-    validate_loop_config,
-)
+from graspd.training.loop import LoopConfig
 from graspd.training.losses import LOSS_WEIGHTS, class_weights, data_class_counts, grasp_losses
+from graspd.training.trainer import Trainer, TrainingTask, distributed, finish_distributed
 
 EPOCHS = 13  # the paper's
 SCALE_COUNTS = ("batch", "data")  # where scale-balanced learning counts its width classes
@@ -47,17 +39,7 @@ class TrainConfig:
     data: Path
     config_name: str
     out: Path
-    epochs: int = EPOCHS
-    batch_size: int = BATCH_SIZE
-    lr: float = LEARNING_RATE
-    lr_schedule: str = EXPONENTIAL  # or COSINE, training/loop.py
-    seed: int = 0
-    loader_workers: int = 0
-    max_steps: int | None = None  # stop early (smoke tests, equal-budget runs)
-    checkpoint_every: int = 100
-    snapshot_every: int | None = None  # also keep the weights every N steps (out/snapshots/)
-    log_every: int = 1
-    device: str = "cpu"
+    loop: LoopConfig = field(default_factory=lambda: LoopConfig(epochs=EPOCHS))
     init: Path | None = None  # start from these weights (a fresh run only; optimizer and schedule start anew)
     scenes: int | None = None  # train on the data's first N scenes (each complete), else on all complete ones
     scale_balanced: bool = False  # Ma et al.'s scale-balanced score and width terms (training/losses.py)
@@ -65,7 +47,6 @@ class TrainConfig:
     camera: str = DEFAULT_CAMERA  # GraspNet-1Billion data: whose frames
 
     def __post_init__(self) -> None:
-        validate_loop_config(self)
         if self.scale_counts not in SCALE_COUNTS:
             raise ValueError(f"scale_counts must be one of {', '.join(SCALE_COUNTS)}, "
                              f"got {self.scale_counts!r}")
@@ -82,11 +63,12 @@ def prior_frames(frames: int) -> list[int]:
 def train(cfg: TrainConfig) -> dict:
     """Train (or resume) and return the last logged losses and the totals."""
     rank, world = distributed()
-    torch.manual_seed(cfg.seed + rank)
+    seed, device = cfg.loop.seed, cfg.loop.device
+    torch.manual_seed(seed + rank)
     model_cfg = model_config(cfg.config_name)
     sample = SampleConfig(num_points=model_cfg.num_points, augment=True)
-    dataset = training_frames(cfg.data, sample, cfg.seed, scenes=cfg.scenes, camera=cfg.camera)
-    model = GraspNetwork(model_cfg).to(torch.device(cfg.device))
+    dataset = training_frames(cfg.data, sample, seed, scenes=cfg.scenes, camera=cfg.camera)
+    model = GraspNetwork(model_cfg).to(torch.device(device))
     metadata = {"world_size": world}
     if cfg.init is not None:  # named in the metadata of every run that started from it, resumed or not
         init = load_checkpoint(cfg.init, kind="grasp")
@@ -100,17 +82,17 @@ def train(cfg: TrainConfig) -> dict:
     if cfg.scale_balanced and cfg.scale_counts == "data":
         # samples depend on (seed, epoch, index) only, so reading them here moves no RNG
         counts = data_class_counts(dataset[i] for i in prior_frames(len(dataset)))
-        class_weight = class_weights(counts).to(cfg.device)
+        class_weight = class_weights(counts).to(device)
         metadata["scale_class_counts"] = dict(zip(WIDTH_CLASSES, counts.tolist(), strict=True))
-    generator = torch.Generator(device=cfg.device).manual_seed(cfg.seed * 1000 + rank)
+    generator = torch.Generator(device=device).manual_seed(seed * 1000 + rank)
 
     def loss(net, batch):
         out = net(batch["points"], generator=generator)
         return grasp_losses(out, batch, scale_balanced=cfg.scale_balanced, class_weight=class_weight)
 
-    result = run_training(cfg, dataset=dataset, collate_fn=collate, model=model, loss=loss, kind="grasp",
-                          model_config=model_cfg.to_dict(), loss_names=LOSS_WEIGHTS,
-                          final_name=f"{model_cfg.name}.pt", rank=rank, world=world,
-                          metadata=metadata, generators=(generator,))
+    task = TrainingTask(model, loss, dataset, collate, kind="grasp", model_config=model_cfg.to_dict(),
+                        loss_names=tuple(LOSS_WEIGHTS), final_name=f"{model_cfg.name}.pt", metadata=metadata,
+                        generators=(generator,))
+    result = Trainer(cfg, task, rank, world).run()
     finish_distributed()
     return result

@@ -22,11 +22,11 @@ from graspd.models.segmentation import (
     load_segmenter,
 )
 from graspd.training.loop import (
+    LoopConfig,
     add_camera_argument,
     add_loop_arguments,
     check_new_or_resumed,
     describe_run,
-    loop_arguments,
 )
 from graspd.training.segmenter_training import (
     EPOCHS,
@@ -63,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
         ensure_writable(args.out, "--out", directory=True)
         seg = SegmenterConfig() if args.config is None else \
             SegmenterConfig.from_dict(json.loads(args.config.read_text()))
-        cfg = SegTrainConfig(args.data, args.out, seg, camera=args.camera, **loop_arguments(args))
+        cfg = SegTrainConfig(args.data, args.out, seg, LoopConfig.from_args(args), camera=args.camera)
         result = train_segmenter(cfg)
         if args.eval_data is not None:
             report = evaluate_segmenter(result["model"], args.eval_data, args.eval_frames)

@@ -40,14 +40,8 @@ from graspd.models.segmentation import (
     SegmenterOutput,
     instance_metrics,
 )
-from graspd.training.loop import (  # the grasp network's recipe (GSNet), as grasp_training.py uses it
-    BATCH_SIZE,
-    EXPONENTIAL,
-    LEARNING_RATE,
-    LR_DECAY,  # noqa: F401 - part of this module's recipe
-    run_training,
-    validate_loop_config,
-)
+from graspd.training.loop import LoopConfig  # the grasp network's recipe (GSNet), as grasp_training.py's
+from graspd.training.trainer import Trainer, TrainingTask
 
 EPOCHS = 10
 LOSS_WEIGHTS = {"foreground": 1.0, "offset": 1.0}  # both terms are O(1) at the start
@@ -59,21 +53,8 @@ class SegTrainConfig:
     data: Path
     out: Path
     segmenter: SegmenterConfig = field(default_factory=SegmenterConfig)
-    epochs: int = EPOCHS
-    batch_size: int = BATCH_SIZE
-    lr: float = LEARNING_RATE
-    lr_schedule: str = EXPONENTIAL  # or COSINE, training/loop.py
-    seed: int = 0
-    loader_workers: int = 0
-    max_steps: int | None = None  # stop early (smoke tests)
-    checkpoint_every: int = 100
-    snapshot_every: int | None = None  # also keep the weights every N steps (out/snapshots/)
-    log_every: int = 1
-    device: str = "cpu"
+    loop: LoopConfig = field(default_factory=lambda: LoopConfig(epochs=EPOCHS))
     camera: str = DEFAULT_CAMERA  # GraspNet-1Billion data: whose frames
-
-    def __post_init__(self) -> None:
-        validate_loop_config(self)
 
 
 # -- losses ----------------------------------------------------------------------------------
@@ -116,11 +97,11 @@ def collate_points(samples: list[dict[str, np.ndarray]]) -> dict[str, torch.Tens
 # -- training --------------------------------------------------------------------------------
 def train_segmenter(cfg: SegTrainConfig) -> dict:
     """Train (or resume from out/last.pt) and return the last losses and the totals."""
-    torch.manual_seed(cfg.seed)
+    torch.manual_seed(cfg.loop.seed)
     seg = cfg.segmenter
     sample = SampleConfig(num_points=seg.num_points, augment=True, grasp_labels=False)
-    dataset = training_frames(cfg.data, sample, cfg.seed, camera=cfg.camera)
-    model = PointSegmenter(seg).to(torch.device(cfg.device))
+    dataset = training_frames(cfg.data, sample, cfg.loop.seed, camera=cfg.camera)
+    model = PointSegmenter(seg).to(torch.device(cfg.loop.device))
 
     def loss(net, batch):
         return segmentation_losses(net(batch["points"]), batch["points"], batch["instance"])
@@ -129,9 +110,10 @@ def train_segmenter(cfg: SegTrainConfig) -> dict:
         if SegmenterConfig.from_dict(stored) != seg:
             raise ValueError(f"{cfg.out / 'last.pt'} was trained with another SegmenterConfig: {stored}")
 
-    result = run_training(cfg, dataset=dataset, collate_fn=collate_points, model=model, loss=loss,
-                          kind=CHECKPOINT_KIND, model_config=seg.to_dict(), loss_names=LOSS_WEIGHTS,
-                          final_name=FINAL_WEIGHTS, check_config=check_config)
+    task = TrainingTask(model, loss, dataset, collate_points, kind=CHECKPOINT_KIND,
+                        model_config=seg.to_dict(), loss_names=tuple(LOSS_WEIGHTS), final_name=FINAL_WEIGHTS,
+                        check_config=check_config)
+    result = Trainer(cfg, task).run()
     return {**result, "model": model.eval()}
 
 

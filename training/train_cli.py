@@ -25,11 +25,11 @@ from graspd.models.config import MODEL_CONFIGS, model_config
 from graspd.models.process_settings import configure_process
 from graspd.training.grasp_training import EPOCHS, SCALE_COUNTS, SCALE_PRIOR_FRAMES, TrainConfig, train
 from graspd.training.loop import (
+    LoopConfig,
     add_camera_argument,
     add_loop_arguments,
     check_new_or_resumed,
     describe_run,
-    loop_arguments,
 )
 
 
@@ -68,9 +68,9 @@ def main(argv: list[str] | None = None) -> int:
         check_new_or_resumed(args.out, args.resume)
         ensure_writable(args.out, "--out", directory=True)
         model_config(args.config)  # fail early with the list of names
-        cfg = TrainConfig(args.data, args.config, args.out, init=args.init, scenes=args.scenes,
-                          scale_balanced=args.scale_balance, scale_counts=args.scale_counts,
-                          camera=args.camera, **loop_arguments(args))
+        cfg = TrainConfig(args.data, args.config, args.out, LoopConfig.from_args(args), init=args.init,
+                          scenes=args.scenes, scale_balanced=args.scale_balance,
+                          scale_counts=args.scale_counts, camera=args.camera)
         result = train(cfg)
     except (ValueError, FileNotFoundError) as err:
         print(f"grasp-train: {err}", file=sys.stderr)

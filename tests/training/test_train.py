@@ -18,6 +18,8 @@ from graspd.datasets.samples import SampleConfig, SceneDataset, collate
 from graspd.models.checkpoint_io import file_version, load_checkpoint, save_checkpoint
 from graspd.models.config import ModelConfig
 from graspd.models.network import GraspNetwork
+from graspd.training.grasp_training import TrainConfig, train
+from graspd.training.loop import LoopConfig, run_settings
 from graspd.training.losses import grasp_losses
 from graspd.training.train_cli import main as train_main
 
@@ -171,13 +173,28 @@ def test_torchrun_two_nodes_by_c10d_rendezvous_on_gloo(tiny_dataset, tmp_path) -
     assert weights["metadata"]["world_size"] == 2 and weights["metadata"]["steps"] == 1
 
 
+def test_loop_config_refuses_bad_settings_and_runs_record_their_settings_flat(tmp_path) -> None:
+    for bad, reason in [({"batch_size": 0}, "batch_size must be >= 1"), ({"lr": 0.0}, "lr must be > 0"),
+                        ({"lr_schedule": "cosine"}, "give max_steps"),
+                        ({"snapshot_every": 0}, "snapshot_every must be >= 1")]:
+        with pytest.raises(ValueError, match=reason):
+            LoopConfig(epochs=1, **bad)
+    loop = LoopConfig(epochs=2, max_steps=5)
+    cfg = TrainConfig(tmp_path / "data", "tiny", tmp_path / "run", loop, scenes=3)
+    # One flat mapping, as checkpoints have always recorded it (resume checks and model cards read it).
+    assert run_settings(cfg) == {
+        "data": str(tmp_path / "data"), "config_name": "tiny", "out": str(tmp_path / "run"), "epochs": 2,
+        "batch_size": 4, "lr": 1e-3, "lr_schedule": "exponential", "seed": 0, "loader_workers": 0,
+        "max_steps": 5, "checkpoint_every": 100, "snapshot_every": None, "log_every": 1, "device": "cpu",
+        "init": None, "scenes": 3, "scale_balanced": False, "scale_counts": "batch", "camera": "realsense"}
+
+
 @pytest.mark.parametrize("stop", [2, 3])  # at the end of epoch 0 and inside epoch 1
 def test_resumed_training_repeats_an_uninterrupted_one(tiny_dataset, tmp_path, stop: int) -> None:
     def run(out, stops: list[int]) -> dict[str, torch.Tensor]:
-        args = ["--data", str(tiny_dataset), "--config", tiny_config_file(tmp_path), "--out", str(out),
-                "--batch-size", "1", "--epochs", "3", "--checkpoint-every", "1"]
         for steps in stops:
-            assert train_main([*args, "--max-steps", str(steps), "--resume"]) == 0
+            loop = LoopConfig(epochs=3, batch_size=1, checkpoint_every=1, max_steps=steps)
+            assert train(TrainConfig(tiny_dataset, tiny_config_file(tmp_path), out, loop))["steps"] == steps
         return torch.load(out / "tiny.pt", weights_only=True)["state_dict"]
 
     straight, resumed = run(tmp_path / "straight", [5]), run(tmp_path / "resumed", [stop, 5])
