@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from concurrent.futures import as_completed
 from pathlib import Path
 
 from tqdm import tqdm
@@ -22,7 +21,7 @@ from graspd.client.files import ensure_writable
 from graspd.client.gripper import GRIPPERS
 from graspd.labels.annotation import AnnotationConfig
 from graspd.labels.annotation_jobs import AnnotateJob, AnnotateResult, run_job
-from graspd.labels.processes import spawn_pool
+from graspd.labels.processes import run_jobs
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -59,28 +58,26 @@ def main(argv: list[str] | None = None) -> int:
     # Parallel workers split the cores between their ray casters.
     threads = 0 if args.workers == 1 else max(1, (os.cpu_count() or 1) // args.workers)
     jobs = [AnnotateJob(m, args.out, args.scale, config, threads, args.render) for m in args.meshes]
-    failures = 0
-    if args.workers == 1:
-        results = []
-        for job in tqdm(jobs, desc="objects", unit="obj", disable=len(jobs) == 1):
-            try:
-                results.append(run_job(job, show_progress=True))
-            except (ValueError, OSError) as err:
-                failures += 1
-                print(f"grasp-annotate: {job.mesh_path}: {err}", file=sys.stderr)
-        _report(results)
-        return 1 if failures else 0
-    results = []
-    with spawn_pool(args.workers) as pool:
-        futures = {pool.submit(run_job, job): job for job in jobs}
-        for future in tqdm(as_completed(futures), total=len(jobs), desc="objects", unit="obj"):
-            try:
-                results.append(future.result())
-            except (ValueError, OSError) as err:
-                failures += 1
-                print(f"grasp-annotate: {futures[future].mesh_path}: {err}", file=sys.stderr)
+    in_process = args.workers == 1  # one object's own progress bar then, none from workers
+    results, failures = [], 0
+    outcomes = run_jobs(annotate_or_refuse, [(job, in_process) for job in jobs], args.workers)
+    for outcome in tqdm(outcomes, total=len(jobs), desc="objects", unit="obj",
+                        disable=in_process and len(jobs) == 1):
+        if isinstance(outcome, AnnotateResult):
+            results.append(outcome)
+        else:
+            failures += 1
+            print(f"grasp-annotate: {outcome}", file=sys.stderr)
     _report(results)
     return 1 if failures else 0
+
+
+def annotate_or_refuse(job: AnnotateJob, show_progress: bool) -> AnnotateResult | str:
+    """The job's result, or why its mesh was refused: one bad mesh does not stop the others."""
+    try:
+        return run_job(job, show_progress)
+    except (ValueError, OSError) as err:
+        return f"{job.mesh_path}: {err}"
 
 
 def _report(results: list[AnnotateResult]) -> None:

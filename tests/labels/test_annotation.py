@@ -125,3 +125,16 @@ def test_cli_writes_then_resumes_from_cache(tmp_path, capsys) -> None:
     assert "cached" in capsys.readouterr().out and written.stat().st_mtime_ns == stamp
     assert annotate_main([str(tmp_path / "missing.obj"), "--out", str(out)]) == 2
     assert "not found" in capsys.readouterr().err
+
+
+def test_cli_workers_annotate_the_good_meshes_and_name_the_bad_one(tmp_path, capsys) -> None:
+    good, bad = tmp_path / "cube.ply", tmp_path / "broken.ply"
+    o3d.io.write_triangle_mesh(str(good), o3d.geometry.TriangleMesh.create_box(0.03, 0.03, 0.03))
+    bad.write_text("not a mesh\n")
+    out = tmp_path / "labels"
+    # Two spawned workers: the bad mesh fails in its worker and the run goes on (exit 1).
+    assert annotate_main([str(bad), str(good), "--out", str(out), "--points", "20", "--workers", "2"]) == 1
+    captured = capsys.readouterr()
+    assert f"grasp-annotate: {bad}: cannot read mesh" in captured.err
+    assert "cube: " in captured.out and "valid at mu<=0.8" in captured.out
+    assert len(ObjectAnnotation.load(out / "cube.npz").points) == 20
