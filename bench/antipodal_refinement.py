@@ -24,13 +24,12 @@ from pathlib import Path
 import numpy as np
 import open3d as o3d
 import torch
+from common import add_checkpoint_argument, add_ycb_argument  # bench/, beside this script
 
 from graspd.client.grasp_set import ROTATION, TRANSLATION, GraspSet
-from graspd.datasets.dataset_format import default_ycb_dir
 from graspd.datasets.samples import cropped_cloud
 from graspd.evaluation.benchmark import DETECTOR_KEEP, LabelledFrame, SplitReader, evaluate_split
 from graspd.models.detector import DetectOptions, GraspDetector
-from graspd.models.shipped import SHIPPED_GRASP_CHECKPOINT
 
 NORMAL_RADIUS, NORMAL_NEIGHBOURS = 0.015, 30
 LINE_BAND = 0.004  # metres from the contact line that count as on it
@@ -94,8 +93,8 @@ def refine(grasps: GraspSet, cloud: np.ndarray, normals: np.ndarray, trust_deg: 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--data", type=Path, required=True)
-    parser.add_argument("--checkpoint", type=Path, default=SHIPPED_GRASP_CHECKPOINT)
-    parser.add_argument("--ycb", type=Path, default=default_ycb_dir())
+    add_checkpoint_argument(parser)
+    add_ycb_argument(parser)
     parser.add_argument("--trust", type=float, nargs="+", default=[5.0, 10.0, 20.0], help="degrees")
     parser.add_argument("--inplane", action="store_true", help="rotate about the approach axis only")
     args = parser.parse_args()

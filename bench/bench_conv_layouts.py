@@ -49,6 +49,7 @@ from graspd.models.sparse_conv import KernelMap
 
 sys.path.insert(0, str(Path(__file__).parent))
 from bench_detector import frame_points  # noqa: E402 - the same frame as the detector's bench
+from common import add_checkpoint_argument, add_frame_argument, add_repeats_argument, add_threads_argument  # noqa: E402
 
 graspd_conv = sparse_conv.apply_kernel_map  # the per-offset layout
 
@@ -220,11 +221,11 @@ def median_ms(fn: Callable[[], Tensor], repeats: int) -> float:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--checkpoint", type=Path, default=Path("models/checkpoints/erf-cpu.pt"))
+    add_checkpoint_argument(parser)
     parser.add_argument("--config", default=None, help="an untrained network of this config instead")
-    parser.add_argument("--data", type=Path, default=Path("data/seen"))
-    parser.add_argument("--repeats", type=int, default=7)
-    parser.add_argument("--threads", type=int, default=2)
+    add_frame_argument(parser)
+    add_repeats_argument(parser, default=7)
+    add_threads_argument(parser)
     parser.add_argument("--detections", type=int, default=20, help="alternating pairs of whole detections")
     args = parser.parse_args()
     configure_process()

@@ -29,6 +29,13 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from common import (  # bench/, beside this script
+    add_checkpoint_argument,
+    add_frame_argument,
+    add_num_seeds_argument,
+    add_runs_argument,
+    add_threads_argument,
+)
 from torch.utils.flop_counter import FlopCounterMode
 
 from graspd.client.argtypes import at_least
@@ -38,7 +45,6 @@ from graspd.models.config import model_config
 from graspd.models.detector import GRASPS_PER_SEED, DetectOptions, GraspDetector
 from graspd.models.network import GraspNetwork
 from graspd.models.process_settings import add_default_flags, configure_process
-from graspd.models.sampling import NUM_SEEDS
 
 
 def frame_points(data: Path | None) -> np.ndarray:
@@ -88,21 +94,20 @@ def matmul_gflops(n: int = 1024, repeats: int = 20) -> float:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     source = parser.add_mutually_exclusive_group(required=True)
-    source.add_argument("--checkpoint", type=Path)
+    add_checkpoint_argument(source)
     source.add_argument("--config", help="untrained network of this config (latency only)")
-    parser.add_argument("--data", type=Path, default=Path("data/seen"))
-    parser.add_argument("--runs", type=int, default=20)
-    parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--num-seeds", type=at_least(int, 1), default=NUM_SEEDS,
-                        help=f"seed points (default {NUM_SEEDS}, the detector's)")
+    add_frame_argument(parser)
+    add_runs_argument(parser, default=20)
+    add_threads_argument(parser)
+    add_num_seeds_argument(parser)
     parser.add_argument("--grasps-per-seed", type=at_least(int, 1), default=GRASPS_PER_SEED,
                         help=f"in-plane angles decoded per seed (default {GRASPS_PER_SEED}, the detector's)")
     add_default_flags(parser)
     args = parser.parse_args()
     configure_process(malloc=not args.malloc_defaults, blas=not args.blas_defaults)
     torch.set_num_threads(args.threads)
-    detector = (GraspDetector.from_checkpoint(args.checkpoint) if args.checkpoint
-                else GraspDetector(GraspNetwork(model_config(args.config))))
+    detector = (GraspDetector(GraspNetwork(model_config(args.config))) if args.config
+                else GraspDetector.from_checkpoint(args.checkpoint))
     points = frame_points(args.data)
     options = DetectOptions(max_grasps=100, num_seeds=args.num_seeds, grasps_per_seed=args.grasps_per_seed)
     detector.detect(points, options)  # warm-up

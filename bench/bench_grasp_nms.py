@@ -12,6 +12,7 @@ import argparse
 import time
 
 import numpy as np
+from common import add_repeats_argument  # bench/, beside this script
 
 from graspd.client.discretisation import rotation_from_approach
 from graspd.client.grasp_set import GraspSet
@@ -27,7 +28,7 @@ def detector_like_grasps(n: int, seed: int = 0) -> GraspSet:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--repeats", type=int, default=20)
+    add_repeats_argument(parser, default=20)
     args = parser.parse_args()
     print(f"{'grasps':>7} {'kept':>6} {'median ms':>10} {'min ms':>8} {'max ms':>8}")
     for n in (1_000, 10_000):

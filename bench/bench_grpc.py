@@ -23,7 +23,13 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
-from server_args import add_model_arguments, model_flags  # bench/, beside this script
+from common import (  # bench/, beside this script
+    add_frame_argument,
+    add_model_arguments,
+    add_runs_argument,
+    add_threads_argument,
+    model_flags,
+)
 
 from graspd.client import wire
 from graspd.client.camera import CameraIntrinsics
@@ -52,9 +58,9 @@ def load_frame(data: Path) -> tuple[np.ndarray, CameraIntrinsics]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     add_model_arguments(parser)
-    parser.add_argument("--data", type=Path, default=Path("data/seen"))
-    parser.add_argument("--runs", type=int, default=20)
-    parser.add_argument("--threads", type=int, default=2)
+    add_frame_argument(parser)
+    add_runs_argument(parser, default=20)
+    add_threads_argument(parser)
     parser.add_argument("--balanced", action="store_true", help="GBS over the segmenter")
     args = parser.parse_args()
 

@@ -13,13 +13,12 @@ from __future__ import annotations
 
 import argparse
 import time
-from pathlib import Path
 
 import numpy as np
+from common import add_checkpoint_argument, add_ycb_argument  # bench/, beside this script
 
 from graspd.client.local_server import LocalServer
 from graspd.client.sdk import GraspClient
-from graspd.models.shipped import SHIPPED_GRASP_CHECKPOINT
 from graspd.sim_client import clutter_removal
 from graspd.sim_client.clutter_removal import SCENE_KINDS, BenchmarkConfig, run_round, scene_models
 from graspd.sim_client.hand_collision import HandCollisionChecker
@@ -41,10 +40,10 @@ class TimedChecker(HandCollisionChecker):
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--checkpoint", type=Path, default=SHIPPED_GRASP_CHECKPOINT)
+    add_checkpoint_argument(parser)
     parser.add_argument("--scenes", choices=SCENE_KINDS, default="pile")
     parser.add_argument("--rounds", type=int, default=3)
-    parser.add_argument("--ycb", type=Path, default=None)
+    add_ycb_argument(parser)
     args = parser.parse_args()
     models = scene_models(args.scenes, args.ycb)
     clutter_removal.HandCollisionChecker = TimedChecker  # time the scene build inside the real round

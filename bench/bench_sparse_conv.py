@@ -19,6 +19,7 @@ from collections.abc import Callable
 
 import numpy as np
 import torch
+from common import add_repeats_argument, add_threads_argument  # bench/, beside this script
 
 from graspd.models.backbone import RESUNET_CPU, RESUNET_PAPER, ResUNet, ResUNetConfig
 from graspd.models.config import VOXEL_SIZE
@@ -129,8 +130,8 @@ class TimedMapCache(MapCache):
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--repeats", type=int, default=10)
-    parser.add_argument("--threads", type=int, default=2)
+    add_repeats_argument(parser, default=10)
+    add_threads_argument(parser)
     parser.add_argument("--points", type=int, default=20_000)
     parser.add_argument("--device", default="cpu")
     args = parser.parse_args()

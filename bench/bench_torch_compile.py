@@ -22,21 +22,21 @@ import numpy as np
 import torch
 import torch._dynamo
 
-from graspd.client.argtypes import at_least
 from graspd.models.detector import GraspDetector
 from graspd.models.process_settings import configure_process
 from graspd.models.sparse_conv import sparse_quantize
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_detector import frame_points  # noqa: E402 - the same frame as the detector's bench
+from common import add_checkpoint_argument, add_frame_argument, add_runs_argument, add_threads_argument  # noqa: E402
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--checkpoint", type=Path, required=True)
-    parser.add_argument("--data", type=Path, default=Path("data/seen"))
-    parser.add_argument("--runs", type=at_least(int, 1), default=15)
-    parser.add_argument("--threads", type=at_least(int, 1), default=2)
+    add_checkpoint_argument(parser, required=True)
+    add_frame_argument(parser)
+    add_runs_argument(parser, default=15)
+    add_threads_argument(parser)
     args = parser.parse_args()
     configure_process()
     torch.set_num_threads(args.threads)

@@ -29,6 +29,7 @@ import time
 from pathlib import Path
 
 import torch
+from common import add_threads_argument  # bench/, beside this script
 from torch.utils.data import DataLoader, Subset
 
 from graspd.datasets.datagen_cli import main as datagen_main
@@ -56,7 +57,7 @@ def main() -> None:
     parser.add_argument("--config", default="erf-cpu")
     parser.add_argument("--steps", type=int, default=12)
     parser.add_argument("--batch-size", type=int, default=4)
-    parser.add_argument("--threads", type=int, default=2)
+    add_threads_argument(parser)
     parser.add_argument("--loader-workers", type=int, default=0)
     add_default_flags(parser)
     args = parser.parse_args()

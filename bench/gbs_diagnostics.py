@@ -24,14 +24,19 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from common import (  # bench/, beside this script
+    FRAME_DATA,
+    add_checkpoint_argument,
+    add_max_frames_argument,
+    add_num_seeds_argument,
+    add_ycb_argument,
+)
 
 from graspd.client.grasp_set import SCALE_SMALL_MAX
 from graspd.datasets.samples import cropped_cloud
 from graspd.evaluation.benchmark import SplitReader
 from graspd.models.decode import decode_grasps
 from graspd.models.detector import GraspDetector
-from graspd.models.sampling import NUM_SEEDS
-from graspd.models.shipped import SHIPPED_GRASP_CHECKPOINT
 
 GRASPABLE_THRESH = 0.1  # docs/CONVENTIONS.md "Network": graspness > 0.1 and objectness 1
 
@@ -67,11 +72,11 @@ def frame_stats(detector: GraspDetector, points: np.ndarray, instance: np.ndarra
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--checkpoint", type=Path, default=SHIPPED_GRASP_CHECKPOINT)
-    parser.add_argument("--data", type=Path, nargs="+", default=[Path("data/seen")])
-    parser.add_argument("--max-frames", type=int, default=None)
-    parser.add_argument("--ycb", type=Path, default=None)
-    parser.add_argument("--num-seeds", type=int, default=NUM_SEEDS)
+    add_checkpoint_argument(parser)
+    parser.add_argument("--data", type=Path, nargs="+", default=[FRAME_DATA], help="graspd dataset splits")
+    add_max_frames_argument(parser)
+    add_ycb_argument(parser)
+    add_num_seeds_argument(parser)
     args = parser.parse_args()
     torch.set_num_threads(2)
     detector = GraspDetector.from_checkpoint(args.checkpoint)

@@ -21,12 +21,16 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from common import (  # bench/, beside this script
+    add_checkpoint_argument,
+    add_max_frames_argument,
+    add_ycb_argument,
+)
 
 from graspd.client.discretisation import DEPTHS
-from graspd.datasets.dataset_format import SceneRecord, default_ycb_dir, scene_dir
+from graspd.datasets.dataset_format import SceneRecord, scene_dir
 from graspd.evaluation.benchmark import SplitReader, detector_source
 from graspd.evaluation.protocol import EVAL_CONFIG, evaluate_frame
-from graspd.models.shipped import SHIPPED_GRASP_CHECKPOINT
 
 COLUMNS = ("collision", "empty", "no_fc", "mu<=0.2", "mu<=0.4", "fc")
 
@@ -72,9 +76,9 @@ def print_table(checkpoint: Path, rows: dict[str, dict[str, list]]) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--data", type=Path, required=True)
-    parser.add_argument("--checkpoint", type=Path, nargs="+", default=[SHIPPED_GRASP_CHECKPOINT])
-    parser.add_argument("--ycb", type=Path, default=default_ycb_dir())
-    parser.add_argument("--max-frames", type=int, default=None)
+    add_checkpoint_argument(parser, many=True)
+    add_ycb_argument(parser)
+    add_max_frames_argument(parser)
     args = parser.parse_args()
     torch.set_num_threads(1)  # as the evaluations of docs/RESULTS.md
     reader = SplitReader(args.data, args.ycb)
