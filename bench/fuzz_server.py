@@ -11,7 +11,10 @@ from a seeded generator:
   plane only; options at and beyond their limits;
 - valid requests (small clouds and depth images, GBS on and off), to see answers keep coming;
 - bytes that are not a request: random, truncated and bit-flipped encodings (sent raw);
-- traffic that is not gRPC: an HTTP/1.1 request and garbage on the port (per 500 calls).
+- traffic that is not gRPC: an HTTP/1.1 request and garbage on the port (per 500 calls);
+- per 500 calls too: 20 calls that send headers and never a message (health must still
+  answer), a 17 MB message (grpc refuses it for its size), a call without a deadline, and a
+  640 x 480 depth image with fx = 1 (a 64 x 48 m plane).
 Pass: no crash, no hang (every call answered within its 60 s deadline), every reply OK,
 INVALID_ARGUMENT or RESOURCE_EXHAUSTED, every INVALID_ARGUMENT message starting with a field
 path, health SERVING after every 100 calls, and the server's RSS at the end within 5 % of
@@ -31,6 +34,8 @@ from pathlib import Path
 
 import grpc
 import numpy as np
+from grpc_health.v1 import health_pb2, health_pb2_grpc
+from hostile_probes import OWN_CONNECTION, IdleCalls  # bench/, beside this script
 from server_args import add_model_arguments, model_flags  # bench/, beside this script
 from soak_server import process_stats  # bench/, beside this script
 
@@ -44,7 +49,7 @@ from graspd.client.sdk import GraspClient, GraspdError
 INTRINSICS = CameraIntrinsics(160, 120, 154.0, 154.0, 80.0, 60.0)
 ALLOWED = {"OK", "INVALID_ARGUMENT", "RESOURCE_EXHAUSTED"}
 FIELD_PATH = re.compile(r"^[a-z_]+(\.[a-z_]+)*: ")  # "depth_image.intrinsics.fx: ..."
-HOSTILE_FLOATS = (float("nan"), float("inf"), -float("inf"), 1e308, -1e308, 1e-308, -1.0, 0.0, 3.4e38)
+HOSTILE_FLOATS = (float("nan"), float("inf"), -float("inf"), 1e308, -1e308, 1e-308, 1e-40, -1.0, 0.0, 3.4e38)
 CALL_TIMEOUT_S = 60.0
 WARM_CALLS = 200  # RSS after this many calls is the baseline of the growth check
 
@@ -135,7 +140,8 @@ MUTATIONS = {
                                     setattr(r, "num_seeds", int(rng.integers(0, 10_000))),
                                     setattr(r, "min_score", bad), setattr(r, "max_gripper_width", bad)),
     "keep ids": lambda r, rng, bad: r.keep_instance_ids.extend(rng.integers(-2**31, 2**31, 20).tolist()),
-    "request id": lambda r, rng, bad: setattr(r, "request_id", "x" * int(rng.integers(0, 100_000))),
+    "request id": lambda r, rng, bad: setattr(r, "request_id", "".join(
+        rng.choice(["x", "\n", "\r", "\x1b[31m", " ", "\u00e9"], int(rng.integers(0, 100_000))))),
 }
 
 
@@ -160,6 +166,39 @@ def not_grpc(port: int, rng: np.random.Generator) -> None:
         s.sendall(payload)
         with contextlib.suppress(OSError):
             s.recv(1024)
+
+
+def hostile_probes(server: LocalServer, stub: pb_grpc.GraspDetectorStub,
+                   rng: np.random.Generator) -> dict[str, str]:
+    """The per-500-calls probes: (probe, status code) of each."""
+    idle = IdleCalls(server.target, "/grpc.health.v1.Health/Check", 20)
+    try:
+        codes = {"health beside idle calls": health_code(server.target)}
+    finally:
+        idle.release()
+    huge = pb.DetectGraspsRequest(point_cloud=pb.PointCloud(num_points=1_500_000, xyz=bytes(18_000_000)))
+    wide = pb.DetectGraspsRequest(depth_image=wire.depth_to_proto(
+        np.full((480, 640), 0.1, np.float32), CameraIntrinsics(640, 480, 1.0, 1.0, 320.0, 240.0)))
+    probes = (("17 MB message", huge, CALL_TIMEOUT_S), ("no deadline", valid_request(rng), None),
+              ("64 x 48 m plane", wide, CALL_TIMEOUT_S))
+    for name, request, timeout in probes:
+        try:
+            stub.DetectGrasps(request, timeout=timeout)
+            codes[name] = "OK"
+        except grpc.RpcError as err:
+            codes[name] = err.code().name
+    return codes
+
+
+def health_code(target: str) -> str:
+    channel = grpc.insecure_channel(target, options=[OWN_CONNECTION])
+    try:
+        reply = health_pb2_grpc.HealthStub(channel).Check(health_pb2.HealthCheckRequest(), timeout=2.0)
+        return health_pb2.HealthCheckResponse.ServingStatus.Name(reply.status)
+    except grpc.RpcError as err:
+        return err.code().name
+    finally:
+        channel.close()
 
 
 def main() -> int:
@@ -204,6 +243,10 @@ def main() -> int:
                 failures.append(f"call {i} ({kind}): message names no field: {details[:200]}")
             if i % 500 == 499:
                 not_grpc(server.port, rng)
+                for probe, code in hostile_probes(server, stub, rng).items():
+                    counts[(probe, code)] += 1
+                    if code not in ({"SERVING"} if probe.startswith("health") else ALLOWED):
+                        failures.append(f"after call {i}: {probe}: {code}")
             if i % 100 == 99:
                 try:
                     if health.health() != "SERVING":
@@ -213,6 +256,9 @@ def main() -> int:
                 if server.process.poll() is not None:
                     failures.append(f"after call {i}: the server exited with {server.process.returncode}")
                     break
+            if i % 500 == 499:  # progress, for a campaign cut short
+                print(f"{i + 1} calls in {time.perf_counter() - start:.0f} s, {len(failures)} failures",
+                      flush=True)
             if i == min(WARM_CALLS, args.requests) - 1:
                 warm_rss = process_stats(server.process.pid)[0]
         end_rss = process_stats(server.process.pid)[0]
