@@ -33,13 +33,13 @@ COLLISION_VOXEL_SIZE = 0.01  # metres, GSNet ModelFreeCollisionDetector (coarser
 DENSE_CELLS_PER_POINT = 16  # voxel_downsample counts per cell up to this grid size per point
 GSNET_COLLISION_THRESH = 0.01  # occupied fraction of the gripper, GSNet (docs/CONVENTIONS.md "Network")
 # Any occupied voxel in the gripper is a collision: chosen on the validation split data/val
-# (seen objects, other scenes; never the test splits), where it gives erf-cpu +2.1 AP over
-# GSNet's 0.01 at no cost in time (docs/RESULTS.md, "Collision threshold").
+# (seen objects, other scenes; never the test splits) against GSNet's 0.01
+# (docs/results/journal/2026-12-16-longer-training-2240-steps.md, "Collision threshold").
 COLLISION_THRESH = 0.0
 EMPTY_THRESH = 0.01  # occupied fraction of the closing region, GSNet
-# (grasp, voxel) distances per chunk of grasps: 16 MB of float32. Chunks this large run the
-# 512 grasps of a 640 x 480 frame (6.4 k voxels) in one pass, 1.3x faster than chunks of 64
-# grasps, with the same results (docs/RESULTS.md).
+# (grasp, voxel) distances per chunk of grasps: 16 MB of float32, so that a 640 x 480 frame's
+# grasps run in one pass (faster than small chunks, the same results:
+# docs/results/journal/2026-12-17-speed-second-pass.md).
 CHUNK_PAIRS = 1 << 22
 _CROP_SLACK = 1e-3  # metres added to the crop radius: the |t|^2 - 2 t.p + |p|^2 form rounds
 
@@ -101,8 +101,9 @@ def _voxel_groups(keys: torch.Tensor, num_cells: int) -> tuple[torch.Tensor, tor
     each key among the distinct keys, in key order, and each distinct key's count.
 
     Keys in [0, num_cells): while the grid is at most DENSE_CELLS_PER_POINT cells a point, a
-    count per cell (bincount) finds them without unique's sort of every point, which took
-    half the collision stage on a 640 x 480 frame (docs/RESULTS.md); same result either way.
+    count per cell (bincount) finds them without unique's sort of every point, the collision
+    stage's largest cost before (docs/results/journal/2026-12-17-speed-first-pass.md); same
+    result either way.
     """
     if num_cells > DENSE_CELLS_PER_POINT * len(keys):
         _, inverse, counts = torch.unique(keys, return_inverse=True, return_counts=True)

@@ -26,8 +26,8 @@ from graspd.models.network import GraspNetwork
 from graspd.models.sampling import NUM_SEEDS
 from graspd.models.timing import StageTimer
 
-# In-plane angles decoded per seed by default: on data/val the shipped erf-cpu gains AP and
-# AP_S with 2-4 (docs/RESULTS.md, "Several grasps per seed"); 1 is GSNet's decode.
+# In-plane angles decoded per seed by default, chosen on data/val (docs/results/journal/
+# 2026-12-23-grasps-per-seed.md); 1 is GSNet's decode.
 GRASPS_PER_SEED = 3
 
 
@@ -50,9 +50,8 @@ class DetectOptions:
     balanced: bool = False
     workspace: np.ndarray | None = None
     seed: int = 0
-    # GSNet's 1024 seeds, twice what the -cpu networks train with: on data/val the shipped
-    # erf-cpu gains +1.2 AP (2.9 SE) and +3.9 AP_S over 512 for 1.4x the detection time (123
-    # against 90 ms p50), and 1536 or 2048 add nothing (docs/RESULTS.md "1024 seeds at detection").
+    # GSNet's 1024 seeds, twice what the -cpu networks train with, chosen on data/val against
+    # 512, 768, 1536 and 2048 for AP and time (docs/results/journal/2026-12-24-1024-seeds.md).
     num_seeds: int = NUM_SEEDS
     grasps_per_seed: int = GRASPS_PER_SEED
     rank_discount: float = RANK_DISCOUNT

@@ -2,7 +2,7 @@
 
 In eval mode a BatchNorm is the per-channel affine map y = x * scale + shift, so a linear
 layer (a conv, a matmul) followed by it is one linear layer with its output channels scaled
-and a bias: one pass over the features fewer (docs/RESULTS.md "Ninth pass"). In training
+and a bias: one pass over the features fewer (docs/results/journal "Ninth pass"). In training
 mode it normalises by the batch's statistics and cannot fold.
 """
 

@@ -189,7 +189,7 @@ def cylinder_groups(
 
     On the CPU in float32 one compiled loop (models/native_conv.py) scans each seed's points
     once for all radii and stops when its cylinders are full: 0.25x the torch ops' time for
-    erf-cpu's four radii (docs/RESULTS.md "Ninth pass"). Its members are the torch ops' but
+    erf-cpu's four radii (docs/results/journal "Ninth pass"). Its members are the torch ops' but
     where float rounding puts a point on the other side of a cylinder's surface.
     """
     if native_conv.queries_cylinders(xyz, centers, rot, radii):

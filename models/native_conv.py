@@ -4,7 +4,7 @@ sums (forward, input and weight gradients) and kernel-map queries against a dens
 
 Why by hand: torch ops can only gather the pairs' rows into a buffer, multiply it offset by
 offset and scatter the products back, which leaves the conv at about a third of a plain
-matmul's FLOP/s on the CPU (docs/RESULTS.md "Sixth pass"); the fused loops read each row
+matmul's FLOP/s on the CPU (docs/results/journal "Sixth pass"); the fused loops read each row
 straight into registers. The queries, as torch ops, materialise (offsets, sites) index, hit
 and nonzero tensors; the loop writes the pairs. No maintained CPU library does either for
 these kernel maps. The cylinder query as torch ops builds every seed's frame of every point
@@ -53,7 +53,7 @@ NATIVE = "native"  # -march: the CPU the library runs on (tests also build a bas
 LANES = 8  # output columns a vector holds (kernel_map_conv.cpp kLanes)
 # Where W[k] is large and every offset has many pairs, MKL's per-offset matmuls on the gathered
 # rows match or beat the fused loop (the paper-size erf's 192-320 x 192 layers at 1.3k-12.7k
-# sites took 1.0-1.2x the torch ops' time, docs/RESULTS.md "Eighth pass"): those keep torch ops.
+# sites took 1.0-1.2x the torch ops' time, docs/results/journal "Eighth pass"): those keep torch ops.
 WIDE_WEIGHT = 32768  # Cin x Cout
 WIDE_PAIRS = 256  # pairs per kernel offset
 MAX_RADII = 8  # cylinder radii of one query (cylinder_query.cpp kMaxRadii)

@@ -70,7 +70,7 @@ class GraspNetwork(nn.Module):
         # GSNet's per-point 1x1 conv, run once per voxel (the points of a voxel share its
         # features) as one matmul, then read at the points. It and the backbone's final 1x1
         # conv are both linear, so they run as one (planes[-1] -> 3) map, and the backbone's
-        # C-d features are made at the seeds only (docs/RESULTS.md "Ninth pass"). No (B, N, C)
+        # C-d features are made at the seeds only (docs/results/journal "Ninth pass"). No (B, N, C)
         # point features: in training their copy, its gradient and the head's backward took
         # ~10 % of a step.
         final_weight, final_bias = self.backbone.final_linear()

@@ -6,7 +6,7 @@ Memory. A detection allocates and frees a few hundred tensors of 0.1-20 MB. With
 every block above the mmap threshold (128 KiB, adapting up to 32 MiB) is a fresh mmap and
 freed heap tops above 128 KiB go back to the kernel, so each detection faults its whole
 working set in again: 10-30 k minor page faults per detection, each paid in the kernel
-(docs/RESULTS.md, "Where a detection's time goes"). Raising both thresholds
+(docs/results/journal/2026-12-17-speed-first-pass.md). Raising both thresholds
 keeps those pages mapped from one detection to the next; RSS then stays at the largest
 working set instead of rising and falling. Capping the arenas bounds that plateau: glibc
 would otherwise keep one arena per thread that ran a detection (up to 8 per core).

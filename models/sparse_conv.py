@@ -29,7 +29,7 @@ compiled loops of models/native_conv.py), or, where that box is large or a query
 from sorted keys and torch.searchsorted; they are built once per (coordinates, kernel,
 stride) and kept in the ``MapCache`` that every tensor derived from one input shares.
 Compute per map, on the CPU in float32: the compiled kernel, which fuses gather, matmul and
-scatter (docs/RESULTS.md "Eighth pass"); elsewhere, or without a compiler: one index_select
+scatter (docs/results/journal "Eighth pass"); elsewhere, or without a compiler: one index_select
 of all input rows, one matmul per offset, one index_add_ (index_select, not fancy indexing:
 its backward is 5x faster, docs/CONVENTIONS.md).
 The gradients take the same paths: in C++ the input gradient is the same fused sum with

@@ -16,8 +16,8 @@ segment's largest box edge and size that edge (a small object's torque is small 
 the grasp: its term fades below SIZE_SCALE), a the approach's angle from straight down and
 w the grasp's width. The segment is the one the grasp's object_id names (the server's
 segmenter, ``return_objects``); a grasp without one keeps the other terms. The weights
-were chosen on scenes of objects no YCB benchmark holds (docs/RESULTS.md "Grasping in
-pybullet").
+were chosen on scenes of objects no YCB benchmark holds (docs/RESULTS.md "Table VI:
+grasping in pybullet").
 """
 
 from __future__ import annotations
