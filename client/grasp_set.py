@@ -131,6 +131,13 @@ class GraspSet:
         return self.rotations[:, :, 1]
 
     @property
+    def contact_points(self) -> np.ndarray:
+        """(N, 3) float64 centres of the contact lines, translation + depth * approach: where
+        graspnetAPI's evaluation closes the fingers."""
+        approaches = self.approaches.astype(np.float64)
+        return self.translations.astype(np.float64) + self.depths.astype(np.float64)[:, None] * approaches
+
+    @property
     def poses(self) -> np.ndarray:
         """(N, 4, 4) float32 homogeneous grasp-to-reference transforms."""
         poses = np.zeros((len(self), 4, 4), dtype=np.float32)

@@ -55,7 +55,7 @@ def centre_distances(grasps: GraspSet, segments: Sequence[Segment]) -> np.ndarra
     """(N,) each grasp's closing line's distance to its segment's centroid (m); NaN without one."""
     by_id = {s.id: s for s in segments}
     out = np.full(len(grasps), np.nan)
-    contact = grasps.translations.astype(np.float64) + grasps.depths[:, None] * grasps.approaches
+    contact = grasps.contact_points
     closing = grasps.closing_axes.astype(np.float64)
     for i, object_id in enumerate(grasps.object_ids.astype(np.int64)):
         segment = by_id.get(int(object_id))

@@ -97,8 +97,7 @@ def hand_poses(grasps: GraspSet, pad_offset: float | None = None) -> np.ndarray:
     T[:, :3, 0] = np.cross(closing, approach)
     T[:, :3, 1] = closing
     T[:, :3, 2] = approach
-    contact = grasps.translations.astype(np.float64) + grasps.depths.astype(np.float64)[:, None] * approach
-    T[:, :3, 3] = contact - pad_offset * approach
+    T[:, :3, 3] = grasps.contact_points - pad_offset * approach
     return T
 
 
