@@ -6,6 +6,7 @@ GRASPD_* once and an operator can still override one flag by hand (docs/DEPLOY.m
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields
@@ -31,7 +32,7 @@ MAX_SEEDS = 2048  # 2x the default 1024 seeds; the cost: bench/bench_detector.py
 MAX_RANGE_M = 80.0
 # Bounds on what a client may hold without sending work: a call that sends headers and no
 # message costs a coroutine and its HTTP/2 stream (~22 KB), no thread (server/servicer.py).
-MAX_CONCURRENT_RPCS = 1000  # calls held at once, idle ones included; more get RESOURCE_EXHAUSTED
+MAX_CALLS = 1000  # calls held at once, idle ones included; more get RESOURCE_EXHAUSTED
 MAX_STREAMS_PER_CONNECTION = 100  # calls one connection may hold open; more wait in the client
 REQUEST_READ_TIMEOUT_S = 30.0  # a request's message must arrive by then: 16 MiB at 5 Mbit/s
 HANDSHAKE_TIMEOUT_S = 5.0  # a TCP connection without its HTTP/2 (and TLS) handshake is closed then
@@ -99,13 +100,19 @@ class ServerConfig:
     collision_thresh: float = _setting(COLLISION_THRESH, "GRASPD_COLLISION_THRESH", float,
                                        "occupied fraction of the gripper that counts as a collision "
                                        f"(GSNet's: {GSNET_COLLISION_THRESH:g})")
+    max_calls: int = _setting(MAX_CALLS, "GRASPD_MAX_CALLS", int,
+                              "gRPC calls held at once on every method, idle ones included; more get "
+                              "RESOURCE_EXHAUSTED")
+    request_read_timeout: float = _setting(REQUEST_READ_TIMEOUT_S, "GRASPD_REQUEST_READ_TIMEOUT", float,
+                                           "seconds a call may take to send its request message (health's "
+                                           "included); later: DEADLINE_EXCEEDED")
     warmup: bool = True  # --no-warmup: report SERVING without a warm-up detection (tests)
 
     def __post_init__(self) -> None:
         for name in ("port", "metrics_port"):
             if (value := getattr(self, name)) > MAX_PORT:
                 raise ValueError(f"--{name.replace('_', '-')}: must be <= {MAX_PORT}, got {value}")
-        for name in ("port", "max_concurrency"):
+        for name in ("port", "max_concurrency", "max_calls"):
             if getattr(self, name) < 1:
                 raise ValueError(f"--{name.replace('_', '-')}: must be >= 1, got {getattr(self, name)}")
         for name in ("metrics_port", "max_queue", "torch_threads"):
@@ -114,6 +121,9 @@ class ServerConfig:
         for name in ("shutdown_delay", "grace_seconds", "collision_thresh"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"--{name.replace('_', '-')}: must be >= 0, got {getattr(self, name)}")
+        if not 0 < self.request_read_timeout < math.inf:
+            raise ValueError(f"--request-read-timeout: must be > 0 and finite, "
+                             f"got {self.request_read_timeout}")
         if (self.tls_cert is None) != (self.tls_key is None):
             raise ValueError("--tls-cert and --tls-key: give both or neither")
         if self.tls_client_ca is not None and self.tls_cert is None:

@@ -34,9 +34,9 @@ from graspd.models import native_conv
 from graspd.models.checkpoint_io import CheckpointError
 from graspd.models.collision_detector import CollisionConfig
 from graspd.models.process_settings import configure_process
+from graspd.server.bounded_reads import BoundedReadInterceptor
 from graspd.server.config import (
     GRPC_SERVER_OPTIONS,
-    MAX_CONCURRENT_RPCS,
     SERVER_LIMITS,
     ServerConfig,
     parse_config,
@@ -70,7 +70,8 @@ class GraspServer:
         self.native_conv = torch.device(config.device).type == "cpu" and native_conv.available()
         self.metrics.native_conv.set(int(self.native_conv))
         self.servicer = GraspDetectorServicer(self.engine, SERVER_LIMITS, self.metrics,
-                                              config.max_concurrency + config.max_queue)
+                                              config.max_concurrency + config.max_queue,
+                                              config.request_read_timeout)
         _check_port_free(config.bind_host, config.port)
         self._loop = asyncio.new_event_loop()
         threading.Thread(target=self._loop.run_forever, name="graspd-grpc", daemon=True).start()
@@ -92,9 +93,11 @@ class GraspServer:
         config = self.config
         self.health = health.aio.HealthServicer()
         await self._set_health(health_pb2.HealthCheckResponse.NOT_SERVING)
-        interceptors = [TokenAuthInterceptor(token, self.metrics)] if token else []
+        interceptors: list[grpc.aio.ServerInterceptor] = [BoundedReadInterceptor(config.request_read_timeout)]
+        if token:
+            interceptors.append(TokenAuthInterceptor(token, self.metrics))
         self.server = grpc.aio.server(interceptors=interceptors, options=GRPC_SERVER_OPTIONS,
-                                      maximum_concurrent_rpcs=MAX_CONCURRENT_RPCS)
+                                      maximum_concurrent_rpcs=config.max_calls)
         self.server.add_generic_rpc_handlers((self.servicer.handler(),))
         health_pb2_grpc.add_HealthServicer_to_server(self.health, self.server)
         reflection.enable_server_reflection(

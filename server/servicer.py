@@ -10,7 +10,7 @@ the handler, not by grpc, so that bad bytes are the client's error and are count
 
 The methods are coroutines on grpc.aio's event loop, registered as stream-unary so that each
 decides before it reads its request: a call that sends headers and no message holds no
-thread (health keeps answering), waits at most REQUEST_READ_TIMEOUT_S for it, and a
+thread (health keeps answering), waits at most --request-read-timeout for it, and a
 detection that would find every slot and queue place taken is refused before its message is
 read or parsed. Parsing, decoding, detection and encoding run on request threads, one per
 admitted request, off the loop.
@@ -33,12 +33,10 @@ from graspd.client.argtypes import package_version
 from graspd.client.gripper import GripperSpec
 from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
 from graspd.server.auth import BearerToken
-from graspd.server.config import REQUEST_READ_TIMEOUT_S
+from graspd.server.bounded_reads import read_request
 from graspd.server.engine import Admission, DetectionEngine
 from graspd.server.errors import (
-    DeadlineExceededError,
     InvalidInputError,
-    MessageRefusedError,
     NotReadyError,
     OverloadedError,
     status_of,
@@ -52,9 +50,11 @@ SERVICE_NAME = pb.DESCRIPTOR.services_by_name["GraspDetector"].full_name
 
 class GraspDetectorServicer:
     def __init__(self, engine: DetectionEngine, limits: InputLimits, metrics: ServerMetrics,
-                 request_threads: int) -> None:
-        """request_threads: as many as the engine admits requests (slots + queue places)."""
+                 request_threads: int, read_timeout_s: float) -> None:
+        """request_threads: as many as the engine admits requests (slots + queue places);
+        read_timeout_s: how long a call may take to send its message."""
         self.engine = engine
+        self.read_timeout_s = read_timeout_s
         self.limits = limits
         self.metrics = metrics
         self.gripper: GripperSpec = engine.detector.collision.gripper
@@ -116,7 +116,7 @@ class GraspDetectorServicer:
             try:
                 if detection:
                     self._refuse_unless_ready()
-                raw = await _read_request(requests, context)
+                raw = await read_request(requests, context, self.read_timeout_s)
                 admission = self.engine.admit() if detection else None
             except Exception as err:  # noqa: BLE001 - every failure gets a status
                 await context.abort(*self._count(rpc, call, err))
@@ -189,30 +189,6 @@ class RequestCall:
     def is_active(self) -> bool:
         remaining = self.time_remaining()
         return not self.gone.is_set() and (remaining is None or remaining > 0)
-
-
-async def _read_request(requests: AsyncIterator[bytes], context: grpc.aio.ServicerContext) -> bytes:
-    """The call's request message, if it arrives within REQUEST_READ_TIMEOUT_S: a call that
-    sends headers and then nothing must not be held for ever."""
-    try:
-        return await asyncio.wait_for(anext(requests), REQUEST_READ_TIMEOUT_S)
-    except TimeoutError:
-        raise DeadlineExceededError(f"request: no message within {REQUEST_READ_TIMEOUT_S:g} s of the "
-                                    "call's start") from None
-    except StopAsyncIteration:
-        pass
-    # No message: the client ended its side without one, or grpc already ended the call (a
-    # message over the size limit, or a client that left mid-upload); grpc tells the two
-    # apart only by whether the call still takes a write.
-    try:
-        await context.send_initial_metadata(())
-    except Exception:  # noqa: BLE001 - grpc's ExecuteBatchError: the call is over
-        remaining = context.time_remaining()
-        if remaining is not None and remaining <= 0:
-            raise DeadlineExceededError("request: the deadline passed before the message arrived") from None
-        raise MessageRefusedError("request: ended by grpc before it was read (larger than the "
-                                  "message limit, or the client left)") from None
-    raise InvalidInputError("request: the call carried no request message")
 
 
 class _InFlight:

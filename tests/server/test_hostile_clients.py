@@ -70,6 +70,41 @@ def test_idle_calls_take_no_thread_health_and_detections_go_on(start_server) -> 
             channel.close()
 
 
+def test_the_call_cap_refuses_and_idle_health_calls_end_at_the_read_limit(start_server) -> None:
+    # grpc's own health service read its message unbounded: idle Check / Watch calls held
+    # places under the call cap until their connection aged out (30 min).
+    server = start_server("--max-calls", "8", "--request-read-timeout", "2")
+    held = [idle_calls(server.target, "/grpc.health.v1.Health/Check", 6),
+            idle_calls(server.target, "/grpc.health.v1.Health/Watch", 2)]
+    try:
+        time.sleep(0.5)
+        with pytest.raises(grpc.RpcError) as refused:
+            health_check(server.target)
+        assert refused.value.code() == grpc.StatusCode.RESOURCE_EXHAUSTED  # the ninth call
+        for _, _, calls in held:
+            for call in calls:
+                with pytest.raises(grpc.RpcError) as ended:
+                    call.result(timeout=30)
+                assert ended.value.code() == grpc.StatusCode.DEADLINE_EXCEEDED, ended.value.details()
+                assert "no message within 2 s" in ended.value.details()
+        assert health_check(server.target) == health_pb2.HealthCheckResponse.SERVING  # places free again
+    finally:
+        for channel, never, _ in held:
+            never.set()
+            channel.close()
+
+
+def test_health_watch_still_streams_its_status(grasp_server) -> None:
+    # Watch is served as a request-streaming method now: a real Watch call must not notice.
+    channel = grpc.insecure_channel(grasp_server.target, options=OWN_CONNECTION)
+    try:
+        replies = health_pb2_grpc.HealthStub(channel).Watch(health_pb2.HealthCheckRequest(), timeout=10)
+        assert next(replies).status == health_pb2.HealthCheckResponse.SERVING
+        replies.cancel()
+    finally:
+        channel.close()
+
+
 def stub_on(channel: grpc.Channel):
     from graspd.client.proto.graspd.v1 import graspd_pb2_grpc as pb_grpc
 
@@ -222,6 +257,9 @@ def test_an_ipv6_host_needs_no_brackets(server_checkpoint) -> None:
     (["--metrics-port", "65536"], "grasp-server: --metrics-port: must be <= 65535, got 65536"),
     (["--port", "many"], "grasp-server: error: argument --port: invalid int value: 'many'"),
     (["--no-such-flag"], "grasp-server: error: unrecognized arguments: --no-such-flag"),
+    (["--max-calls", "0"], "grasp-server: --max-calls: must be >= 1, got 0"),
+    (["--request-read-timeout", "inf"],
+     "grasp-server: --request-read-timeout: must be > 0 and finite, got inf"),
 ])
 def test_every_flag_error_is_one_line_and_exit_2(flags, message) -> None:
     result = subprocess.run(server_command(*flags), capture_output=True, text=True, timeout=120)
