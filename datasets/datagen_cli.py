@@ -6,49 +6,26 @@
     grasp-datagen merge --out DIR SHARD_DIR...
     grasp-datagen check DIR
 
-Deterministic from the seed (scene i uses SeedSequence([seed, split, i])) and resumable:
-objects already annotated and scenes marked COMPLETE are kept. Only the objects the scenes
-draw are annotated. ``--shard INDEX/COUNT`` makes scenes i with i % COUNT == INDEX, the same
-scenes an unsharded run makes, so shards run on separate machines (a Kubernetes Indexed
-Job, docs/DEPLOY.md); ``merge`` joins their folders into the dataset one run would have
-written, byte for byte, and ``check`` says whether a folder holds every scene and label.
-Layout and keys: datasets.dataset_format.
+Deterministic from the seed and resumable (datasets.pipeline). ``--shard INDEX/COUNT``
+makes scenes i with i % COUNT == INDEX, the same scenes an unsharded run makes, so shards
+run on separate machines (a Kubernetes Indexed Job, docs/DEPLOY.md); ``merge`` joins their
+folders into the dataset one run would have written, byte for byte, and ``check`` says
+whether a folder holds every scene and label. Layout and keys: datasets.dataset_format.
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import os
 import sys
 from pathlib import Path
 
-from tqdm import tqdm
-
 from graspd.client.argtypes import add_version_flag, reports_os_errors
-from graspd.client.files import ensure_writable
-from graspd.datasets.dataset_format import (
-    SPLITS,
-    DatasetInfo,
-    ObjectEntry,
-    dataset_problems,
-    default_ycb_dir,
-    merge_shards,
-    mesh_uri,
-)
-from graspd.datasets.generation import (
-    DATAGEN_LABEL_POINTS,
-    OBJECT_SET_SEED,
-    DatagenConfig,
-    SceneTiming,
-    generate_scene,
-    labellable,
-)
-from graspd.labels.annotation import AnnotationConfig
-from graspd.labels.annotation_jobs import AnnotateJob, output_path, run_job
-from graspd.labels.processes import run_jobs
-from graspd.sim_client.objects import DEFAULT_PRIMITIVES, object_set
-from graspd.sim_client.rendering import DepthNoise
+from graspd.datasets.dataset_format import SPLITS, default_ycb_dir, merge_shards
+from graspd.datasets.generation import DATAGEN_LABEL_POINTS
+from graspd.datasets.pipeline import DatasetRunConfig, RunRefusedError, dataset_check, generate_dataset
+from graspd.sim_client.objects import DEFAULT_PRIMITIVES
+
+PROG = "grasp-datagen"
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -89,24 +66,7 @@ def shard_spec(text: str) -> tuple[int, int]:
     return index, count
 
 
-def extends_existing(root: Path, args: argparse.Namespace) -> str | None:
-    """Why this run cannot continue the dataset already at root (None: it can, or there is
-    none). Complete scenes are kept on a rerun, so a rerun must make the same scenes; it may
-    add scenes but not drop any (dataset.json would then leave out their objects)."""
-    if not (root / "dataset.json").is_file():
-        return None
-    info = DatasetInfo.load(root)
-    for flag, held, asked in (("--split", info.split, args.split), ("--seed", info.seed, args.seed),
-                              ("--views", info.views_per_scene, args.views)):
-        if held != asked:
-            return f"--out {root} holds a dataset of {flag} {held}, not {asked}: use another --out"
-    if args.scenes < info.num_scenes:
-        return (f"--scenes {args.scenes} is fewer than the {info.num_scenes} scenes --out {root} "
-                "holds: pass at least as many (training reads a prefix with grasp-train --scenes)")
-    return None
-
-
-@reports_os_errors("grasp-datagen")
+@reports_os_errors(PROG)
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == ["merge"]:
@@ -115,55 +75,19 @@ def main(argv: list[str] | None = None) -> int:
         return check_main(argv[1:])
     args = parse_args(argv)
     if args.scenes < 1 or args.views < 1 or args.workers < 1:
-        print("grasp-datagen: --scenes, --views and --workers must be >= 1", file=sys.stderr)
+        print(f"{PROG}: --scenes, --views and --workers must be >= 1", file=sys.stderr)
         return 2
-    root: Path = args.out
+    config = DatasetRunConfig(
+        root=args.out, split=args.split, num_scenes=args.scenes, views=args.views, seed=args.seed,
+        workers=args.workers, objects=args.objects, primitives=args.primitives, shaped=args.shaped,
+        household=args.household, shard=args.shard, points=args.points, ycb=args.ycb, noise=not args.no_noise)
     try:
-        problem = extends_existing(root, args)
-        if problem:
-            print(f"grasp-datagen: {problem}", file=sys.stderr)
-            return 2
-        ensure_writable(root / "objects", "--out", directory=True)
-        models = object_set(args.split, cache_dir=root / "objects" / "meshes", ycb_dir=args.ycb,
-                            num_primitives=args.primitives, num_shaped=args.shaped,
-                            num_household=args.household,
-                            seed=OBJECT_SET_SEED, limit=args.objects)
-    except (ValueError, FileNotFoundError) as err:
-        print(f"grasp-datagen: {err}", file=sys.stderr)
+        result = generate_dataset(config, warn=lambda message: print(f"{PROG}: {message}", file=sys.stderr))
+    except RunRefusedError as err:
+        print(f"{PROG}: {err}", file=sys.stderr)
         return 2
-    models, skipped = labellable(models)
-    for name, reason in skipped:
-        print(f"grasp-datagen: leaving {name} out of the pool: {reason}", file=sys.stderr)
-    if not models:
-        print("grasp-datagen: no object of the pool has a usable mesh", file=sys.stderr)
-        return 2
-    noise = DepthNoise(enabled=not args.no_noise)
-    config = DatagenConfig(root, args.split, args.scenes, args.views, args.seed, noise=noise)
-    shard, shards = args.shard
-    scene_ids = list(range(shard, args.scenes, shards))
-    used = config.objects_used(models, scene_ids)
-    annotation = AnnotationConfig(num_points=args.points)
-    threads = 0 if args.workers == 1 else max(1, (os.cpu_count() or 1) // args.workers)
-    jobs = [AnnotateJob(m.mesh, root / "objects", m.scale, annotation, threads, name=m.name) for m in used]
-    for _ in tqdm(run_jobs(run_job, [(j,) for j in jobs], args.workers), total=len(jobs),
-                  desc=f"annotating {len(used)} of {len(models)} objects", unit="obj"):
-        pass
-    DatasetInfo(
-        split=args.split, seed=args.seed, views_per_scene=args.views, intrinsics=config.intrinsics,
-        depth_noise=dataclasses.asdict(noise), annotation_config=annotation.to_json(),
-        objects={m.name: ObjectEntry(mesh_uri(m.mesh, root, args.ycb), m.scale, m.source,
-                                     str(output_path(Path("objects"), m.name))) for m in used},
-        num_scenes=args.scenes).save(root)
-    scenes = [(config, models, i) for i in scene_ids]
-    timings: list[SceneTiming] = list(tqdm(run_jobs(generate_scene, scenes, args.workers), total=len(scenes),
-                                           desc="scenes", unit="scene"))
-    done = [t for t in timings if not t.skipped]
-    frames = sum(t.frames for t in done)
-    if frames:
-        print(f"{len(done)} scenes, {frames} frames: {sum(t.seconds_total for t in done) / frames:.2f} s "
-              f"per frame in all, {sum(t.seconds_labels for t in done) / frames:.2f} s per frame of labels")
-    part = f", shard {shard}/{shards}: {len(scene_ids)} scenes" if shards > 1 else ""
-    print(f"dataset: {root} ({args.split}, {args.scenes} scenes x {args.views} views{part})")
+    for line in result.summary_lines():
+        print(line)
     return 0
 
 
@@ -187,10 +111,7 @@ def check_main(argv: list[str]) -> int:
                                      description="does a dataset folder hold every scene and label?")
     parser.add_argument("root", type=Path)
     args = parser.parse_args(argv)
-    try:
-        problems = dataset_problems(args.root)
-    except (ValueError, FileNotFoundError) as err:
-        problems = [str(err)]
+    problems = dataset_check(args.root)
     for problem in problems:
         print(f"grasp-datagen check: {problem}", file=sys.stderr)
     if not problems:

@@ -105,12 +105,11 @@ def tiny_model_config(name: str = "tiny", num_seeds: int = 128, num_points: int 
 @pytest.fixture(scope="session")
 def tiny_dataset(tmp_path_factory) -> Path:
     """A real grasp-datagen run: 1 scene x 2 views of 3 train objects at 30 label points."""
-    from graspd.datasets.datagen_cli import main as datagen_main
+    from graspd.datasets.pipeline import DatasetRunConfig, generate_dataset
 
     root = tmp_path_factory.mktemp("tiny_dataset")
-    args = ["--out", str(root), "--split", "train", "--scenes", "1", "--views", "2", "--objects", "3",
-            "--points", "30", "--seed", "0"]
-    assert datagen_main(args) == 0
+    config = DatasetRunConfig(root, "train", num_scenes=1, views=2, objects=3, points=30, seed=0)
+    generate_dataset(config, warn=pytest.fail)
     return root
 
 

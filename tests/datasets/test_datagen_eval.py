@@ -8,8 +8,16 @@ import shutil
 import numpy as np
 import pytest
 
-from graspd.datasets.dataset_format import DatasetInfo, FrameRecord, SceneRecord, frame_path, scene_dir
+from graspd.datasets.dataset_format import (
+    DatasetInfo,
+    FrameRecord,
+    SceneRecord,
+    frame_path,
+    merge_shards,
+    scene_dir,
+)
 from graspd.datasets.generation import OBJECT_SET_SEED, DatagenConfig, generate_scene
+from graspd.datasets.pipeline import DatasetRunConfig, RunRefusedError, dataset_check, generate_dataset
 from graspd.datasets.samples import SampleConfig, SceneDataset
 from graspd.evaluation.eval_cli import main as eval_main
 from graspd.models.checkpoint_io import file_version
@@ -126,20 +134,22 @@ def test_grasp_eval_runs_a_checkpoint_with_and_without_gbs(tiny_dataset, tmp_pat
         assert exit_.value.code == 2
 
 
-def test_two_shards_merged_are_the_unsharded_dataset_byte_for_byte(tmp_path, capsys) -> None:
-    from graspd.datasets.datagen_cli import main as datagen_main
+def test_two_shards_merged_are_the_unsharded_dataset_byte_for_byte(tmp_path) -> None:
+    def run(root, **settings) -> list[str]:
+        config = DatasetRunConfig(root, "train", **{**common, **settings})
+        return generate_dataset(config, warn=pytest.fail).summary_lines()  # no object left out
 
-    common = ["--split", "train", "--scenes", "3", "--views", "1", "--objects", "3", "--points", "30",
-              "--seed", "0"]
-    assert datagen_main(["--out", str(tmp_path / "whole"), *common]) == 0
+    common = dict(num_scenes=3, views=1, objects=3, points=30, seed=0)
+    whole_lines = run(tmp_path / "whole")
+    assert whole_lines[0].startswith("3 scenes, 3 frames: ")
+    assert whole_lines[1] == f"dataset: {tmp_path / 'whole'} (train, 3 scenes x 1 views)"
     for index in (0, 1):
-        assert datagen_main(["--out", str(tmp_path / f"shard{index}"), *common, "--shard", f"{index}/2"]) == 0
+        lines = run(tmp_path / f"shard{index}", shard=(index, 2))
+        assert lines[-1].endswith(f", shard {index}/2: {2 - index} scenes)")
     assert not (scene_dir(tmp_path / "shard0", 1)).exists()  # scene 1 is shard 1's
-    assert datagen_main(["check", str(tmp_path / "shard0")]) == 1
-    assert "1 of 3 scenes are not complete: 1" in capsys.readouterr().err
-    assert datagen_main(["merge", "--out", str(tmp_path / "merged"), str(tmp_path / "shard0"),
-                         str(tmp_path / "shard1")]) == 0
-    assert datagen_main(["check", str(tmp_path / "merged")]) == 0
+    assert dataset_check(tmp_path / "shard0") == ["1 of 3 scenes are not complete: 1"]
+    merge_shards([tmp_path / "shard0", tmp_path / "shard1"], tmp_path / "merged")
+    assert dataset_check(tmp_path / "merged") == []
 
     def files(root):
         return {p.relative_to(root): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
@@ -152,35 +162,43 @@ def test_two_shards_merged_are_the_unsharded_dataset_byte_for_byte(tmp_path, cap
     drawn = {o.name for i in range(3) for o in SceneRecord.load(scene_dir(tmp_path / "whole", i)).objects}
     assert drawn <= set(info.objects) and all((tmp_path / "whole" / e.annotation).is_file()
                                               for e in info.objects.values())
-    # A rerun continues the dataset there: it may add scenes, not drop any or make them otherwise.
-    capsys.readouterr()
-    assert datagen_main(["--out", str(tmp_path / "whole"), *common[:3], "2", *common[4:]]) == 2
-    assert "--scenes 2 is fewer than the 3 scenes" in capsys.readouterr().err
-    assert datagen_main(["--out", str(tmp_path / "whole"), *common[:-1], "1"]) == 2
-    assert "holds a dataset of --seed 0, not 1" in capsys.readouterr().err
+    # A rerun keeps the COMPLETE scenes (no seconds per frame: nothing made) and every file.
+    assert run(tmp_path / "whole") == whole_lines[1:]
+    assert files(tmp_path / "whole") == whole
+    # It may add scenes, not drop any or make them otherwise.
+    with pytest.raises(RunRefusedError, match="--scenes 2 is fewer than the 3 scenes"):
+        run(tmp_path / "whole", num_scenes=2)
+    with pytest.raises(RunRefusedError, match="holds a dataset of --seed 0, not 1"):
+        run(tmp_path / "whole", seed=1)
     assert files(tmp_path / "whole") == whole
 
 
-def test_shaped_objects_enter_a_generated_dataset_with_labels(tmp_path) -> None:
+def test_shaped_objects_enter_a_generated_dataset_with_labels(tmp_path, capsys) -> None:
     from graspd.datasets.datagen_cli import main as datagen_main
 
     out = tmp_path / "shaped"
     # A pool of one random_urdf and one shaped object (--shaped, no primitives).
     assert datagen_main(["--out", str(out), "--split", "train", "--scenes", "1", "--views", "1", "--objects",
                          "2", "--primitives", "0", "--shaped", "1", "--points", "30", "--seed", "0"]) == 0
+    printed = capsys.readouterr().out.splitlines()
+    assert printed[-2].startswith("1 scenes, 1 frames: ")
+    assert printed[-1] == f"dataset: {out} (train, 1 scenes x 1 views)"
     info = DatasetInfo.load(out)
     assert set(info.objects) == {"random_urdf_000", "shaped_bottle_0000"}
     assert "shaped_bottle_0000" in {o.name for o in SceneRecord.load(scene_dir(out, 0)).objects}
     with np.load(out / info.objects["shaped_bottle_0000"].annotation) as labels:
         assert labels["points"].shape == (30, 3) and (labels["mu"] > 0).any(axis=(1, 2, 3)).mean() > 0.5
+    assert datagen_main(["check", str(out)]) == 0
+    assert capsys.readouterr().out == f"{out}: complete\n"
 
 
 def test_merge_refuses_shards_of_different_generations(tmp_path, capsys) -> None:
     from graspd.datasets.datagen_cli import main as datagen_main
 
-    common = ["--split", "train", "--scenes", "2", "--views", "1", "--objects", "2", "--points", "30"]
-    assert datagen_main(["--out", str(tmp_path / "a"), *common, "--seed", "0", "--shard", "0/2"]) == 0
-    assert datagen_main(["--out", str(tmp_path / "b"), *common, "--seed", "1", "--shard", "1/2"]) == 0
+    for name, seed, shard in (("a", 0, (0, 2)), ("b", 1, (1, 2))):
+        config = DatasetRunConfig(tmp_path / name, "train", 2, views=1, seed=seed, objects=2, points=30,
+                                  shard=shard)
+        generate_dataset(config, warn=pytest.fail)
     shards = [str(tmp_path / "a"), str(tmp_path / "b")]
     assert datagen_main(["merge", "--out", str(tmp_path / "m"), *shards]) == 1
     assert "seed 1 differs" in capsys.readouterr().err
