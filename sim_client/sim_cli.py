@@ -10,50 +10,33 @@ Rounds use the scene seeds S, S+1, ..., S+N-1, so two runs with the same --seed 
 same scenes. Without --server or --planner a grasp-server is started here on the shipped
 models (or --checkpoint). Writes OUT/report.json (every attempt: scene, grasp, score,
 width, outcome, timings), OUT/report.md (the table) and, with --video, a GIF and a PNG
-strip of each attempt in OUT/videos/. Exit codes: 0 ok, 2 bad arguments, 1 the run failed (server, planner).
+strip of each attempt in OUT/videos/ (sim_client.benchmark). Exit codes: 0 ok, 2 bad
+arguments, 1 the run failed (server, planner).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
-import time
-from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
-from dataclasses import asdict
+from collections.abc import Sequence
 from pathlib import Path
 
-from tqdm import tqdm
-
 from graspd.client.argtypes import add_version_flag, at_least, reports_os_errors
-from graspd.client.files import ensure_writable, write_text_atomic
-from graspd.client.local_server import LocalServer
-from graspd.client.sdk import GraspClient, GraspdError
-from graspd.sim_client.clutter_removal import (
-    SCENE_KINDS,
-    YCB_KINDS,
-    AttemptRecord,
-    BenchmarkConfig,
-    run_round,
-    scene_models,
-)
+from graspd.client.files import ensure_writable
+from graspd.client.sdk import GraspdError
+from graspd.sim_client.benchmark import BenchmarkRun, ServerSource, run_benchmark
+from graspd.sim_client.clutter_removal import SCENE_KINDS, YCB_KINDS, BenchmarkConfig, scene_models
 from graspd.sim_client.grasp_choice import MAX_APPROACH_ANGLE_DEG, ChoiceConfig
 from graspd.sim_client.grasp_execution import ExecutionConfig
 from graspd.sim_client.grasp_ranking import RankingWeights
 from graspd.sim_client.hand_collision import HandCheckConfig
-from graspd.sim_client.objects import ObjectModel
 from graspd.sim_client.occupancy import ShadowConfig
 from graspd.sim_client.panda_hand import FINGER_FORCE
-from graspd.sim_client.planners import Planner, ServerPlanner, load_planner
+from graspd.sim_client.planners import load_planner
 from graspd.sim_client.rendering import DepthNoise
-from graspd.sim_client.scene import Scene
-from graspd.sim_client.sim_metrics import markdown_table, summarize
-from graspd.sim_client.video import AttemptVideo
 
 PROG = "grasp-sim"
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
-REPORT_VERSION = 1
 
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
@@ -128,88 +111,6 @@ def _weights(text: str) -> RankingWeights:
         raise argparse.ArgumentTypeError(f"{text!r}: {err}") from None
 
 
-@contextmanager
-def _planner(args: argparse.Namespace, user_planner: Planner | None) -> Iterator[tuple[Planner, str]]:
-    """The planner and its label; a started server lives as long as the context."""
-    if user_planner is not None:
-        yield user_planner, args.label or args.planner
-        return
-    server = None
-    target = args.server
-    if target is None:
-        flags = [*(["--checkpoint", str(args.checkpoint)] if args.checkpoint else []), *args.server_flag]
-        args.out.mkdir(parents=True, exist_ok=True)
-        server = LocalServer(flags, log=args.out / "server.log")
-    try:
-        if server is not None:
-            server.wait_serving()
-            target = server.target
-        with GraspClient(target, timeout=120.0) as client:
-            model = next(m for m in client.model_info().models if m.kind == "grasp")
-            label = args.label or model.name + ("+GBS" if args.balanced else "")
-            yield ServerPlanner(client, balanced=args.balanced, num_seeds=args.seeds,
-                                segments=not args.no_ranking), label
-    finally:
-        if server is not None:
-            server.stop()
-
-
-def _attempt_line(record: AttemptRecord) -> str:
-    g = record.grasp
-    grasp = (f"score {g['score']:.3f} width {100 * g['width']:.1f} cm angle {g['approach_angle_deg']:.0f} deg"
-             if g else f"{record.candidates} candidates, rejected {record.rejected}")
-    target = f" on {record.target}" if record.target else ""
-    seconds = " ".join(f"{k} {v:.2f}" for k, v in record.seconds.items())
-    return (f"{record.scene} seed {record.seed} attempt {record.attempt}: {record.outcome}{target} "
-            f"({grasp}; s: {seconds})")
-
-
-def run(args: argparse.Namespace, config: BenchmarkConfig, models: list[ObjectModel],
-        user_planner: Planner | None) -> int:
-    args.out.mkdir(parents=True, exist_ok=True)
-    videos = args.out / "videos"
-    if args.video:
-        videos.mkdir(exist_ok=True)
-    started = time.perf_counter()
-    with _planner(args, user_planner) as (planner, label):
-        current: dict[str, AttemptVideo] = {}
-
-        def hook_factory(scene: Scene, attempt: int) -> Callable[[int], None] | None:
-            if not args.video:
-                return None
-            current["video"] = AttemptVideo(scene)
-            return current["video"]
-
-        rounds = []
-        progress = tqdm(range(args.seed, args.seed + args.rounds), desc=f"{label} {args.scenes}",
-                        unit="round", file=sys.stderr)
-
-        def on_attempt(record: AttemptRecord) -> None:
-            tqdm.write(_attempt_line(record), file=sys.stdout)
-            if args.video and record.grasp is not None:
-                name = f"{record.scene}-seed{record.seed:04d}-attempt{record.attempt:02d}-{record.outcome}"
-                current["video"].save(videos / f"{name}.gif")
-                current["video"].save_strip(videos / f"{name}.png")
-
-        for seed in progress:
-            record = run_round(args.scenes, seed, planner, models, config, on_attempt, hook_factory, args.gui)
-            rounds.append(record.to_dict())
-            summary = summarize(rounds)
-            progress.set_postfix(sr=f"{summary['sr']['rate'] or 0:.2f}",
-                                 completion=f"{summary['completion']['rate'] or 0:.2f}")
-    summary = summarize(rounds)
-    report = {"version": REPORT_VERSION, "planner": label, "scenes": args.scenes, "first_seed": args.seed,
-              "config": asdict(config), "wall_seconds": time.perf_counter() - started,
-              "summary": summary, "rounds": rounds}
-    write_text_atomic(args.out / "report.json", json.dumps(report, indent=1))
-    table = markdown_table([(label, summary)])
-    write_text_atomic(args.out / "report.md", f"# {label} on {args.rounds} {args.scenes} scenes "
-                                          f"(seeds {args.seed}..{args.seed + args.rounds - 1})\n\n{table}")
-    print(table, end="")
-    print(f"wrote {args.out / 'report.json'} and {args.out / 'report.md'}")
-    return EXIT_OK
-
-
 @reports_os_errors(PROG)
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
@@ -224,15 +125,23 @@ def main(argv: Sequence[str] | None = None) -> int:
                                  execution=ExecutionConfig(finger_force=args.finger_force),
                                  check=HandCheckConfig(shadow=shadow))
         models = scene_models(args.scenes, args.ycb)
-        user_planner = load_planner(args.planner) if args.planner is not None else None
+        checkpoint = ["--checkpoint", str(args.checkpoint)] if args.checkpoint else []
+        planner = (load_planner(args.planner) if args.planner is not None else
+                   ServerSource(target=args.server, server_flags=(*checkpoint, *args.server_flag),
+                                balanced=args.balanced, num_seeds=args.seeds))
+        run = BenchmarkRun(config, rounds=args.rounds, first_seed=args.seed, out=args.out,
+                           label=args.label or args.planner, video=args.video, gui=args.gui)
     except (ValueError, FileNotFoundError) as err:
         print(f"{PROG}: {err}", file=sys.stderr)
         return EXIT_USAGE
     try:
-        return run(args, config, models, user_planner)
+        result = run_benchmark(run, models, planner)
     except (GraspdError, RuntimeError, TimeoutError, OSError) as err:
         print(f"{PROG}: {' '.join(str(err).split())}", file=sys.stderr)
         return EXIT_FAILED
+    print(result.table, end="")
+    print(f"wrote {result.json_path} and {result.markdown_path}")
+    return EXIT_OK
 
 
 if __name__ == "__main__":

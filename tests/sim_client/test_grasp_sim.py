@@ -1,5 +1,5 @@
-"""grasp-sim end to end: a real grasp-server on the shipped erf-cpu, rendered pybullet scenes,
-the Panda hand, the report; a plugged-in planner; bad arguments."""
+"""The benchmark end to end: a real grasp-server on the shipped erf-cpu, rendered pybullet scenes,
+the Panda hand, the report; grasp-sim with a plugged-in planner; bad arguments."""
 
 from __future__ import annotations
 
@@ -12,6 +12,8 @@ import pytest
 
 from graspd.client.local_server import LocalServer
 from graspd.models.shipped import SHIPPED_GRASP_CHECKPOINT
+from graspd.sim_client.benchmark import BenchmarkRun, ServerSource, run_benchmark
+from graspd.sim_client.clutter_removal import BenchmarkConfig, scene_models
 from graspd.sim_client.grasp_execution import OUTCOMES
 from graspd.sim_client.sim_cli import main
 
@@ -36,9 +38,15 @@ def run_sim(out: Path, *args: str) -> dict:
 
 
 def test_a_round_against_the_server_is_recorded_and_repeats_exactly(erf_server, tmp_path, capsys):
-    args = ("--scenes", "pile", "--rounds", "1", "--seed", "3", "--max-attempts", "3",
-            "--server", erf_server.target)
-    first = run_sim(tmp_path / "first", *args)
+    models = scene_models("pile", None)
+
+    def run_pile(out: Path) -> dict:
+        run = BenchmarkRun(BenchmarkConfig(scenes="pile", max_attempts=3), rounds=1, first_seed=3, out=out)
+        result = run_benchmark(run, models, ServerSource(target=erf_server.target))
+        assert result.markdown_path.read_text().endswith(result.table)
+        return json.loads(result.json_path.read_text())
+
+    first = run_pile(tmp_path / "first")
     printed = capsys.readouterr().out
     (round_,) = first["rounds"]
     attempts = round_["attempts"]
@@ -57,16 +65,20 @@ def test_a_round_against_the_server_is_recorded_and_repeats_exactly(erf_server, 
     assert len(round_["removed"]) == summary["sr"]["successes"]
     assert "| erf-cpu | 1 |" in (tmp_path / "first" / "report.md").read_text()
     # The same seed: the same scene, observations, grasps and outcomes.
-    second = run_sim(tmp_path / "second", *args)
+    second = run_pile(tmp_path / "second")
     strip = ("seconds", "detector_ms")
     assert [{k: v for k, v in a.items() if k not in strip} for a in second["rounds"][0]["attempts"]] == \
            [{k: v for k, v in a.items() if k not in strip} for a in attempts]
 
 
-def test_a_plugged_in_planner_runs_without_a_server_and_films_its_attempts(tmp_path, monkeypatch):
+def test_a_plugged_in_planner_runs_without_a_server_and_films_its_attempts(tmp_path, monkeypatch, capsys):
     monkeypatch.syspath_prepend(str(HERE))
     report = run_sim(tmp_path, "--scenes", "packed", "--rounds", "1", "--seed", "0", "--max-attempts", "2",
                      "--planner", "toy_planner:highest_point", "--video")
+    printed = capsys.readouterr().out
+    table, wrote = printed[printed.index("| planner |"):].rsplit("wrote ", 1)
+    assert (tmp_path / "report.md").read_text().endswith(table)
+    assert wrote == f"{tmp_path / 'report.json'} and {tmp_path / 'report.md'}\n"
     attempts = report["rounds"][0]["attempts"]
     assert report["planner"] == "toy_planner:highest_point" and len(attempts) >= 1
     gifs = sorted((tmp_path / "videos").glob("*.gif"))
