@@ -26,7 +26,7 @@ import open3d as o3d
 import torch
 from common import add_checkpoint_argument, add_ycb_argument  # bench/, beside this script
 
-from graspd.client.grasp_set import ROTATION, TRANSLATION, GraspSet
+from graspd.core.grasp_set import ROTATION, TRANSLATION, GraspSet
 from graspd.datasets.samples import cropped_cloud
 from graspd.evaluation.benchmark import DETECTOR_KEEP, LabelledFrame, SplitReader, evaluate_split
 from graspd.models.detector import DetectOptions, GraspDetector

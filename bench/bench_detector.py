@@ -39,7 +39,7 @@ from common import (  # bench/, beside this script
 from torch.utils.flop_counter import FlopCounterMode
 
 from graspd.client.argtypes import at_least
-from graspd.client.camera import REALSENSE_D435, depth_to_points
+from graspd.core.camera import REALSENSE_D435, depth_to_points
 from graspd.models import native_conv
 from graspd.models.config import model_config
 from graspd.models.detector import GRASPS_PER_SEED, DetectOptions, GraspDetector

@@ -14,8 +14,8 @@ import time
 import numpy as np
 from common import add_repeats_argument  # bench/, beside this script
 
-from graspd.client.discretisation import rotation_from_approach
-from graspd.client.grasp_set import GraspSet
+from graspd.core.discretisation import rotation_from_approach
+from graspd.core.grasp_set import GraspSet
 
 
 def detector_like_grasps(n: int, seed: int = 0) -> GraspSet:

@@ -32,10 +32,10 @@ from common import (  # bench/, beside this script
 )
 
 from graspd.client import wire
-from graspd.client.camera import CameraIntrinsics
 from graspd.client.local_server import free_port
 from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
 from graspd.client.sdk import GraspClient
+from graspd.core.camera import CameraIntrinsics
 from graspd.models.process_settings import configure_process
 from graspd.server.config import SERVER_LIMITS, parse_config
 from graspd.server.main import GraspServer

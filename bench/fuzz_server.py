@@ -40,11 +40,11 @@ from server_args import add_model_arguments, model_flags  # bench/, beside this 
 from soak_server import process_stats  # bench/, beside this script
 
 from graspd.client import wire
-from graspd.client.camera import CameraIntrinsics
 from graspd.client.local_server import LocalServer
 from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
 from graspd.client.proto.graspd.v1 import graspd_pb2_grpc as pb_grpc
 from graspd.client.sdk import GraspClient, GraspdError
+from graspd.core.camera import CameraIntrinsics
 
 INTRINSICS = CameraIntrinsics(160, 120, 154.0, 154.0, 80.0, 60.0)
 ALLOWED = {"OK", "INVALID_ARGUMENT", "RESOURCE_EXHAUSTED"}

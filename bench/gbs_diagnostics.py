@@ -32,7 +32,7 @@ from common import (  # bench/, beside this script
     add_ycb_argument,
 )
 
-from graspd.client.grasp_set import SCALE_SMALL_MAX
+from graspd.core.grasp_set import SCALE_SMALL_MAX
 from graspd.datasets.samples import cropped_cloud
 from graspd.evaluation.benchmark import SplitReader
 from graspd.models.decode import decode_grasps

@@ -27,7 +27,7 @@ from common import (  # bench/, beside this script
     add_ycb_argument,
 )
 
-from graspd.client.discretisation import DEPTHS
+from graspd.core.discretisation import DEPTHS
 from graspd.datasets.dataset_format import SceneRecord, scene_dir
 from graspd.evaluation.benchmark import SplitReader, detector_source
 from graspd.evaluation.protocol import EVAL_CONFIG, evaluate_frame

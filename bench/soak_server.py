@@ -28,10 +28,10 @@ import numpy as np
 from server_args import add_model_arguments, model_flags  # bench/, beside this script
 
 from graspd.client import wire
-from graspd.client.camera import REALSENSE_D435
 from graspd.client.local_server import LocalServer
 from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
 from graspd.client.proto.graspd.v1 import graspd_pb2_grpc as pb_grpc
+from graspd.core.camera import REALSENSE_D435
 
 SHORT_DEADLINE_S, LONG_DEADLINE_S = 0.4, 60.0
 SAMPLE_PERIOD_S = 5.0

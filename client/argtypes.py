@@ -56,7 +56,7 @@ def add_version_flag(parser: argparse.ArgumentParser) -> argparse.ArgumentParser
 def reports_os_errors(prog: str) -> Callable[[Callable[..., int]], Callable[..., int]]:
     """Wrap a command's main(argv) so that a file-system failure mid-run (a full disk, a folder
     gone read-only) ends it with one line and exit code 1, not a traceback; every file graspd
-    writes goes through client.files.atomic_output, so nothing half-written stays behind."""
+    writes goes through core.files.atomic_output, so nothing half-written stays behind."""
     def wrap(main: Callable[..., int]) -> Callable[..., int]:
         @functools.wraps(main)
         def run(argv: Sequence[str] | None = None) -> int:

@@ -25,11 +25,11 @@ import grpc
 from google.protobuf import json_format
 
 from graspd.client.argtypes import add_version_flag, at_least
-from graspd.client.files import describe_write_error, write_text_atomic
 from graspd.client.formatting import SHOWN_GRASPS, describe_model_info, grasp_table
 from graspd.client.render import render_grasps
 from graspd.client.scene_files import InputError, load_scene, read_text
 from graspd.client.sdk import DEFAULT_TARGET, ConnectionSettingError, GraspClient, GraspdError
+from graspd.core.files import describe_write_error, write_text_atomic
 
 PROG = "grasp-client"
 EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_UNREACHABLE = 0, 1, 2, 3

@@ -12,10 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
-from graspd.client.files import write_bytes_atomic
-from graspd.client.grasp_set import GraspSet
-from graspd.client.gripper import GRASPNET_GRIPPER, GripperSpec
-from graspd.client.plane import fit_plane
+from graspd.core.files import write_bytes_atomic
+from graspd.core.grasp_set import GraspSet
+from graspd.core.gripper import GRASPNET_GRIPPER, GripperSpec
+from graspd.core.plane import fit_plane
 
 # Edges of the unit cube [0,1]^3 as vertex-index pairs, vertices numbered by bits (x, y, z).
 _CUBE_EDGES = [(a, b) for a in range(8) for b in range(8) if a < b and bin(a ^ b).count("1") == 1]

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from graspd.client.camera import CameraIntrinsics, depth_to_points
+from graspd.core.camera import CameraIntrinsics, depth_to_points
 
 
 class InputError(Exception):

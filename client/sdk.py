@@ -25,11 +25,11 @@ import numpy as np
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
 from graspd.client import wire
-from graspd.client.camera import CameraIntrinsics
-from graspd.client.grasp_set import GraspSet
 from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
 from graspd.client.proto.graspd.v1 import graspd_pb2_grpc as pb_grpc
 from graspd.client.segments import Segment
+from graspd.core.camera import CameraIntrinsics
+from graspd.core.grasp_set import GraspSet
 
 DEFAULT_TARGET = "localhost:50051"
 DEFAULT_MAX_MESSAGE_BYTES = 64 * 1024 * 1024  # a 640 x 480 float32 cloud is 3.7 MB; leave room

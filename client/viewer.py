@@ -9,9 +9,9 @@ import sys
 
 import numpy as np
 
-from graspd.client.grasp_set import GraspSet
-from graspd.client.gripper import GRASPNET_GRIPPER, GripperSpec
 from graspd.client.render import gripper_segments, height_colours, rank_colours, support_plane
+from graspd.core.grasp_set import GraspSet
+from graspd.core.gripper import GRASPNET_GRIPPER, GripperSpec
 
 
 def scene_geometries(points: np.ndarray, grasps: GraspSet,

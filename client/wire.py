@@ -14,14 +14,14 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from graspd.client.camera import CameraIntrinsics
-from graspd.client.grasp_set import (
+from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
+from graspd.client.segments import Segment
+from graspd.core.camera import CameraIntrinsics
+from graspd.core.grasp_set import (
     GraspSet,
     quaternion_xyzw_to_rotation,
     rotation_to_quaternion_xyzw,
 )
-from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
-from graspd.client.segments import Segment
 
 _XYZ = np.dtype("<f4")
 _F32 = np.dtype("<f4")

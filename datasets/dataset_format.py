@@ -27,8 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from graspd.client.camera import CameraIntrinsics
-from graspd.client.files import save_npz, write_text_atomic
+from graspd.core.camera import CameraIntrinsics
+from graspd.core.files import save_npz, write_text_atomic
 
 FORMAT_NAME = "graspd-scenes"
 FORMAT_VERSION = 1

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from graspd.client.camera import REALSENSE_D435, CameraIntrinsics
+from graspd.core.camera import REALSENSE_D435, CameraIntrinsics
 from graspd.datasets.dataset_format import (
     SPLITS,
     FrameRecord,

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from graspd.client.camera import CameraIntrinsics
+from graspd.core.camera import CameraIntrinsics
 from graspd.labels.annotation import WIDTH_CODES
 from graspd.labels.force_closure import MU_LABEL, quantise_friction
 

@@ -23,7 +23,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from graspd.client.files import cache_dir
+from graspd.core.files import cache_dir
 
 STORE_VERSION = 1  # bump when the decoded arrays change meaning
 

@@ -34,8 +34,8 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from graspd.client.camera import CameraIntrinsics, depth_to_points
-from graspd.client.discretisation import DEPTHS, NUM_ANGLES, NUM_POINTS, NUM_VIEWS
+from graspd.core.camera import CameraIntrinsics, depth_to_points
+from graspd.core.discretisation import DEPTHS, NUM_ANGLES, NUM_POINTS, NUM_VIEWS
 from graspd.datasets.dataset_format import (
     DatasetInfo,
     FrameRecord,

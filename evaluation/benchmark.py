@@ -18,10 +18,10 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from graspd.client.camera import depth_to_points
-from graspd.client.discretisation import DEPTHS, NUM_ANGLES, NUM_VIEWS, bin_rotations
-from graspd.client.grasp_set import GraspSet
-from graspd.client.gripper import GRASPNET_GRIPPER
+from graspd.core.camera import depth_to_points
+from graspd.core.discretisation import DEPTHS, NUM_ANGLES, NUM_VIEWS, bin_rotations
+from graspd.core.grasp_set import GraspSet
+from graspd.core.gripper import GRASPNET_GRIPPER
 from graspd.datasets.dataset_format import (
     DatasetInfo,
     FrameRecord,

@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from graspd.client.argtypes import add_version_flag, at_least, reports_os_errors, unit_interval
-from graspd.client.files import ensure_writable, write_text_atomic
+from graspd.core.files import ensure_writable, write_text_atomic
 from graspd.datasets.graspnet_layout import CAMERAS, DEFAULT_CAMERA
 from graspd.evaluation.benchmark import (
     GROUND_TRUTH,

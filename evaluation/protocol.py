@@ -31,7 +31,7 @@ from typing import Literal
 import numpy as np
 import open3d as o3d
 
-from graspd.client.grasp_set import (
+from graspd.core.grasp_set import (
     NMS_ROTATION_THRESH,
     NMS_TRANSLATION_THRESH,
     OBJECT_ID,
@@ -39,7 +39,7 @@ from graspd.client.grasp_set import (
     GraspSet,
     width_class_masks,
 )
-from graspd.client.gripper import GRASPNET_GRIPPER, GripperSpec
+from graspd.core.gripper import GRASPNET_GRIPPER, GripperSpec
 from graspd.labels.force_closure import MU_EVAL, grasp_friction
 from graspd.labels.object_mesh import ObjectMesh
 from graspd.labels.scene_labels import TABLE_SIZE

@@ -27,10 +27,10 @@ from pathlib import Path
 
 import numpy as np
 
-from graspd.client.discretisation import DEPTHS, bin_rotations
-from graspd.client.files import cache_dir
-from graspd.client.grasp_set import GraspSet
 from graspd.client.segments import Segment
+from graspd.core.discretisation import DEPTHS, bin_rotations
+from graspd.core.files import cache_dir
+from graspd.core.grasp_set import GraspSet
 from graspd.labels.annotation import GRASPNESS_MAX_MU, AnnotationConfig, ObjectAnnotation
 from graspd.labels.annotation_jobs import AnnotateJob, run_job
 from graspd.labels.object_mesh import ObjectMesh, load_object_mesh

@@ -17,8 +17,8 @@ from pathlib import Path
 from tqdm import tqdm
 
 from graspd.client.argtypes import add_version_flag, reports_os_errors
-from graspd.client.files import ensure_writable
-from graspd.client.gripper import GRIPPERS
+from graspd.core.files import ensure_writable
+from graspd.core.gripper import GRIPPERS
 from graspd.labels.annotation import AnnotationConfig
 from graspd.labels.annotation_jobs import AnnotateJob, AnnotateResult, run_job
 from graspd.labels.processes import run_jobs

@@ -28,10 +28,10 @@ from pathlib import Path
 
 import numpy as np
 
-from graspd.client.discretisation import DEPTHS, NUM_ANGLES, NUM_VIEWS, bin_rotations
-from graspd.client.files import save_npz
-from graspd.client.grasp_set import GraspSet
-from graspd.client.gripper import GRASPNET_GRIPPER, GripperSpec
+from graspd.core.discretisation import DEPTHS, NUM_ANGLES, NUM_VIEWS, bin_rotations
+from graspd.core.files import save_npz
+from graspd.core.grasp_set import GraspSet
+from graspd.core.gripper import GRASPNET_GRIPPER, GripperSpec
 from graspd.labels.force_closure import MU_LABEL, close_fingers, min_friction, quantise_friction
 from graspd.labels.object_mesh import ObjectMesh
 from graspd.labels.swept_collision import SweptVolumeMaps

@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from graspd.client.discretisation import NUM_VIEWS
 from graspd.client.render import render_grasps
+from graspd.core.discretisation import NUM_VIEWS
 from graspd.labels.annotation import GRASPNESS_MAX_MU, AnnotationConfig, ObjectAnnotation, annotate_object
 from graspd.labels.object_mesh import ObjectMesh, load_object_mesh
 

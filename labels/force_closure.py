@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from graspd.client.grasp_set import GraspSet
+from graspd.core.grasp_set import GraspSet
 from graspd.labels.object_mesh import ObjectMesh
 
 MU_EVAL = (0.2, 0.4, 0.6, 0.8, 1.0, 1.2)  # graspnetAPI eval friction list, docs/CONVENTIONS.md

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from graspd.client.discretisation import bin_rotations, fibonacci_views
+from graspd.core.discretisation import bin_rotations, fibonacci_views
 
 
 def bin_remap(R_cam_obj: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

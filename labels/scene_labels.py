@@ -12,8 +12,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from graspd.client.camera import CameraIntrinsics, depth_to_points
-from graspd.client.gripper import GripperSpec
+from graspd.core.camera import CameraIntrinsics, depth_to_points
+from graspd.core.gripper import GripperSpec
 from graspd.labels.annotation import GRASPNESS_MAX_MU, ObjectAnnotation
 from graspd.labels.object_mesh import ObjectMesh
 from graspd.labels.swept_collision import SweptVolumeMaps, half_space_collisions, swept_collisions

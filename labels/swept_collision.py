@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from graspd.client.discretisation import DEPTHS, NUM_ANGLES, NUM_VIEWS, bin_rotations
-from graspd.client.gripper import GripperSpec
+from graspd.core.discretisation import DEPTHS, NUM_ANGLES, NUM_VIEWS, bin_rotations
+from graspd.core.gripper import GripperSpec
 from graspd.labels.object_mesh import ObjectMesh
 
 

@@ -19,7 +19,7 @@ from typing import Any
 
 import torch
 
-from graspd.client.files import atomic_output
+from graspd.core.files import atomic_output
 
 CHECKPOINT_FORMAT = "graspd-checkpoint"
 CHECKPOINT_VERSION = 1

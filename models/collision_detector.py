@@ -26,8 +26,8 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from graspd.client.grasp_set import DEPTH, HEIGHT, ROTATION, TRANSLATION, WIDTH, GraspSet
-from graspd.client.gripper import GRASPNET_GRIPPER, GripperSpec
+from graspd.core.grasp_set import DEPTH, HEIGHT, ROTATION, TRANSLATION, WIDTH, GraspSet
+from graspd.core.gripper import GRASPNET_GRIPPER, GripperSpec
 
 COLLISION_VOXEL_SIZE = 0.01  # metres, GSNet ModelFreeCollisionDetector (coarser than the network's)
 DENSE_CELLS_PER_POINT = 16  # voxel_downsample counts per cell up to this grid size per point

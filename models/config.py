@@ -16,7 +16,7 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from graspd.client.discretisation import NUM_POINTS
+from graspd.core.discretisation import NUM_POINTS
 from graspd.models.backbone import RESUNET_CPU, RESUNET_PAPER, ResUNetConfig
 from graspd.models.grouping import GROUPING_CONFIGS, GroupingConfig
 from graspd.models.sampling import GRASPNESS_THRESHOLD, NUM_SEEDS

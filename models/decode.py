@@ -24,7 +24,7 @@ from functools import lru_cache
 import numpy as np
 import torch
 
-from graspd.client.discretisation import (
+from graspd.core.discretisation import (
     DEPTHS,
     NUM_ANGLES,
     NUM_VIEWS,
@@ -32,8 +32,8 @@ from graspd.client.discretisation import (
     fibonacci_views,
     inplane_angles,
 )
-from graspd.client.grasp_set import GraspSet
-from graspd.client.gripper import GRASPNET_GRIPPER, GripperSpec
+from graspd.core.grasp_set import GraspSet
+from graspd.core.gripper import GRASPNET_GRIPPER, GripperSpec
 
 # GSNet pred_decode: predicted widths are widened by 20% so that calibration error in the
 # depth camera does not put a finger into the object at execution.

@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from graspd.client.grasp_set import GraspSet
-from graspd.client.workspace import inside_box
+from graspd.core.grasp_set import GraspSet
+from graspd.core.workspace import inside_box
 from graspd.models.checkpoint_io import load_model
 from graspd.models.collision_detector import CollisionConfig, ModelFreeCollisionDetector
 from graspd.models.config import ModelConfig

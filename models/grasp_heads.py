@@ -1,7 +1,7 @@
 """GSNet's grasp heads: ApproachNet (where to approach from) and SWADNet (how to grasp).
 
 Layouts: seed features channels-first (B, C, M); per-seed outputs seed-major (B, M, ...).
-The view and bin conventions are graspd.client.discretisation's, defined once there.
+The view and bin conventions are graspd.core.discretisation's, defined once there.
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from typing import NamedTuple
 import torch
 from torch import nn
 
-from graspd.client.discretisation import (
+from graspd.core.discretisation import (
     NUM_ANGLES,
     NUM_DEPTHS,
     NUM_VIEWS,

@@ -43,7 +43,7 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
-from graspd.client.files import cache_dir, write_bytes_atomic
+from graspd.core.files import cache_dir, write_bytes_atomic
 
 LOG = logging.getLogger(__name__)
 SOURCES = tuple(Path(__file__).with_name(name) for name in ("kernel_map_conv.cpp", "cylinder_query.cpp"))

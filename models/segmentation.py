@@ -28,7 +28,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 from torch import nn
 
-from graspd.client.plane import fit_plane
+from graspd.core.plane import fit_plane
 from graspd.models.backbone import ResUNet, ResUNetConfig
 from graspd.models.checkpoint_io import load_model, save_checkpoint
 from graspd.models.config import CPU_NUM_POINTS, VOXEL_SIZE  # the grasp network's cloud and voxel

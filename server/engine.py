@@ -24,8 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from graspd.client.grasp_set import GraspSet
 from graspd.client.segments import Segment, summarize_segments
+from graspd.core.grasp_set import GraspSet
 from graspd.models.checkpoint_io import file_version
 from graspd.models.collision_detector import CollisionConfig
 from graspd.models.detector import DetectOptions, GraspDetector

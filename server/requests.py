@@ -9,10 +9,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from graspd.client import wire
-from graspd.client.camera import depth_to_points
-from graspd.client.gripper import GripperSpec
 from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
-from graspd.client.workspace import inside_box
+from graspd.core.camera import depth_to_points
+from graspd.core.gripper import GripperSpec
+from graspd.core.workspace import inside_box
 from graspd.models.detector import GRASPS_PER_SEED
 from graspd.models.sampling import NUM_SEEDS
 from graspd.server.errors import InvalidInputError

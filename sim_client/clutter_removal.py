@@ -25,9 +25,9 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from graspd.client.camera import depth_to_points
-from graspd.client.files import cache_dir
-from graspd.client.grasp_set import GraspSet
+from graspd.core.camera import depth_to_points
+from graspd.core.files import cache_dir
+from graspd.core.grasp_set import GraspSet
 from graspd.sim_client.grasp_choice import ChoiceConfig, approach_angles_deg, choose_grasp
 from graspd.sim_client.grasp_execution import (
     NO_FEASIBLE_GRASP,

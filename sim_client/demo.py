@@ -22,11 +22,11 @@ from pathlib import Path
 import numpy as np
 
 from graspd.client.argtypes import add_version_flag, reports_os_errors
-from graspd.client.files import atomic_output, ensure_writable, write_text_atomic
 from graspd.client.formatting import grasp_table
 from graspd.client.local_server import LocalServer
 from graspd.client.render import render_grasps
 from graspd.client.sdk import Detection, GraspClient, GraspdError
+from graspd.core.files import atomic_output, ensure_writable, write_text_atomic
 from graspd.sim_client.grasp_choice import choose_grasp
 from graspd.sim_client.grasp_execution import SUCCESS, execute_grasp
 from graspd.sim_client.hand_collision import HandCollisionChecker

@@ -25,8 +25,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from graspd.client.grasp_set import GraspSet
 from graspd.client.segments import Segment
+from graspd.core.grasp_set import GraspSet
 from graspd.sim_client.grasp_ranking import RankingWeights, rank_scores
 from graspd.sim_client.hand_collision import HandCollisionChecker, fingertip_reach
 from graspd.sim_client.panda_hand import PANDA_MAX_OPENING, hand_poses

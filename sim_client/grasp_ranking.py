@@ -27,8 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from graspd.client.grasp_set import GraspSet
 from graspd.client.segments import Segment
+from graspd.core.grasp_set import GraspSet
 from graspd.sim_client.panda_hand import PANDA_MAX_OPENING
 
 SIZE_SCALE = 0.10  # m: segments this large or larger take the full centre weight

@@ -22,7 +22,7 @@ import numpy as np
 import pybullet_data
 import trimesh
 
-from graspd.client.files import write_text_atomic
+from graspd.core.files import write_text_atomic
 from graspd.sim_client.household import (
     HOUSEHOLD_DENSITY,
     HOUSEHOLD_FRICTION,

@@ -12,8 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from graspd.client.camera import REALSENSE_D435, CameraIntrinsics, depth_to_points
-from graspd.client.workspace import camera_box_around, inside_box
+from graspd.core.camera import REALSENSE_D435, CameraIntrinsics, depth_to_points
+from graspd.core.workspace import camera_box_around, inside_box
 from graspd.sim_client.rendering import (
     DepthNoise,
     RenderedFrame,

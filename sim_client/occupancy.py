@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from graspd.client.camera import CameraIntrinsics
+from graspd.core.camera import CameraIntrinsics
 
 TABLE_CLEARANCE = 0.005  # m: voxels lower than this are the table's, which the planning scene holds
 

@@ -23,7 +23,7 @@ import pybullet
 import pybullet_data
 from pybullet_utils.bullet_client import BulletClient
 
-from graspd.client.grasp_set import GraspSet, rotation_to_quaternion_xyzw
+from graspd.core.grasp_set import GraspSet, rotation_to_quaternion_xyzw
 
 PANDA_URDF = Path(pybullet_data.getDataPath()) / "franka_panda" / "panda.urdf"
 HAND_LINKS = ("panda_hand", "panda_leftfinger", "panda_rightfinger", "panda_grasptarget")

@@ -17,9 +17,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
-from graspd.client.grasp_set import GraspSet
 from graspd.client.sdk import GraspClient
 from graspd.client.segments import Segment
+from graspd.core.grasp_set import GraspSet
 from graspd.sim_client.observation import Observation
 from graspd.sim_client.panda_hand import PANDA_MAX_OPENING
 from graspd.sim_client.scene import Scene

@@ -1,7 +1,7 @@
 """Cameras in a scene: pose sampling, depth / RGB / instance rendering, D435-like depth noise.
 
 Camera poses are T_world_cam in the OpenCV convention (x right, y down, z forward), the
-convention of ``graspd.client.camera``. pybullet (OpenGL) wants a world -> eye matrix with
+convention of ``graspd.core.camera``. pybullet (OpenGL) wants a world -> eye matrix with
 y up and z backward plus a clip-space projection, both column-major; the conversion lives
 here alone. Rendering uses ER_TINY_RENDERER: CPU only, no display or EGL needed.
 """
@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet
 
-from graspd.client.camera import CameraIntrinsics
+from graspd.core.camera import CameraIntrinsics
 from graspd.sim_client.scene import Scene
 
 # OpenCV camera axes (x right, y down, z forward) -> OpenGL eye axes (x right, y up, z back).

@@ -20,7 +20,7 @@ import numpy as np
 import pybullet
 from pybullet_utils.bullet_client import BulletClient
 
-from graspd.client.grasp_set import rotation_to_quaternion_xyzw
+from graspd.core.grasp_set import rotation_to_quaternion_xyzw
 from graspd.sim_client.objects import ObjectModel
 
 MODES = ("pile", "packed")

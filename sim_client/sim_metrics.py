@@ -15,7 +15,7 @@ from collections.abc import Iterable, Sequence
 
 import numpy as np
 
-from graspd.client.grasp_set import WIDTH_CLASSES, width_class_masks
+from graspd.core.grasp_set import WIDTH_CLASSES, width_class_masks
 from graspd.sim_client.grasp_execution import NO_FEASIBLE_GRASP, OUTCOMES, SUCCESS
 
 Z_95 = 1.959964  # two-sided 95 % normal quantile

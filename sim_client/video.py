@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from graspd.client.camera import CameraIntrinsics
+from graspd.core.camera import CameraIntrinsics
 from graspd.sim_client.rendering import look_at_poses, render_frame
 from graspd.sim_client.scene import TIME_STEP, Scene
 

@@ -17,7 +17,7 @@ import json
 import math
 from pathlib import Path
 
-from graspd.client.files import write_text_atomic
+from graspd.core.files import write_text_atomic
 from graspd.models.checkpoint_io import file_sha256, file_version, load_checkpoint, save_checkpoint
 from graspd.training.loop import COSINE, LR_DECAY
 

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import torch
 
-from graspd.client.grasp_set import WIDTH_CLASSES
+from graspd.core.grasp_set import WIDTH_CLASSES
 from graspd.datasets.graspnet_layout import DEFAULT_CAMERA
 from graspd.datasets.samples import SampleConfig, collate, training_frames
 from graspd.models.checkpoint_io import file_version, load_checkpoint

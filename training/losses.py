@@ -32,8 +32,8 @@ import numpy as np
 import torch
 from torch.nn import functional as F  # noqa: N812 - the torch convention
 
-from graspd.client.grasp_set import SCALE_LARGE_MIN, SCALE_SMALL_MAX, WIDTH_CLASSES
-from graspd.client.gripper import GRASPNET_GRIPPER
+from graspd.core.grasp_set import SCALE_LARGE_MIN, SCALE_SMALL_MAX, WIDTH_CLASSES
+from graspd.core.gripper import GRASPNET_GRIPPER
 from graspd.labels.annotation import WIDTH_CODES
 from graspd.labels.force_closure import MU_LABEL
 from graspd.models.decode import WIDTH_LABEL_SCALE, WIDTH_MARGIN
@@ -90,7 +90,7 @@ def best_width_class(score: torch.Tensor, width: torch.Tensor) -> tuple[torch.Te
     # scores take 10 levels, so bins tie: a seed is as small as its narrowest best grasp
     best_width = width.masked_fill(score < best_score[..., None], float("inf")).min(dim=-1).values
     # classed by the width the detector reports for that bin (its margin included), as AP_S
-    # classes detections; float32 bounds as graspd.client.grasp_set.width_class_masks
+    # classes detections; float32 bounds as graspd.core.grasp_set.width_class_masks
     reported = best_width * WIDTH_MARGIN
     bounds = torch.tensor((SCALE_SMALL_MAX, SCALE_LARGE_MIN), dtype=reported.dtype, device=reported.device)
     return torch.bucketize(reported, bounds, right=True), best_score > 0

@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 
 from graspd.client.argtypes import add_version_flag, reports_os_errors
-from graspd.client.files import ensure_writable, write_text_atomic
+from graspd.core.files import ensure_writable, write_text_atomic
 from graspd.datasets.dataset_format import DatasetInfo
 from graspd.models.checkpoint_io import CheckpointError
 from graspd.models.process_settings import configure_process

@@ -20,7 +20,7 @@ import sys
 from pathlib import Path
 
 from graspd.client.argtypes import add_version_flag, reports_os_errors
-from graspd.client.files import ensure_writable
+from graspd.core.files import ensure_writable
 from graspd.models.config import MODEL_CONFIGS, model_config
 from graspd.models.process_settings import configure_process
 from graspd.training.grasp_training import EPOCHS, SCALE_COUNTS, SCALE_PRIOR_FRAMES, TrainConfig, train

@@ -31,7 +31,7 @@ from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader, Dataset, DistributedSampler, Sampler
 from tqdm import tqdm
 
-from graspd.client.files import atomic_output
+from graspd.core.files import atomic_output
 from graspd.models.checkpoint_io import load_checkpoint, save_checkpoint
 from graspd.training.loop import COSINE, LR_DECAY, RunConfig, check_resume_matches, run_settings
 

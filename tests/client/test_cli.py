@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from graspd.client.cli import main
-from graspd.client.grasp_set import GraspSet
+from graspd.core.grasp_set import GraspSet
 
 from ..live_server import free_port, table_scene
 from .test_sdk import CAMERA, box_on_a_plane_depth

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from graspd.client.grasp_set import GraspSet
 from graspd.client.render import TABLE_COLOUR, height_colours, render_grasps, support_plane
+from graspd.core.grasp_set import GraspSet
 
 
 def table_with_a_box(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:

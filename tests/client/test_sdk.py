@@ -12,10 +12,10 @@ import grpc
 import numpy as np
 import pytest
 
-from graspd.client.camera import CameraIntrinsics
-from graspd.client.grasp_set import GRASP_ARRAY_LEN, GraspSet
 from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
 from graspd.client.sdk import Detection, GraspClient, GraspdError, service_config
+from graspd.core.camera import CameraIntrinsics
+from graspd.core.grasp_set import GRASP_ARRAY_LEN, GraspSet
 
 from ..live_server import free_port, table_scene
 

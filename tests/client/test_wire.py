@@ -12,8 +12,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from graspd.client.camera import REALSENSE_D435, CameraIntrinsics
-from graspd.client.grasp_set import GraspSet, quaternion_xyzw_to_rotation
 from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
 from graspd.client.wire import (
     box_to_proto,
@@ -29,6 +27,8 @@ from graspd.client.wire import (
     pose_to_proto,
     rgb_from_proto,
 )
+from graspd.core.camera import REALSENSE_D435, CameraIntrinsics
+from graspd.core.grasp_set import GraspSet, quaternion_xyzw_to_rotation
 
 REPO = Path(__file__).resolve().parents[2]
 SMALL = CameraIntrinsics(8, 6, 5.0, 5.5, 3.5, 2.5)

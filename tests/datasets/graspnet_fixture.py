@@ -15,8 +15,8 @@ import trimesh
 from PIL import Image
 from scipy.io import savemat
 
-from graspd.client.camera import REALSENSE_D435, CameraIntrinsics
-from graspd.client.discretisation import DEPTHS, NUM_ANGLES, inplane_angles
+from graspd.core.camera import REALSENSE_D435, CameraIntrinsics
+from graspd.core.discretisation import DEPTHS, NUM_ANGLES, inplane_angles
 from graspd.datasets.graspnet_layout import mesh_path
 from graspd.labels.annotation import AnnotationConfig, ObjectAnnotation, annotate_object
 from graspd.labels.object_mesh import ObjectMesh

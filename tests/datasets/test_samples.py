@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from graspd.client.discretisation import bin_rotations
-from graspd.client.grasp_set import quaternion_xyzw_to_rotation
+from graspd.core.discretisation import bin_rotations
+from graspd.core.grasp_set import quaternion_xyzw_to_rotation
 from graspd.datasets.dataset_format import FreeCells, load_collisions, save_collision
 from graspd.datasets.samples import (
     VIEW_MAX_MU,

@@ -13,8 +13,8 @@ import numpy as np
 import open3d as o3d
 import pytest
 
-from graspd.client.discretisation import rotation_from_approach
-from graspd.client.grasp_set import GraspSet
+from graspd.core.discretisation import rotation_from_approach
+from graspd.core.grasp_set import GraspSet
 from graspd.evaluation.protocol import (
     SCALE_EVAL,
     EvalConfig,

@@ -6,7 +6,7 @@ import numpy as np
 import open3d as o3d
 import pytest
 
-from graspd.client.discretisation import DEPTHS, bin_rotations
+from graspd.core.discretisation import DEPTHS, bin_rotations
 from graspd.labels.annotate_cli import main as annotate_main
 from graspd.labels.annotation import AnnotationConfig, ObjectAnnotation, annotate_object
 from graspd.labels.object_mesh import ObjectMesh

@@ -6,8 +6,8 @@ import numpy as np
 import open3d as o3d
 import pytest
 
-from graspd.client.discretisation import rotation_from_approach
-from graspd.client.grasp_set import GraspSet
+from graspd.core.discretisation import rotation_from_approach
+from graspd.core.grasp_set import GraspSet
 from graspd.labels.force_closure import (
     MU_EVAL,
     MU_LABEL,

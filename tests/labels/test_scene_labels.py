@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import open3d as o3d
 
-from graspd.client.discretisation import DEPTHS, bin_rotations
-from graspd.client.gripper import GRASPNET_GRIPPER
+from graspd.core.discretisation import DEPTHS, bin_rotations
+from graspd.core.gripper import GRASPNET_GRIPPER
 from graspd.labels.annotation import AnnotationConfig, annotate_object
 from graspd.labels.object_mesh import ObjectMesh
 from graspd.labels.scene_labels import point_graspness, scene_collision_masks

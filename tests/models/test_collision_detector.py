@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 import torch
 
-from graspd.client.discretisation import bin_rotations
-from graspd.client.grasp_set import GraspSet
+from graspd.core.discretisation import bin_rotations
+from graspd.core.grasp_set import GraspSet
 from graspd.models.collision_detector import (
     COLLISION_THRESH,
     GSNET_COLLISION_THRESH,

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from graspd.client.discretisation import (
+from graspd.core.discretisation import (
     DEPTHS,
     NUM_ANGLES,
     NUM_DEPTHS,
@@ -12,7 +12,7 @@ from graspd.client.discretisation import (
     inplane_angles,
     rotation_from_approach,
 )
-from graspd.client.grasp_set import GraspSet
+from graspd.core.grasp_set import GraspSet
 from graspd.models.decode import RANK_DISCOUNT, WIDTH_LABEL_SCALE, WIDTH_MARGIN, decode_grasps
 
 

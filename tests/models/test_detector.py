@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from graspd.client.camera import depth_to_points
+from graspd.core.camera import depth_to_points
 from graspd.datasets.dataset_format import FrameRecord, frame_path
 from graspd.models.checkpoint_io import CheckpointError, save_checkpoint
 from graspd.models.detector import DetectOptions, GraspDetector

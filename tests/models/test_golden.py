@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 import torch
 
-from graspd.client.grasp_set import GraspSet
+from graspd.core.grasp_set import GraspSet
 from graspd.models.detector import DetectOptions, GraspDetector
 from graspd.models.shipped import SHIPPED_GRASP_CHECKPOINT
 

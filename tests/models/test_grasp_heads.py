@@ -3,7 +3,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from graspd.client.discretisation import (
+from graspd.core.discretisation import (
     NUM_ANGLES,
     NUM_DEPTHS,
     NUM_VIEWS,

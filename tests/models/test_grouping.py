@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from graspd.client.discretisation import fibonacci_views, rotation_from_approach
+from graspd.core.discretisation import fibonacci_views, rotation_from_approach
 from graspd.models import native_conv
 from graspd.models.config import model_config
 from graspd.models.grouping import (

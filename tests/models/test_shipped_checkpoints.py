@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from graspd.client.camera import REALSENSE_D435, depth_to_points
+from graspd.core.camera import REALSENSE_D435, depth_to_points
 from graspd.models.checkpoint_io import (
     CARD_SHA256,
     CheckpointError,

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from graspd.client.camera import CameraIntrinsics, depth_to_points
 from graspd.client.sdk import GraspClient
+from graspd.core.camera import CameraIntrinsics, depth_to_points
 
 INTRINSICS = CameraIntrinsics(160, 120, 154.0, 154.0, 80.0, 60.0)
 

@@ -17,11 +17,11 @@ from grpc_health.v1 import health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha.proto_reflection_descriptor_database import ProtoReflectionDescriptorDatabase
 
 from graspd.client import wire
-from graspd.client.camera import CameraIntrinsics
 from graspd.client.local_server import LocalServer
 from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
 from graspd.client.proto.graspd.v1 import graspd_pb2_grpc as pb_grpc
 from graspd.client.sdk import GraspClient, GraspdError
+from graspd.core.camera import CameraIntrinsics
 from graspd.models import native_conv
 from graspd.models.sampling import NUM_SEEDS
 from graspd.models.shipped import SHIPPED_GRASP_CHECKPOINT

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from graspd.client.grasp_set import GraspSet
+from graspd.core.grasp_set import GraspSet
 from graspd.sim_client.objects import ObjectModel, primitive_model
 from graspd.sim_client.scene import Scene
 

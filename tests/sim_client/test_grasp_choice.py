@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from graspd.client.grasp_set import GraspSet
+from graspd.core.grasp_set import GraspSet
 from graspd.sim_client.grasp_choice import ChoiceConfig, approach_angles_deg, choose_grasp
 from graspd.sim_client.hand_collision import HandCollisionChecker, fingertip_reach
 from graspd.sim_client.panda_hand import hand_poses

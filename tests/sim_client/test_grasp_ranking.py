@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from graspd.client.grasp_set import GraspSet
 from graspd.client.segments import Segment, summarize_segments
+from graspd.core.grasp_set import GraspSet
 from graspd.sim_client.grasp_choice import ChoiceConfig, choose_grasp
 from graspd.sim_client.grasp_ranking import RankingWeights, centre_distances, rank_scores
 from graspd.sim_client.hand_collision import HandCollisionChecker

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from graspd.client.camera import CameraIntrinsics
+from graspd.core.camera import CameraIntrinsics
 from graspd.sim_client.hand_collision import HandCollisionChecker
 from graspd.sim_client.occupancy import TABLE_CLEARANCE, ShadowConfig, shadow_voxels
 

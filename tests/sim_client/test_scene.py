@@ -9,7 +9,7 @@ import pybullet
 import pytest
 import trimesh
 
-from graspd.client.camera import REALSENSE_D435, depth_to_points
+from graspd.core.camera import REALSENSE_D435, depth_to_points
 from graspd.sim_client.objects import ObjectModel, object_set
 from graspd.sim_client.rendering import (
     DepthNoise,

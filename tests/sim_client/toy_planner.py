@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from graspd.client.grasp_set import GraspSet
+from graspd.core.grasp_set import GraspSet
 from graspd.sim_client.observation import Observation
 
 GRASP_BELOW_TOP = 0.015  # m: the contact line this far under the highest point

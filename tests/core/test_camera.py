@@ -3,7 +3,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from graspd.client.camera import REALSENSE_D435, CameraIntrinsics, depth_to_points
+from graspd.core.camera import REALSENSE_D435, CameraIntrinsics, depth_to_points
 
 
 @pytest.mark.parametrize(("field", "value"), [

@@ -3,7 +3,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from graspd.client.discretisation import (
+from graspd.core.discretisation import (
     DEPTHS,
     NUM_ANGLES,
     NUM_VIEWS,
@@ -12,7 +12,7 @@ from graspd.client.discretisation import (
     inplane_angles,
     rotation_from_approach,
 )
-from graspd.client.gripper import GRASPNET_GRIPPER, PANDA_GRIPPER, GripperSpec
+from graspd.core.gripper import GRASPNET_GRIPPER, PANDA_GRIPPER, GripperSpec
 
 
 def test_fibonacci_views_follow_graspnet_formula() -> None:

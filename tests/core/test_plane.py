@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from graspd.client.plane import fit_plane
+from graspd.core.plane import fit_plane
 
 
 def test_fit_plane_recovers_a_tilted_noisy_plane() -> None:

@@ -9,7 +9,7 @@ import stat
 import numpy as np
 import pytest
 
-from graspd.client.files import atomic_output, ensure_writable, write_text_atomic
+from graspd.core.files import atomic_output, ensure_writable, write_text_atomic
 
 
 def test_write_replaces_the_file_and_a_failed_write_leaves_it_whole(tmp_path):

@@ -5,8 +5,8 @@ import io
 import numpy as np
 import pytest
 
-from graspd.client.discretisation import rotation_from_approach
-from graspd.client.grasp_set import (
+from graspd.core.discretisation import rotation_from_approach
+from graspd.core.grasp_set import (
     GRASP_ARRAY_LEN,
     GraspSet,
     quaternion_xyzw_to_rotation,

@@ -14,7 +14,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from graspd.client.files import atomic_output
+from graspd.core.files import atomic_output
 
 GRASP_ARRAY_LEN = 17
 SCORE, WIDTH, HEIGHT, DEPTH = 0, 1, 2, 3
