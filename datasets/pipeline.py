@@ -16,7 +16,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from graspd.client.files import ensure_writable
+from graspd.core.files import ensure_writable
 from graspd.datasets.dataset_format import SPLITS, DatasetInfo, ObjectEntry, dataset_problems, mesh_uri
 from graspd.datasets.generation import (
     DATAGEN_LABEL_POINTS,

@@ -20,9 +20,9 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from graspd.client.files import write_text_atomic
 from graspd.client.local_server import LocalServer
 from graspd.client.sdk import GraspClient
+from graspd.core.files import write_text_atomic
 from graspd.sim_client.clutter_removal import AttemptRecord, BenchmarkConfig, run_round
 from graspd.sim_client.objects import ObjectModel
 from graspd.sim_client.planners import Planner, ServerPlanner

@@ -22,8 +22,8 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from graspd.client.argtypes import add_version_flag, at_least, reports_os_errors
-from graspd.client.files import ensure_writable
 from graspd.client.sdk import GraspdError
+from graspd.core.files import ensure_writable
 from graspd.sim_client.benchmark import BenchmarkRun, ServerSource, run_benchmark
 from graspd.sim_client.clutter_removal import SCENE_KINDS, YCB_KINDS, BenchmarkConfig, scene_models
 from graspd.sim_client.grasp_choice import MAX_APPROACH_ANGLE_DEG, ChoiceConfig
