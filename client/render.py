@@ -16,6 +16,7 @@ from graspd.core.files import write_bytes_atomic
 from graspd.core.grasp_set import GraspSet
 from graspd.core.gripper import GRASPNET_GRIPPER, GripperSpec
 from graspd.core.plane import fit_plane
+from graspd.core.transforms import transform_points
 
 # Edges of the unit cube [0,1]^3 as vertex-index pairs, vertices numbered by bits (x, y, z).
 _CUBE_EDGES = [(a, b) for a in range(8) for b in range(8) if a < b and bin(a ^ b).count("1") == 1]
@@ -102,7 +103,7 @@ def render_grasps(points: np.ndarray, grasps: GraspSet, path: str | Path | None 
 
 
 def _project(points: np.ndarray, T: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    cam = points @ T[:3, :3].T + T[:3, 3]
+    cam = transform_points(T, points)
     z = cam[:, 2]
     uv = (cam[:, :2] / np.maximum(z, 1e-6)[:, None]) * K[[0, 1], [0, 1]] + K[:2, 2]
     return uv, z

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from graspd.core.transforms import transform_points
+
 
 @dataclass(frozen=True, eq=False)
 class Segment:
@@ -37,7 +39,7 @@ def summarize_segments(points: np.ndarray, instance: np.ndarray,
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if T is not None:
         T = np.asarray(T, dtype=np.float64)
-        points = points @ T[:3, :3].T + T[:3, 3]
+        points = transform_points(T, points)
     instance = np.asarray(instance).reshape(-1)
     if len(instance) != len(points):
         raise ValueError(f"instance labels {len(instance)} for {len(points)} points")

@@ -15,6 +15,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from graspd.core.files import atomic_output
+from graspd.core.transforms import transform_points
 
 GRASP_ARRAY_LEN = 17
 SCORE, WIDTH, HEIGHT, DEPTH = 0, 1, 2, 3
@@ -165,7 +166,7 @@ class GraspSet:
         out = self.array.copy()
         rot = T[:3, :3] @ self.rotations.astype(np.float64)
         out[:, ROTATION] = rot.reshape(-1, 9)
-        out[:, TRANSLATION] = self.translations.astype(np.float64) @ T[:3, :3].T + T[:3, 3]
+        out[:, TRANSLATION] = transform_points(T, self.translations.astype(np.float64))
         return GraspSet(out)
 
     def sorted_by_score(self, descending: bool = True) -> GraspSet:

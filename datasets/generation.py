@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from graspd.core.camera import REALSENSE_D435, CameraIntrinsics
+from graspd.core.transforms import transform_points
 from graspd.datasets.dataset_format import (
     SPLITS,
     FrameRecord,
@@ -104,7 +105,7 @@ def generate_scene(config: DatagenConfig, models: list[ObjectModel], index: int)
         masks = scene_collision_masks(annotations, meshes, poses)
         save_collision(sdir / "collision.npz", masks)
         graspness = {i: point_graspness(annotations[i], masks[i]) for i in annotations}
-        label_world = {i: a.points @ poses[i][:3, :3].T + poses[i][:3, 3] for i, a in annotations.items()}
+        label_world = {i: transform_points(poses[i], a.points) for i, a in annotations.items()}
         label_seconds = time.perf_counter() - label_start
         for f, T_world_cam in enumerate(sample_camera_poses(config.views, rng)):
             frame = render_frame(scene, config.intrinsics, T_world_cam)

@@ -36,6 +36,7 @@ from torch.utils.data import Dataset
 
 from graspd.core.camera import CameraIntrinsics, depth_to_points
 from graspd.core.discretisation import DEPTHS, NUM_ANGLES, NUM_POINTS, NUM_VIEWS
+from graspd.core.transforms import transform_points
 from graspd.datasets.dataset_format import (
     DatasetInfo,
     FrameRecord,
@@ -222,7 +223,7 @@ class _FrameDataset(Dataset):
             sel = np.flatnonzero(inst == i + 1)
             if not len(sel):
                 continue
-            cam = obj.points @ obj.T_cam_obj[:3, :3].T + obj.T_cam_obj[:3, 3]
+            cam = transform_points(obj.T_cam_obj, obj.points)
             idx = nearest_indices(points[sel], cam)
             mu = obj.free_mu()
             valid = (mu > 0) & (mu <= quantise_friction(np.float32(GRASPNESS_MAX_MU), MU_LABEL))
@@ -413,7 +414,7 @@ def crop_to_objects(points: np.ndarray, pixels: np.ndarray, instance: np.ndarray
     on_object = instance.reshape(-1)[pixels] > 0
     if not on_object.any():
         return points, pixels
-    table = points @ T_table_cam[:3, :3].T + T_table_cam[:3, 3]
+    table = transform_points(T_table_cam, points)
     lo = table[on_object].min(axis=0) - WORKSPACE_MARGIN
     hi = table[on_object].max(axis=0) + WORKSPACE_MARGIN
     # Column by column: 7x faster than .all(axis=1) over an (N, 3) bool array.

@@ -22,6 +22,7 @@ from graspd.core.camera import depth_to_points
 from graspd.core.discretisation import DEPTHS, NUM_ANGLES, NUM_VIEWS, bin_rotations
 from graspd.core.grasp_set import GraspSet
 from graspd.core.gripper import GRASPNET_GRIPPER
+from graspd.core.transforms import transform_points
 from graspd.datasets.dataset_format import (
     DatasetInfo,
     FrameRecord,
@@ -235,7 +236,7 @@ def random_grasps(frame: LabelledFrame, rng: np.random.Generator, n: int = RANDO
     intrinsics = frame.record.intrinsics
     points, _ = depth_to_points(frame.record.depth_m, intrinsics)
     T_world_cam = frame.record.T_world_cam
-    world = points @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]
+    world = transform_points(T_world_cam, points)
     near_table = points[(np.abs(world[:, :2]) < 0.3).all(axis=1) & (world[:, 2] > -0.01)]
     centres = near_table[rng.integers(0, len(near_table), n)]
     rotations = bin_rotations().reshape(-1, 3, 3)[rng.integers(0, NUM_VIEWS * NUM_ANGLES, n)]

@@ -40,6 +40,7 @@ from graspd.core.grasp_set import (
     width_class_masks,
 )
 from graspd.core.gripper import GRASPNET_GRIPPER, GripperSpec
+from graspd.core.transforms import invert_rigid, transform_points
 from graspd.labels.force_closure import MU_EVAL, grasp_friction
 from graspd.labels.object_mesh import ObjectMesh
 from graspd.labels.scene_labels import TABLE_SIZE
@@ -126,7 +127,7 @@ class EvalObject:
     @property
     def points_cam(self) -> np.ndarray:
         """(M, 3) float64 model points in the camera frame."""
-        return self.model_points.astype(np.float64) @ self.T_cam_obj[:3, :3].T + self.T_cam_obj[:3, 3]
+        return transform_points(self.T_cam_obj, self.model_points.astype(np.float64))
 
 
 @dataclass(frozen=True, eq=False)
@@ -210,7 +211,7 @@ def make_table_points(T_cam_table: np.ndarray) -> np.ndarray:
     zs = np.linspace(0.0, sz, int(sz / TABLE_GRID)) - sz
     grid = np.stack(np.meshgrid(xs, ys, zs, indexing="xy"), axis=-1).reshape(-1, 3)
     T = np.asarray(T_cam_table, dtype=np.float64)
-    return grid @ T[:3, :3].T + T[:3, 3]
+    return transform_points(T, grid)
 
 
 def assign_to_objects(translations: np.ndarray, object_points: Sequence[np.ndarray],
@@ -329,7 +330,7 @@ def evaluate_frame(grasps: GraspSet, frame: EvalFrame, config: EvalConfig = EVAL
                                                            config.empty_threshold)
         ok = mine[~(collision[mine] | empty[mine])]
         if len(ok):
-            T_obj_cam = _rigid_inverse(obj.T_cam_obj)
+            T_obj_cam = invert_rigid(obj.T_cam_obj)
             mu[ok] = grasp_friction(obj.mesh, kept[ok].transformed(T_obj_cam), tuple(config.mu_levels))
 
     ids = np.asarray([obj.instance_id for obj in frame.objects], dtype=np.int64)[owner]
@@ -393,10 +394,3 @@ def _select(owner: np.ndarray, num_objects: int, max_per_object: int, top_k: int
     rank = np.empty(len(owner), dtype=np.int64)
     rank[by_owner] = np.arange(len(owner)) - np.repeat(np.cumsum(counts) - counts, counts)
     return np.flatnonzero(rank < max_per_object)[:top_k]
-
-
-def _rigid_inverse(T: np.ndarray) -> np.ndarray:
-    inv = np.eye(4)
-    inv[:3, :3] = T[:3, :3].T
-    inv[:3, 3] = -T[:3, :3].T @ T[:3, 3]
-    return inv

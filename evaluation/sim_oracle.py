@@ -31,6 +31,7 @@ from graspd.client.segments import Segment
 from graspd.core.discretisation import DEPTHS, bin_rotations
 from graspd.core.files import cache_dir
 from graspd.core.grasp_set import GraspSet
+from graspd.core.transforms import transform_points
 from graspd.labels.annotation import GRASPNESS_MAX_MU, AnnotationConfig, ObjectAnnotation
 from graspd.labels.annotation_jobs import AnnotateJob, run_job
 from graspd.labels.object_mesh import ObjectMesh, load_object_mesh
@@ -95,8 +96,7 @@ class OraclePlanner:
         sets = [self._object_grasps(annotations[i], masks[i], poses[i], i) for i in annotations]
         candidates = GraspSet.concatenate(sets).nms(CANDIDATE_SPACING).sorted_by_score()
         candidates = candidates[candidates.widths <= PANDA_MAX_OPENING]
-        surfaces = [_surface(o.model.mesh, o.model.scale) @ o.T_world_obj[:3, :3].T + o.T_world_obj[:3, 3]
-                    for o in placed]
+        surfaces = [transform_points(o.T_world_obj, _surface(o.model.mesh, o.model.scale)) for o in placed]
         truth = HandCollisionChecker(np.concatenate(surfaces))
         free = []
         for k, T_world_hand in enumerate(hand_poses(candidates)):
@@ -154,7 +154,7 @@ def _true_segment(scene: Scene, instance_id: int, mesh: ObjectMesh) -> Segment:
     simulated body's centre of mass, the box that of its mesh at its pose."""
     placed = scene.object(instance_id)
     T = placed.T_world_obj
-    vertices = mesh.vertices @ T[:3, :3].T + T[:3, 3]
+    vertices = transform_points(T, mesh.vertices)
     centre_of_mass = np.asarray(scene.client.getBasePositionAndOrientation(placed.body_id)[0])
     return Segment(instance_id, len(vertices), centre_of_mass, vertices.min(axis=0), vertices.max(axis=0))
 

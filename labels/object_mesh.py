@@ -10,6 +10,7 @@ import numpy as np
 import open3d as o3d
 import trimesh
 
+from graspd.core.transforms import transform_points
 from graspd.sim_client.objects import urdf_visual
 
 MESH_SUFFIXES = (".obj", ".ply", ".stl", ".off", ".glb")
@@ -111,7 +112,7 @@ def load_object_mesh(path: str | Path, scale: float = 1.0, ray_threads: int = 0)
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise ValueError(f"mesh file has no triangles: {path}")
     vertices = np.asarray(mesh.vertices) * scale_xyz
-    vertices = vertices @ transform[:3, :3].T + transform[:3, 3]
+    vertices = transform_points(transform, vertices)
     return ObjectMesh.from_arrays(name, vertices, np.asarray(mesh.faces), ray_threads)
 
 

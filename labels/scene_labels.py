@@ -14,6 +14,7 @@ import torch
 
 from graspd.core.camera import CameraIntrinsics, depth_to_points
 from graspd.core.gripper import GripperSpec
+from graspd.core.transforms import transform_points
 from graspd.labels.annotation import GRASPNESS_MAX_MU, ObjectAnnotation
 from graspd.labels.object_mesh import ObjectMesh
 from graspd.labels.swept_collision import SweptVolumeMaps, half_space_collisions, swept_collisions
@@ -45,7 +46,7 @@ def nearby_obstacles(target: int, meshes: dict[int, ObjectMesh], poses: dict[int
         if inst == target or gap > reach + r:
             continue
         T = T_obj_world @ poses[inst]
-        parts_v.append(mesh.vertices @ T[:3, :3].T + T[:3, 3])
+        parts_v.append(transform_points(T, mesh.vertices))
         parts_t.append(mesh.triangles + offset)
         offset += len(mesh.vertices)
     if not parts_v:
@@ -109,7 +110,7 @@ def frame_labels(depth_m: np.ndarray, instance: np.ndarray, intrinsics: CameraIn
         sel = np.flatnonzero(inst_of == inst)
         if not len(sel):
             continue
-        cam = world @ T_cam_world[:3, :3].T + T_cam_world[:3, 3]
+        cam = transform_points(T_cam_world, world)
         idx = nearest_indices(points[sel], cam)
         nearest[pixels[sel]] = idx
         value[pixels[sel]] = graspness[inst][idx]

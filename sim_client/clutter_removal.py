@@ -28,6 +28,7 @@ import trimesh
 from graspd.core.camera import depth_to_points
 from graspd.core.files import cache_dir
 from graspd.core.grasp_set import GraspSet
+from graspd.core.transforms import transform_points
 from graspd.sim_client.grasp_choice import ChoiceConfig, approach_angles_deg, choose_grasp
 from graspd.sim_client.grasp_execution import (
     NO_FEASIBLE_GRASP,
@@ -238,7 +239,7 @@ def _target_instance(frame: RenderedFrame, grasp: GraspSet) -> int | None:
     """The instance with the clean frame's nearest object pixel to the grasp's contact point."""
     points, pixels = depth_to_points(frame.depth, frame.intrinsics)
     instance = frame.instance.reshape(-1)[pixels]
-    points = points[instance > 0].astype(np.float64) @ frame.T_world_cam[:3, :3].T + frame.T_world_cam[:3, 3]
+    points = transform_points(frame.T_world_cam, points[instance > 0].astype(np.float64))
     instance = instance[instance > 0]
     if not len(points):
         return None

@@ -21,6 +21,7 @@ import fcl
 import numpy as np
 import trimesh
 
+from graspd.core.transforms import transform_points
 from graspd.sim_client.objects import rotation_from_rpy
 from graspd.sim_client.observation import Observation
 from graspd.sim_client.occupancy import ShadowConfig, shadow_voxels
@@ -111,7 +112,7 @@ def hand_part_poses(T_world_hand: np.ndarray, opening: float) -> list[tuple[str,
 @functools.lru_cache(maxsize=1)
 def fingertip_reach() -> float:
     """How far the fingertips reach past the pad centre along the approach, metres (~7 mm)."""
-    tips = max(float((part.vertices @ T[:3, :3].T + T[:3, 3])[:, 2].max())
+    tips = max(float(transform_points(T, part.vertices)[:, 2].max())
                for part, (_, T) in zip(_hand_parts(), hand_part_poses(np.eye(4), 0.0), strict=True)
                if part.joint_axis.any())
     return tips - hand_urdf()[1].pad_offset

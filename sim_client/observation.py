@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from graspd.core.camera import REALSENSE_D435, CameraIntrinsics, depth_to_points
+from graspd.core.transforms import transform_points
 from graspd.core.workspace import camera_box_around, inside_box
 from graspd.sim_client.rendering import (
     DepthNoise,
@@ -57,7 +58,7 @@ class Observation:
     def points_world(self) -> np.ndarray:
         """(N, 3) float64 world-frame points of the depth image inside the workspace."""
         points = self.points_camera().astype(np.float64)
-        return points @ self.T_world_cam[:3, :3].T + self.T_world_cam[:3, 3]
+        return transform_points(self.T_world_cam, points)
 
 
 def fixed_camera(rng: np.random.Generator) -> np.ndarray:

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from graspd.core.camera import CameraIntrinsics
+from graspd.core.transforms import transform_points
 
 TABLE_CLEARANCE = 0.005  # m: voxels lower than this are the table's, which the planning scene holds
 
@@ -60,7 +61,7 @@ def shadow_voxels(depth: np.ndarray, intrinsics: CameraIntrinsics, T_world_cam: 
     axes = [lo[k] + v * (np.arange(max(1, int(np.ceil((hi[k] - lo[k]) / v)))) + 0.5) for k in range(3)]
     centres = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
     T_cam_world = np.linalg.inv(np.asarray(T_world_cam, dtype=np.float64))
-    cam = centres @ T_cam_world[:3, :3].T + T_cam_world[:3, 3]
+    cam = transform_points(T_cam_world, centres)
     z = cam[:, 2]
     in_front = z > 1e-6
     u = np.full(len(cam), -1, dtype=np.int64)

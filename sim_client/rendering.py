@@ -14,6 +14,7 @@ import numpy as np
 import pybullet
 
 from graspd.core.camera import CameraIntrinsics
+from graspd.core.transforms import look_at_poses
 from graspd.sim_client.scene import Scene
 
 # OpenCV camera axes (x right, y down, z forward) -> OpenGL eye axes (x right, y up, z back).
@@ -57,26 +58,6 @@ def sample_camera_poses(n: int, rng: np.random.Generator, distance: tuple[float,
     direction = np.stack([np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth),
                           np.sin(elevation)], axis=-1)
     return look_at_poses(target + radius[:, None] * direction, target)
-
-
-def look_at_poses(eyes: np.ndarray, targets: np.ndarray) -> np.ndarray:
-    """OpenCV camera poses at ``eyes`` (N, 3) facing ``targets`` (N, 3), world z up.
-
-    Returns: (N, 4, 4) float64 T_world_cam with columns right, down, forward (camera ->
-    world; graspd.client.render.look_at returns the inverse, T_cam_world). A camera
-    looking straight down gets x along world +x and y along world -y.
-    """
-    eyes, targets = np.atleast_2d(eyes).astype(np.float64), np.atleast_2d(targets).astype(np.float64)
-    forward = targets - eyes
-    forward /= np.linalg.norm(forward, axis=-1, keepdims=True)
-    right = np.cross(forward, [0.0, 0.0, 1.0])
-    vertical = np.linalg.norm(right, axis=-1) < 1e-9
-    right[vertical] = np.cross(forward[vertical], [0.0, 1.0, 0.0])
-    right /= np.linalg.norm(right, axis=-1, keepdims=True)
-    down = np.cross(forward, right)
-    T = np.tile(np.eye(4), (len(eyes), 1, 1))
-    T[:, :3, 0], T[:, :3, 1], T[:, :3, 2], T[:, :3, 3] = right, down, forward, eyes
-    return T
 
 
 @dataclass(frozen=True, eq=False)

@@ -13,7 +13,8 @@ import numpy as np
 from PIL import Image
 
 from graspd.core.camera import CameraIntrinsics
-from graspd.sim_client.rendering import look_at_poses, render_frame
+from graspd.core.transforms import look_at_poses
+from graspd.sim_client.rendering import render_frame
 from graspd.sim_client.scene import TIME_STEP, Scene
 
 VIEWER = CameraIntrinsics(320, 240, 308.0, 308.0, 160.0, 120.0)  # the D435's field of view, halved

@@ -6,7 +6,8 @@ import json
 import subprocess
 import sys
 
-CORE_MODULES = ["camera", "discretisation", "files", "grasp_set", "gripper", "plane", "workspace"]
+CORE_MODULES = ["camera", "discretisation", "files", "grasp_set", "gripper", "plane", "transforms",
+                "workspace"]
 FORBIDDEN = ["torch", "open3d", "grpc", "pybullet", "graspd.client"]
 
 

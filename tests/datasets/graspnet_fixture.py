@@ -17,6 +17,7 @@ from scipy.io import savemat
 
 from graspd.core.camera import REALSENSE_D435, CameraIntrinsics
 from graspd.core.discretisation import DEPTHS, NUM_ANGLES, inplane_angles
+from graspd.core.transforms import transform_points
 from graspd.datasets.graspnet_layout import mesh_path
 from graspd.labels.annotation import AnnotationConfig, ObjectAnnotation, annotate_object
 from graspd.labels.object_mesh import ObjectMesh
@@ -34,7 +35,7 @@ def render_depth_and_label(meshes: list[ObjectMesh], T_cam_objs: list[np.ndarray
     parts = [(m.vertices, m.triangles, T, k + 1) for k, (m, T) in enumerate(pairs)]
     parts.append((*table_mesh(), T_cam_table, 0))
     for vertices, triangles, T, label in parts:
-        v = (vertices @ T[:3, :3].T + T[:3, 3]).astype(np.float32)
+        v = transform_points(T, vertices).astype(np.float32)
         gid = scene.add_triangles(o3d.core.Tensor(v), o3d.core.Tensor(triangles.astype(np.uint32)))
         ids[gid] = label
     rays = o3d.t.geometry.RaycastingScene.create_rays_pinhole(

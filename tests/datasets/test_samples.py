@@ -13,6 +13,7 @@ import pytest
 
 from graspd.core.discretisation import bin_rotations
 from graspd.core.grasp_set import quaternion_xyzw_to_rotation
+from graspd.core.transforms import transform_points
 from graspd.datasets.dataset_format import FreeCells, load_collisions, save_collision
 from graspd.datasets.samples import (
     VIEW_MAX_MU,
@@ -67,7 +68,7 @@ def test_graspnet_layout_loader_reads_its_fixture(graspnet_root) -> None:
     assert s["graspness"].min() >= 0 and s["graspness"].max() == pytest.approx(1.0)
     # Label rows are the referenced annotation points moved into the camera frame, in order.
     T_cam_table = np.linalg.inv(T_table_cam)
-    expected = np.concatenate([a.points @ (T_cam_table @ T)[:3, :3].T + (T_cam_table @ T)[:3, 3]
+    expected = np.concatenate([transform_points(T_cam_table @ T, a.points)
                                for a, T in zip(anns, T_objs, strict=True)])
     gaps = np.linalg.norm(s["label_points"][:, None] - expected[None], axis=2)
     rows = gaps.argmin(axis=1)

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from graspd.core.camera import REALSENSE_D435, depth_to_points
+from graspd.core.transforms import look_at_poses, transform_points
 from graspd.models.checkpoint_io import (
     CARD_SHA256,
     CheckpointError,
@@ -82,7 +83,7 @@ def ycb_pile(ycb):
     from graspd.evaluation.protocol import model_points
     from graspd.labels.object_mesh import load_object_mesh
     from graspd.sim_client.objects import ycb_models
-    from graspd.sim_client.rendering import apply_depth_noise, look_at_poses, render_frame
+    from graspd.sim_client.rendering import apply_depth_noise, render_frame
     from graspd.sim_client.scene import SceneConfig, build_scene
 
     models = [m for m in ycb_models(ycb) if m.name in YCB_PILE]
@@ -95,7 +96,7 @@ def ycb_pile(ycb):
         for placed in scene.objects:
             points = model_points(load_object_mesh(placed.model.mesh, scale=placed.model.scale))
             T = T_cam_world @ placed.T_world_obj
-            objects.append(points @ T[:3, :3].T + T[:3, 3])
+            objects.append(transform_points(T, points))
     depth = apply_depth_noise(frame.depth, np.random.default_rng(0))
     return depth_to_points(depth, REALSENSE_D435)[0], objects, T_cam_world
 

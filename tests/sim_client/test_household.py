@@ -11,6 +11,7 @@ import pytest
 import trimesh
 from pybullet_utils.bullet_client import BulletClient
 
+from graspd.core.transforms import transform_points
 from graspd.sim_client.household import (
     HOUSEHOLD_DENSITY,
     HOUSEHOLD_OBJECTS,
@@ -120,8 +121,7 @@ def test_household_objects_settle_on_the_table(tmp_path: Path) -> None:
             lowest = {}
             for placed in scene.objects:
                 vertices = household_meshes(placed.model.name.removeprefix("household_")).visual.vertices
-                lowest[placed.model.name] = (vertices @ placed.T_world_obj[:3, :3].T
-                                             + placed.T_world_obj[:3, 3])[:, 2].min()
+                lowest[placed.model.name] = transform_points(placed.T_world_obj, vertices)[:, 2].min()
                 assert np.abs(placed.T_world_obj[:2, 3]).max() < 0.3
             assert min(lowest.values()) > -0.002, f"nothing sinks into the table: {lowest}"
             # Packed objects stand side by side on the table; a pile may stack them.

@@ -10,12 +10,12 @@ import pytest
 import trimesh
 
 from graspd.core.camera import REALSENSE_D435, depth_to_points
+from graspd.core.transforms import look_at_poses, transform_points
 from graspd.sim_client.objects import ObjectModel, object_set
 from graspd.sim_client.rendering import (
     DepthNoise,
     apply_depth_noise,
     depth_edges,
-    look_at_poses,
     render_frame,
     sample_camera_poses,
 )
@@ -55,7 +55,7 @@ def offset_box(tmp_path_factory: pytest.TempPathFactory) -> ObjectModel:
 def world_vertices(placed) -> np.ndarray:
     mesh = trimesh.load(placed.model.mesh, force="mesh", process=False)
     vertices = placed.model.scale * np.asarray(mesh.vertices)
-    return vertices @ placed.T_world_obj[:3, :3].T + placed.T_world_obj[:3, 3]
+    return transform_points(placed.T_world_obj, vertices)
 
 
 def poses(scene: Scene) -> list[tuple[int, str, np.ndarray]]:
@@ -196,7 +196,7 @@ def test_back_projected_depth_lands_on_the_surfaces(offset_box: ObjectModel) -> 
             assert frame.rgb.dtype == np.uint8 and frame.rgb.shape == (480, 640, 3)
             assert frame.instance.dtype == np.int32 and set(np.unique(frame.instance)) == {0, 1}
             points, index = depth_to_points(frame.depth, REALSENSE_D435)
-            world = points.astype(np.float64) @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]
+            world = transform_points(T_world_cam, points.astype(np.float64))
             on_box = frame.instance.reshape(-1)[index] == 1
             assert on_box.sum() > 500
             # Table pixels all over the image lie on z = 0: depth is along z, not the ray.
