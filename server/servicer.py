@@ -30,8 +30,8 @@ from google.protobuf.message import DecodeError, Message
 
 from graspd.client import wire
 from graspd.client.argtypes import package_version
-from graspd.client.gripper import GripperSpec
 from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
+from graspd.core.gripper import GripperSpec
 from graspd.server.auth import BearerToken
 from graspd.server.bounded_reads import read_request
 from graspd.server.engine import Admission, DetectionEngine

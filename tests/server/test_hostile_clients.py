@@ -17,8 +17,8 @@ import pytest
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
 from graspd.client import wire
-from graspd.client.camera import CameraIntrinsics
 from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
+from graspd.core.camera import CameraIntrinsics
 from graspd.server.config import HANDSHAKE_TIMEOUT_S, parse_config
 from graspd.server.errors import LOGGED_ID_CHARS
 from graspd.server.main import GraspServer
