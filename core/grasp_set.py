@@ -25,7 +25,8 @@ OBJECT_ID = 16
 
 NMS_TRANSLATION_THRESH = 0.03  # metres, graspnetAPI eval
 NMS_ROTATION_THRESH = np.deg2rad(30.0)  # radians, graspnetAPI eval
-_NMS_BLOCK = 256  # with a collision check to ask (nms accept), 256 beat 128 and 512 (docs/RESULTS.md)
+_NMS_BLOCK = 256  # with a collision check to ask (nms accept), 256 beat 128 and 512
+# (docs/results/journal/2026-12-23-speed-seventh-pass.md)
 SCALE_SMALL_MAX = 0.04  # metres, Ma et al. (Scale-Balanced-Grasp): small < 0.04
 SCALE_LARGE_MIN = 0.07  # metres, Ma et al.: medium [0.04, 0.07), large >= 0.07
 WIDTH_CLASSES = ("small", "medium", "large")
@@ -207,7 +208,7 @@ def nms_keep_indices(
     accept: indices (K,) -> (K,) bool; the result is then exactly the NMS of the accepted
     candidates, but ``accept`` is asked only about those that no kept grasp suppresses, a
     block at a time: the detector's collision check, which most candidates need not pay for
-    once the best grasps are kept (docs/RESULTS.md).
+    once the best grasps are kept (docs/results/journal/2026-12-23-speed-seventh-pass.md).
     """
     order = np.argsort(-scores, kind="stable")
     t = translations[order].astype(np.float32)

@@ -199,7 +199,8 @@ def save_collision(path: Path, masks: dict[int, np.ndarray]) -> None:
 @dataclass(frozen=True)
 class PackedRows:
     """A (P, ...) bool mask kept bit-packed per row; indexing unpacks only the rows asked for
-    (a training sample reads a third of an object's label points, docs/RESULTS.md)."""
+    (a training sample reads a third of an object's label points,
+    docs/results/journal/2026-12-17-speed-third-pass.md)."""
 
     bits: np.ndarray  # (P, ceil(row_size / 8)) uint8
     shape: tuple[int, ...]
@@ -218,9 +219,9 @@ class PackedRows:
 @dataclass(frozen=True)
 class FreeCells:
     """The False cells of a (P, ...) bool mask that is mostly True, as a list of flat indices:
-    the rest of a scene blocks 97.5-100 % of an object's grasps (docs/RESULTS.md), so the list
-    is smaller than the packed mask (7-52 % of it on data/seen) and masks a sample's label
-    rows without unpacking them."""
+    the rest of a scene blocks 97.5-100 % of an object's grasps
+    (docs/results/journal/2026-12-18-speed-fifth-pass.md), so the list is smaller than the
+    packed mask (7-52 % of it on data/seen) and masks a sample's label rows without unpacking them."""
 
     flat: np.ndarray  # (F,) ascending flat indices into the (P, ...) mask
     shape: tuple[int, ...]

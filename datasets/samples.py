@@ -66,7 +66,8 @@ from graspd.labels.grasp_labels import bin_remap, remap_labels
 from graspd.labels.scene_labels import nearest_indices
 
 WORKSPACE_MARGIN = 0.02  # metres around the objects' box kept in the cloud (GSNet's outlier)
-# Collision masks kept in memory: ~0.46 GB for the 625 scenes of data/train-240 (docs/RESULTS.md)
+# Collision masks kept in memory: ~0.46 GB for the 625 scenes of data/train-240
+# (docs/results/journal/2026-12-18-speed-fifth-pass.md)
 SCENE_CACHE_BYTES = 1 << 30
 FLIP_PROBABILITY = 0.5  # GSNet: mirror across the camera's YZ plane
 MAX_TILT = np.pi / 6  # GSNet: rotate about the camera x axis by up to 30 degrees

@@ -10,7 +10,8 @@ With ``grasps_per_seed`` G > 1 a seed also gives its next best in-plane angles (
 best depth), each at least ``angle_separation`` bins (circularly: a parallel gripper turned
 by pi is the same grasp) from the angles already taken, so that grasp NMS (30 degrees) keeps
 them all: GSNet decodes one grasp per seed, and grasp NMS then leaves fewer distinct grasps
-per object than the 10 the protocol scores (docs/RESULTS.md). The r-th grasp of a seed
+per object than the 10 the protocol scores (docs/results/journal/2026-12-23-grasps-per-seed.md).
+The r-th grasp of a seed
 (r = 0, 1, ...) scores ``rank_discount ** r`` times its bin's score, so that a seed's
 further angles rank after the seeds' best grasps of like score (chosen on the validation
 split). Rows: every seed's first grasp in seed order (the G = 1 output), then every seed's
@@ -43,7 +44,8 @@ WIDTH_LABEL_SCALE = 10.0  # widths are regressed in metres x 10, docs/CONVENTION
 # on it, and float rounding then suppresses some).
 ANGLE_SEPARATION_BINS = 3
 MAX_GRASPS_PER_SEED = NUM_ANGLES // ANGLE_SEPARATION_BINS  # more never fit 45 degrees apart
-RANK_DISCOUNT = 0.5  # chosen on data/val among 1, 0.5 and 0.01 (docs/RESULTS.md)
+RANK_DISCOUNT = 0.5  # chosen on data/val among 1, 0.5 and 0.01
+# (docs/results/journal/2026-12-23-grasps-per-seed.md)
 
 
 @lru_cache(maxsize=4)

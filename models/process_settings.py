@@ -18,7 +18,8 @@ Threads. numpy's OpenBLAS keeps its own pool, one thread a core, whose threads s
 about 0.1 s after each call before they sleep. Any numpy matrix product in a detection's
 tail (decode, NMS, frame transforms) thus left a spinning thread on each core while the next
 detection's backbone ran, and torch's two threads got half the machine: the backbone took
-150-200 ms instead of 90 (docs/RESULTS.md). numpy's products here are 3 x 3 to (K, 9): one
+150-200 ms instead of 90 (docs/results/journal/2026-12-17-speed-second-pass.md). numpy's
+products here are 3 x 3 to (K, 9): one
 thread is all they need. threadpoolctl is the maintained way to set a loaded BLAS's pool.
 """
 

@@ -72,7 +72,8 @@ def _fps_rows(points: np.ndarray, k: int, anchors: np.ndarray | None) -> np.ndar
     """``_fps_from`` on numpy: points (n, 3) float32, 1 <= k <= n -> (k,) int64 rows.
 
     fpsample's C++ loop, 6-40x a torch loop of k steps, which spent ~30 us of per-op overhead
-    on every step (docs/RESULTS.md). It breaks ties towards the last row, so it runs on the
+    on every step (docs/results/journal/2026-12-17-speed-third-pass.md). It breaks ties
+    towards the last row, so it runs on the
     rows reversed; once every distance is 0 it re-picks a picked row, so the rest of the picks
     are the unpicked rows in order, as the distance-with-exclusion rule gives.
     """

@@ -9,7 +9,8 @@ The models load and every detection runs on the engine's own ``max_concurrency``
 never on the thread that built the engine or received the request: torch's OpenMP keeps a
 pool of worker threads per calling thread, and once a process holds more OpenMP threads
 than it has cores, libgomp's workers stop spin-waiting and sleep between parallel regions
-(~1,200-1,650 context switches per detection, the backbone ~25 % slower; docs/RESULTS.md).
+(~1,200-1,650 context switches per detection, the backbone ~25 % slower;
+docs/results/journal/2026-12-17-speed-third-pass.md).
 With one detection slot the process has one pool, the size of torch's thread count.
 """
 
