@@ -19,7 +19,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from graspd.client.argtypes import add_version_flag, reports_os_errors
+from graspd.client.argtypes import add_version_flag, at_least, reports_os_errors
 from graspd.datasets.dataset_format import SPLITS, default_ycb_dir, merge_shards
 from graspd.datasets.generation import DATAGEN_LABEL_POINTS
 from graspd.datasets.pipeline import DatasetRunConfig, RunRefusedError, dataset_check, generate_dataset
@@ -49,7 +49,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                              "similar pool (--objects H: them alone)")
     parser.add_argument("--shard", type=shard_spec, default=(0, 1), metavar="INDEX/COUNT",
                         help="make only scenes i with i %% COUNT == INDEX (default 0/1: all)")
-    parser.add_argument("--points", type=int, default=DATAGEN_LABEL_POINTS, help="label points per object")
+    parser.add_argument("--points", type=at_least(int, 1), default=DATAGEN_LABEL_POINTS,
+                        help="label points per object")
     parser.add_argument("--ycb", type=Path, default=default_ycb_dir(), help="YCB folder (novel split)")
     parser.add_argument("--no-noise", action="store_true", help="render depth without the noise model")
     return parser.parse_args(argv)

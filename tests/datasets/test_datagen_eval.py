@@ -204,6 +204,15 @@ def test_merge_refuses_shards_of_different_generations(tmp_path, capsys) -> None
     assert "seed 1 differs" in capsys.readouterr().err
 
 
+def test_a_label_point_count_below_one_is_a_one_line_flag_error(tmp_path, capsys) -> None:
+    from graspd.datasets.datagen_cli import main as datagen_main
+
+    with pytest.raises(SystemExit) as exit_:  # was a ValueError traceback from the annotation config
+        datagen_main(["--out", str(tmp_path / "d"), "--split", "train", "--points", "0"])
+    assert exit_.value.code == 2
+    assert "argument --points: must be >= 1, got 0" in capsys.readouterr().err
+
+
 def test_objects_without_a_usable_mesh_leave_the_pool() -> None:
     from graspd.datasets.generation import labellable
     from graspd.sim_client.objects import random_urdf_model
