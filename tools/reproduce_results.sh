@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Regenerate what docs/RESULTS.md reports, stage by stage, with the commands of the repo's .venv:
-#   bash tools/reproduce_results.sh data     # the dataset splits, test and val (deterministic)
+#   bash tools/reproduce_results.sh data     # the dataset splits, train, test and val (deterministic)
+#   bash tools/reproduce_results.sh data tests   # the test splits and val only
 #   bash tools/reproduce_results.sh train    # the grasp networks at the study budget, and the segmenter
 #   BUDGET=4160 bash tools/reproduce_results.sh train erf-cpu gsnet-cpu   # the paper's 13 epochs (train-240 continues them)
 #   bash tools/reproduce_results.sh eval [anchors|gbs|segmenters|CONFIG ...]  # the reports -> reports/
@@ -23,6 +24,7 @@
 #   bash tools/reproduce_results.sh data-480       # data/train-480: 479 objects, 160 scenes x 4 views
 #   bash tools/reproduce_results.sh objects-480    # the shipped pair continued on it (1000 steps), with snapshots
 #   bash tools/reproduce_results.sh data-household # data/train-household (household objects mixed in), data/similar-household
+#   bash tools/reproduce_results.sh household [CONFIG:LOSS ...]  # the shipped pair continued on it (400 steps)
 # BUDGET (steps, default 480: the four-network study) picks the runs and reports: 480 uses
 # runs/CONFIG and reports/; another budget uses runs/CONFIG-BUDGET, which starts from the
 # last.pt of the longest shorter run (runs/CONFIG-B, B < BUDGET, else the study's: a longer
@@ -82,7 +84,9 @@ O480_DATA_SCENES=${O480_DATA_SCENES:-160} O480_STEPS=${O480_STEPS:-1000}
 # Real household objects (graspd[household]): data/train-household draws from 72 objects, the
 # 24 held-in household ones, 12 primitives and 36 random_urdfs (seed 4, 4 views a scene);
 # data/similar-household is the 5 held-out household objects alone, in 12 test scenes.
-H_DATA_SCENES=${H_DATA_SCENES:-64}
+# The shipped pair continues on it for as many passes as objects-480 made (1000 steps of batch 4
+# over 640 frames: 6.25; here 400 over 256), snapshots every 200 steps.
+H_DATA_SCENES=${H_DATA_SCENES:-64} H_STEPS=${H_STEPS:-400} H_SNAPSHOT=200
 TRAIN_DATA=data/train-240  # what continue_on_240 trains on; the shaped-320 stage switches it
 LR_SCHEDULE=exponential  # continue_on_240's grasp-train --lr-schedule; the anneal-* stages switch it
 
@@ -135,12 +139,15 @@ checkpoint() {  # the trained weights of config $1 at this budget: the snapshot 
   return 1
 }
 
-stage_data() {
-  grasp-datagen --out data/train --split train --scenes 160 --views 8 --objects 40 --seed 0 --workers "$WORKERS"
+stage_data() {  # $1 = tests: the test splits and val, not data/train
+  [[ ${1:-} == tests ]] ||
+    grasp-datagen --out data/train --split train --scenes 160 --views 8 --objects 40 --seed 0 --workers "$WORKERS"
+  reuse_object_labels data/seen data/train data/train-household  # the same seen objects' labels
   grasp-datagen --out data/seen --split seen --scenes 12 --views 4 --objects 40 --seed 0 --workers "$WORKERS"
   grasp-datagen --out data/similar --split similar --scenes 12 --views 4 --objects 20 --seed 0 --workers "$WORKERS"
   grasp-datagen --out data/novel --split novel --scenes 12 --views 4 --seed 0 --workers "$WORKERS" --ycb "$YCB"
   # Validation: the seen objects in other scenes (seed 1), for inference settings only.
+  reuse_object_labels data/val data/seen
   grasp-datagen --out data/val --split seen --scenes 12 --views 4 --objects 40 --seed 1 --workers "$WORKERS"
 }
 
@@ -283,7 +290,7 @@ continuation_study() {  # $1 tag, $2 start-weights function (config, loss), $3 s
     esac
     [[ -n $gbs || $config != erf-cpu || $variant == plain ]] || gbs=$variant
     continue_on_240 "$config" "runs/$config-$tag-$variant" "$($start "$config" "$variant")" "$steps" \
-      $B240_SNAPSHOT "${flags[@]}"
+      "${SNAPSHOT_EVERY:-$B240_SNAPSHOT}" "${flags[@]}"
   done
   wait_for_pids
   for entry in "$@"; do
@@ -392,6 +399,41 @@ stage_objects_480() {  # the shipped pair, O480_STEPS more on data/train-480; pa
     --out "$out/loss_curves_o480.svg"
   last_snapshot_on_tests erf-cpu-o480-prior erf-cpu "$O480_STEPS" "$out/last"
   python tools/results_tables.py "$out/last" --against docs/results/seeds-1024
+}
+
+stage_household() {  # the shipped pair (or the CONFIG:LOSS runs named), H_STEPS more on data/train-household,
+  local out=reports/household LR_SCHEDULE=cosine TRAIN_DATA=data/train-household STAGE_SEEDS= entry config
+  local SNAPSHOT_EVERY=$H_SNAPSHOT hh=similar-household runs=("$@")  # as objects-480; each paired with the
+  [[ ${#runs[@]} -gt 0 ]] || runs=(erf-cpu:prior gsnet-cpu:prior)  # shipped weights on every split
+  continuation_study h256 a625_weights "$H_STEPS" "$H_DATA_SCENES" "$out" "${runs[@]}"
+  for entry in "${runs[@]}"; do  # hh: the 5 held-out household objects alone, a similar split of their own
+    config=${entry%:*} name=${entry%:*}-${entry#*:}
+    for split in "${SPLITS[@]}"; do
+      [[ -f $out/before/${split}_$name.json ]] || grasp-eval --data "data/$split" --split "$split" \
+        --ycb "$YCB" --checkpoint "models/checkpoints/$config.pt" --out "$out/before/${split}_$name.json"
+    done
+    [[ -f $out/before/$hh/similar_$name.json ]] || grasp-eval --data data/$hh --split similar \
+      --checkpoint "models/checkpoints/$config.pt" --out "$out/before/$hh/similar_$name.json"
+    grasp-eval --data data/$hh --split similar --checkpoint "runs/$config-h256-${entry#*:}/selected/$config.pt" \
+      --out "$out/$hh/similar_$name.json"
+  done
+  [[ -f $out/$hh/similar_oracle.json ]] || grasp-eval --data data/$hh --split similar --oracle \
+    --out "$out/$hh/similar_oracle.json"
+  cp "$out/$hh/similar_oracle.json" "$out/before/$hh/"
+  for split in "${SPLITS[@]}"; do cp "$out/${split}_oracle.json" "$out/before/"; done
+  python tools/results_tables.py "$out" --against "$out/before"
+  python tools/results_tables.py "$out/$hh" --against "$out/before/$hh"
+  for entry in "${runs[@]}"; do  # as objects-480: the last snapshot on the test splits, a diagnostic
+    config=${entry%:*}
+    last_snapshot_on_tests "$config-h256-${entry#*:}" "$config" "$H_STEPS" "$out/last"
+    grasp-eval --data data/$hh --split similar --checkpoint \
+      "runs/$config-h256-${entry#*:}/snapshots/$config-step$(printf %06d "$H_STEPS").pt" \
+      --out "$out/last/$hh/similar_$config-${entry#*:}.json"
+  done
+  cp "$out/$hh/similar_oracle.json" "$out/last/$hh/"
+  for split in "${SPLITS[@]}"; do cp "$out/${split}_oracle.json" "$out/last/"; done
+  python tools/results_tables.py "$out/last" --against "$out/before"
+  python tools/results_tables.py "$out/last/$hh" --against "$out/before/$hh"
 }
 
 stage_grasps_per_seed() {  # the shipped pair decoding 1-4 grasps a seed (grasp-eval --grasps-per-seed,
@@ -531,10 +573,10 @@ stage_tables() {
   python tools/results_tables.py "$REPORTS"
 }
 
-stage=${1:?usage: reproduce_results.sh data|data-240|train|train-240|select-240|balance-240|longer-240|prior-256|data-shaped|shaped-320|anneal-320|anneal-625|data-480|objects-480|data-household|grasps-per-seed|seeds-1024|train-segmenter|eval|val|fit|tables [CONFIG...]}
+stage=${1:?usage: reproduce_results.sh data|data-240|train|train-240|select-240|balance-240|longer-240|prior-256|data-shaped|shaped-320|anneal-320|anneal-625|data-480|objects-480|data-household|household|grasps-per-seed|seeds-1024|train-segmenter|eval|val|fit|tables [CONFIG...]}
 shift
 case $stage in
-  data) stage_data ;;
+  data) stage_data "$@" ;;
   data-240) grasp-datagen --out data/train-240 --split train --scenes "$T240_DATA_SCENES" --views 8 --objects 240 \
     --primitives 80 --seed 0 --workers "$WORKERS" ;;
   train-240) mkdir -p runs && stage_train_240 ;;
@@ -550,6 +592,7 @@ case $stage in
     grasp-datagen --out data/train-480 --split train --scenes "$O480_DATA_SCENES" --views 4 --objects 480 \
       --primitives 160 --seed 3 --workers "$WORKERS" ;;
   objects-480) mkdir -p runs && stage_objects_480 ;;
+  household) mkdir -p runs && stage_household "$@" ;;
   data-household) reuse_object_labels data/train-household data/train-480 data/train-240 data/seen data/val
     grasp-datagen --out data/train-household --split train --scenes "$H_DATA_SCENES" --views 4 --objects 72 \
       --primitives 12 --household 24 --seed 4 --workers "$WORKERS"
