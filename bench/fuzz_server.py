@@ -82,7 +82,8 @@ def mutated_request(rng: np.random.Generator) -> tuple[str, pb.DetectGraspsReque
     request = valid_request(rng)
     bad = float(rng.choice(HOSTILE_FLOATS))
     kind = str(rng.choice(sorted(MUTATIONS)))
-    MUTATIONS[kind](request, rng, bad)
+    with np.errstate(over="ignore"):  # a hostile float beyond float32's range is meant to arrive as inf
+        MUTATIONS[kind](request, rng, bad)
     return kind, request
 
 

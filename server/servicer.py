@@ -130,6 +130,10 @@ class GraspDetectorServicer:
                 except asyncio.CancelledError:  # the client left or its deadline passed
                     call.gone.set()  # the detection stops at its next stage and counts itself
                     raise
+            # The abort's exception and this frame end up in a reference cycle that only the
+            # cyclic GC frees, so the message must not stay in the frame (a fuzz's 12 MB
+            # requests held ~1 GB until the GC ran; docs/RELIABILITY.md).
+            del raw, requests
             if code is not grpc.StatusCode.OK:
                 await context.abort(code, message)
             return response
