@@ -1,8 +1,8 @@
 """The order in which the hand tries a planner's grasps: its score, and what holding the object asks.
 
 A detector scores a grasp by whether the fingers would close on the object. Lifting it asks
-more: two pads hold the weight of a heavy object, but not its torque when the closing line
-passes far from the centre of mass, and it turns out of the fingers on the lift; a grasp
+more: two pads hold the weight of a heavy object, but not the torque of its weight when the
+grip is far from the centre of mass, and it turns out of the fingers on the lift; a grasp
 from the side carries the weight across the pads' friction instead of against the palm; a
 grasp as wide as the stroke leaves no room for the width's error. The hand's rank is the
 score discounted by each, so that no penalty lifts a grasp the detector doubts:
@@ -11,13 +11,17 @@ score discounted by each, so that no penalty lifts a grasp the detector doubts:
                  * (1 - gravity * min((1 - cos a) / (1 - cos 60 deg), 1))
                  * (1 - width * max(0, 1 - (stroke - w) / WIDTH_MARGIN))
 
-with d the closing line's distance to the grasped segment's centroid, r half the
-segment's largest box edge and size that edge (a small object's torque is small whatever
-the grasp: its term fades below SIZE_SCALE), a the approach's angle from straight down and
-w the grasp's width. The segment is the one the grasp's object_id names (the server's
-segmenter, ``return_objects``); a grasp without one keeps the other terms. The weights
-were chosen on scenes of objects no YCB benchmark holds (docs/RESULTS.md "Table VI:
-grasping in pybullet").
+with d the lever of the weight: the horizontal distance from the grasp's contact point to
+the grasped segment's centroid (gravity's torque about the grip is m g d, whichever way the
+offset lies: across the closing line the pads resist it by their torsional friction alone,
+along it by one pad's friction pulling up and the other's down, mg (1/2 + d / w) on the
+busier one), r half the segment's largest box edge and size that edge (a small object's
+torque is small whatever the grasp: its term fades below SIZE_SCALE), a the approach's angle
+from straight down and w the grasp's width. A centroid straight below the grip hangs from
+it and counts nothing. The segment is the one the grasp's object_id names (the server's
+segmenter, ``return_objects``); a grasp without one keeps the other terms. The weights were
+chosen on scenes of objects no YCB benchmark holds (docs/RESULTS.md "Table VI: grasping in
+pybullet").
 """
 
 from __future__ import annotations
@@ -51,17 +55,16 @@ class RankingWeights:
                 raise ValueError(f"RankingWeights.{name} must be a number in [0, 1], got {value!r}")
 
 
-def centre_distances(grasps: GraspSet, segments: Sequence[Segment]) -> np.ndarray:
-    """(N,) each grasp's closing line's distance to its segment's centroid (m); NaN without one."""
+def weight_levers(grasps: GraspSet, segments: Sequence[Segment]) -> np.ndarray:
+    """(N,) the horizontal distance (m) from each world-frame grasp's contact point to its
+    segment's centroid: the lever of the object's weight about the grip; NaN without one."""
     by_id = {s.id: s for s in segments}
     out = np.full(len(grasps), np.nan)
     contact = grasps.contact_points
-    closing = grasps.closing_axes.astype(np.float64)
     for i, object_id in enumerate(grasps.object_ids.astype(np.int64)):
         segment = by_id.get(int(object_id))
         if segment is not None:
-            offset = segment.centroid - contact[i]
-            out[i] = np.linalg.norm(offset - (offset @ closing[i]) * closing[i])
+            out[i] = np.linalg.norm((segment.centroid - contact[i])[:2])
     return out
 
 
@@ -71,7 +74,7 @@ def rank_scores(grasps: GraspSet, segments: Sequence[Segment], weights: RankingW
     if not len(grasps):
         return np.zeros(0)
     by_id = {s.id: s for s in segments}
-    distance = centre_distances(grasps, segments)
+    distance = weight_levers(grasps, segments)
     size = np.array([float(by_id[int(i)].extent.max()) if int(i) in by_id else 0.0
                      for i in grasps.object_ids.astype(np.int64)])
     known = np.isfinite(distance) & (size > 0)

@@ -8,7 +8,7 @@ import pytest
 from graspd.client.segments import Segment, summarize_segments
 from graspd.core.grasp_set import GraspSet
 from graspd.sim_client.grasp_choice import ChoiceConfig, choose_grasp
-from graspd.sim_client.grasp_ranking import RankingWeights, centre_distances, rank_scores
+from graspd.sim_client.grasp_ranking import RankingWeights, weight_levers, rank_scores
 from graspd.sim_client.hand_collision import HandCollisionChecker
 
 from .conftest import top_grasp
@@ -29,7 +29,7 @@ def on_bottle(x: float, z: float = 0.1, width: float = 0.06, score: float = 0.8,
 
 def test_a_grasp_through_the_centroid_beats_an_equal_score_one_at_the_rim():
     grasps = GraspSet.concatenate([on_bottle(0.035), on_bottle(0.0)])
-    np.testing.assert_allclose(centre_distances(grasps, [BOTTLE]), [0.035, 0.0], atol=1e-6)
+    np.testing.assert_allclose(weight_levers(grasps, [BOTTLE]), [0.035, 0.0], atol=1e-6)
     rank = rank_scores(grasps, [BOTTLE])
     assert rank[1] > rank[0]
     choice = choose_grasp(grasps, HandCollisionChecker(np.zeros((0, 3))), segments=(BOTTLE,))
@@ -39,12 +39,18 @@ def test_a_grasp_through_the_centroid_beats_an_equal_score_one_at_the_rim():
     assert plain.index == 0  # the planner's order: the first of equal scores
 
 
-def test_the_closing_line_counts_not_the_grasp_point():
-    """Offsets along the closing axis leave the torque about the pads unchanged."""
-    along = GraspSet.concatenate([on_bottle(0.0)])
-    moved = along.array.copy()
-    moved[:, 13:16] += [0.0, 0.03, 0.0]  # the translation, 3 cm along the closing axis
-    np.testing.assert_allclose(centre_distances(GraspSet(moved), [BOTTLE]), [0.0], atol=1e-6)
+def test_the_lever_is_horizontal_along_the_closing_axis_too():
+    """A grip 3 cm along the closing axis from the centroid is a 3 cm lever of the weight (one
+    pad then lifts more than half of it); a centroid straight below the grip hangs from it."""
+    grasp = on_bottle(0.0)
+    along = grasp.array.copy()
+    along[:, 13:16] += [0.0, 0.03, 0.0]  # the translation, 3 cm along the closing axis (y)
+    above = grasp.array.copy()
+    above[:, 13:16] += [0.0, 0.0, 0.08]  # 8 cm higher: the centroid hangs below the grip
+    levers = weight_levers(GraspSet(np.concatenate([along, above])), [BOTTLE])
+    np.testing.assert_allclose(levers, [0.03, 0.0], atol=1e-6)
+    rank = rank_scores(GraspSet(np.concatenate([grasp.array, along])), [BOTTLE])
+    assert rank[0] > rank[1]
 
 
 def test_gravity_and_width_terms_and_grasps_without_a_segment():
