@@ -10,6 +10,13 @@ the pad centre (~7 mm), in ``pad_shift_steps`` steps, the least that clears: the
 line stays on the pads, at worst at the fingertips, which is where GraspNet's box gripper
 has it (its fingers end at the grasp depth). Flat objects on a table need it: with the pad
 centre on a line 5 mm up, the fingertips would be 2 mm into the table.
+Before the nominal pose, the hand tries going deeper along the approach, up to ``deepen``
+in ``deepen_steps`` steps, the deepest that clears first (GPD's hand search pushes the hand
+forward until it meets the cloud): a grasp on the top of a large object, at the network's
+usual depth of 1-2 cm, puts the pads on its shoulders, whose surfaces face up out of the
+friction cone, and the object is squeezed out of the fingers on the lift; deeper, the pads
+meet its sides, where the object is widest. The planning scene (the cloud, the table and the
+camera's shadow) is what stops the hand.
 The fingers open to the full stroke where the planning scene allows it (VGN's gripper always
 does), else to the grasp's width: a network's width is an estimate, and closing from wider
 forgives one that is too small, which on 6-10 cm objects is the common error.
@@ -40,6 +47,8 @@ class ChoiceConfig:
     max_width: float = PANDA_MAX_OPENING
     pregrasp_distance: float = 0.10  # m: the approach checked, as executed
     pad_shift_steps: int = 6  # backed-off poses tried after the nominal one, 1.2 mm apart (0 = none)
+    deepen: float = 0.03  # m: the deepest pose tried before the nominal one (0 = none)
+    deepen_steps: int = 6  # deeper poses tried, ``deepen / deepen_steps`` apart
     open_wide: bool = True  # try the full stroke before the grasp's own width
     ranking: RankingWeights | None = RankingWeights()  # None: the planner's score order
 
@@ -48,9 +57,12 @@ class ChoiceConfig:
         if not (isinstance(angle, (int, float)) and 0 < angle <= 180):
             raise ValueError(f"ChoiceConfig.max_approach_angle_deg must lie in (0, 180], "
                              f"got {self.max_approach_angle_deg!r}")
-        steps = self.pad_shift_steps
-        if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
-            raise ValueError(f"ChoiceConfig.pad_shift_steps must be an integer >= 0, got {steps!r}")
+        for name in ("pad_shift_steps", "deepen_steps"):
+            steps = getattr(self, name)
+            if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
+                raise ValueError(f"ChoiceConfig.{name} must be an integer >= 0, got {steps!r}")
+        if not (isinstance(self.deepen, (int, float)) and 0 <= self.deepen <= 0.1):
+            raise ValueError(f"ChoiceConfig.deepen must be a number of metres in [0, 0.1], got {self.deepen!r}")
         for name in ("max_width", "pregrasp_distance"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and value > 0):
@@ -61,8 +73,8 @@ class ChoiceConfig:
 class Choice:
     """index: the chosen grasp's row in the planner's set (None: none passed); T_world_hand:
     (4, 4) its hand-flange pose; opening: the fingers' opening on the way in (m); pad_shift:
-    how far (m) that pose backs off from the pad centre on the contact line; rejected: how
-    many grasps each filter dropped before it."""
+    how far (m) that pose backs off from the pad centre on the contact line (negative: how
+    far deeper it goes); rejected: how many grasps each filter dropped before it."""
 
     index: int | None
     T_world_hand: np.ndarray | None
@@ -88,7 +100,8 @@ def choose_grasp(grasps_world: GraspSet, checker: HandCollisionChecker,
     narrow = grasps_world.widths <= config.max_width
     rejected = {"approach_angle": 0, "width": 0, "collision": 0}
     poses = hand_poses(grasps_world)
-    shifts = np.linspace(0.0, fingertip_reach(), config.pad_shift_steps + 1)
+    deeper = -np.linspace(config.deepen, 0.0, config.deepen_steps, endpoint=False) if config.deepen else ()
+    shifts = np.concatenate([deeper, np.linspace(0.0, fingertip_reach(), config.pad_shift_steps + 1)])
     for i in order:
         if not upright[i]:
             rejected["approach_angle"] += 1

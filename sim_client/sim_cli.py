@@ -69,6 +69,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--pad-shift-steps", type=at_least(int, 0), default=ChoiceConfig.pad_shift_steps,
                         help="backed-off hand poses tried where the pad-centre pose collides "
                              f"(default {ChoiceConfig.pad_shift_steps}; 0 = the pad centre only)")
+    parser.add_argument("--deepen", type=at_least(float, 0.0), default=ChoiceConfig.deepen,
+                        help="how much deeper along the approach than the grasp the hand tries first, m "
+                             f"(default {ChoiceConfig.deepen:g}; 0 = the grasp's own depth)")
     parser.add_argument("--no-open-wide", action="store_true",
                         help="open the fingers to the grasp's width only "
                              "(default: the full stroke where the collision check allows it)")
@@ -117,7 +120,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         ensure_writable(args.out, "--out", directory=True)
         choice = ChoiceConfig(max_approach_angle_deg=args.max_angle, pad_shift_steps=args.pad_shift_steps,
-                              open_wide=not args.no_open_wide,
+                              deepen=args.deepen, open_wide=not args.no_open_wide,
                               ranking=None if args.no_ranking else args.rank_weights)
         shadow = ShadowConfig(shadow_depth=args.shadow_depth) if args.shadow_depth > 0 else None
         config = BenchmarkConfig(scenes=args.scenes, max_attempts=args.max_attempts,
