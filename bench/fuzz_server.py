@@ -18,7 +18,9 @@ from a seeded generator:
 Pass: no crash, no hang (every call answered within its 60 s deadline), every reply OK,
 INVALID_ARGUMENT or RESOURCE_EXHAUSTED, every INVALID_ARGUMENT message starting with a field
 path, health SERVING after every 100 calls, and the server's RSS at the end within 5 % of
-its RSS after the first 200 calls (warm). Prints the counts by status code and kind.
+its RSS after the first 500 calls and their probes (warm: every kind of call has run once, so
+the allocator holds the working set of the largest). Prints the counts by status code and
+kind, and the RSS after every 500 calls.
 """
 
 from __future__ import annotations
@@ -51,7 +53,7 @@ ALLOWED = {"OK", "INVALID_ARGUMENT", "RESOURCE_EXHAUSTED"}
 FIELD_PATH = re.compile(r"^[a-z_]+(\.[a-z_]+)*: ")  # "depth_image.intrinsics.fx: ..."
 HOSTILE_FLOATS = (float("nan"), float("inf"), -float("inf"), 1e308, -1e308, 1e-308, 1e-40, -1.0, 0.0, 3.4e38)
 CALL_TIMEOUT_S = 60.0
-WARM_CALLS = 200  # RSS after this many calls is the baseline of the growth check
+WARM_CALLS = 500  # RSS after this many calls (and the probes of the first 500) is the growth check's baseline
 
 
 def table_cloud(rng: np.random.Generator, n: int = 3000) -> np.ndarray:
@@ -222,6 +224,7 @@ def main() -> int:
         raw = channel.unary_unary("/graspd.v1.GraspDetector/DetectGrasps")  # bytes in, bytes out
         health = GraspClient(server.target, timeout=10.0)
         warm_rss = None
+        rss_trace: list[tuple[int, float]] = []  # (calls so far, server RSS in MB) after every 500 calls
         for i in range(args.requests):
             draw = rng.random()
             try:
@@ -258,8 +261,9 @@ def main() -> int:
                     failures.append(f"after call {i}: the server exited with {server.process.returncode}")
                     break
             if i % 500 == 499:  # progress, for a campaign cut short
-                print(f"{i + 1} calls in {time.perf_counter() - start:.0f} s, {len(failures)} failures",
-                      flush=True)
+                rss_trace.append((i + 1, process_stats(server.process.pid)[0]))
+                print(f"{i + 1} calls in {time.perf_counter() - start:.0f} s, {len(failures)} failures, "
+                      f"server RSS {rss_trace[-1][1]:.0f} MB", flush=True)
             if i == min(WARM_CALLS, args.requests) - 1:
                 warm_rss = process_stats(server.process.pid)[0]
         end_rss = process_stats(server.process.pid)[0]
@@ -275,7 +279,8 @@ def main() -> int:
         print(f"  {kind:<18} " + ", ".join(f"{code} {n}" for code, n in sorted(row.items())))
     growth = 100 * (end_rss / warm_rss - 1) if warm_rss else float("nan")
     print(f"server RSS: {warm_rss:.0f} MB after {min(WARM_CALLS, args.requests)} calls, {end_rss:.0f} MB "
-          f"at the end ({growth:+.1f} %)")
+          f"at the end ({growth:+.1f} %), most {max([end_rss, *(r for _, r in rss_trace)]):.0f} MB; "
+          "after every 500 calls: " + " ".join(f"{r:.0f}" for _, r in rss_trace))
     if warm_rss and growth > 5:
         failures.append(f"RSS grew {growth:.1f} % (limit 5 %)")
     print(f"failures: {len(failures)}")
