@@ -10,13 +10,13 @@ the pad centre (~7 mm), in ``pad_shift_steps`` steps, the least that clears: the
 line stays on the pads, at worst at the fingertips, which is where GraspNet's box gripper
 has it (its fingers end at the grasp depth). Flat objects on a table need it: with the pad
 centre on a line 5 mm up, the fingertips would be 2 mm into the table.
-Before the nominal pose, the hand tries going deeper along the approach, up to ``deepen``
-in ``deepen_steps`` steps, the deepest that clears first (GPD's hand search pushes the hand
-forward until it meets the cloud): a grasp on the top of a large object, at the network's
-usual depth of 1-2 cm, puts the pads on its shoulders, whose surfaces face up out of the
-friction cone, and the object is squeezed out of the fingers on the lift; deeper, the pads
-meet its sides, where the object is widest. The planning scene (the cloud, the table and the
-camera's shadow) is what stops the hand.
+With ``deepen`` set, the hand first tries going deeper along the approach, up to ``deepen``
+in ``deepen_steps`` steps, the deepest that clears (GPD's hand search pushes the hand forward
+until it meets the cloud): a grasp on the top of a large object at a network's usual depth
+of 1 cm puts the pads on its shoulders, which face up out of the friction cone; deeper, they
+meet its sides. It is off by default: the planning scene cannot see what the deeper fingers
+and palm run into, and with grasps placed well (the oracle's labels) it turns lifts into
+collisions (docs/results/journal/2026-12-25-hand-second-pass.md).
 The fingers open to the full stroke where the planning scene allows it (VGN's gripper always
 does), else to the grasp's width: a network's width is an estimate, and closing from wider
 forgives one that is too small, which on 6-10 cm objects is the common error.
@@ -47,7 +47,7 @@ class ChoiceConfig:
     max_width: float = PANDA_MAX_OPENING
     pregrasp_distance: float = 0.10  # m: the approach checked, as executed
     pad_shift_steps: int = 6  # backed-off poses tried after the nominal one, 1.2 mm apart (0 = none)
-    deepen: float = 0.03  # m: the deepest pose tried before the nominal one (0 = none)
+    deepen: float = 0.0  # m: the deepest pose tried before the nominal one (0 = none)
     deepen_steps: int = 6  # deeper poses tried, ``deepen / deepen_steps`` apart
     open_wide: bool = True  # try the full stroke before the grasp's own width
     ranking: RankingWeights | None = RankingWeights()  # None: the planner's score order

@@ -70,8 +70,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                         help="backed-off hand poses tried where the pad-centre pose collides "
                              f"(default {ChoiceConfig.pad_shift_steps}; 0 = the pad centre only)")
     parser.add_argument("--deepen", type=at_least(float, 0.0), default=ChoiceConfig.deepen,
-                        help="how much deeper along the approach than the grasp the hand tries first, m "
-                             f"(default {ChoiceConfig.deepen:g}; 0 = the grasp's own depth)")
+                        help="how much deeper along the approach than the grasp the hand tries first, m, "
+                             "in 6 steps, the deepest the planning scene clears (default 0: the grasp's own "
+                             "depth)")
     parser.add_argument("--no-open-wide", action="store_true",
                         help="open the fingers to the grasp's width only "
                              "(default: the full stroke where the collision check allows it)")

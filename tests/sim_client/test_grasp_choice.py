@@ -34,7 +34,7 @@ def test_the_best_scored_grasp_that_passes_every_filter_is_chosen():
         tilted(20, score=0.6),              # the one
         tilted(0, score=0.5),
     ])
-    choice = choose_grasp(grasps, HandCollisionChecker(np.zeros((0, 3))), ChoiceConfig(deepen=0))
+    choice = choose_grasp(grasps, HandCollisionChecker(np.zeros((0, 3))))
     assert choice.index == 3 and choice.opening == pytest.approx(0.08)  # nothing near: fully open
     assert choice.rejected == {"approach_angle": 1, "width": 1, "collision": 1}
     np.testing.assert_allclose(choice.T_world_hand, hand_poses(grasps[3])[0])
@@ -66,10 +66,10 @@ def test_a_grasp_near_the_table_backs_off_until_the_fingertips_clear_it():
     np.testing.assert_allclose(choice.T_world_hand[:3, 3], nominal[:3, 3] + [0, 0, 4 * step])
     assert choose_grasp(tilted(0, z=-0.002), checker).index is None  # the line under the table top
     assert choose_grasp(grasp, checker, ChoiceConfig(pad_shift_steps=0)).index is None
-    assert choose_grasp(tilted(0, z=0.02), checker, ChoiceConfig(deepen=0)).pad_shift == 0.0
+    assert choose_grasp(tilted(0, z=0.02), checker).pad_shift == 0.0
 
 
-def test_the_hand_goes_as_deep_as_the_scene_allows_first():
+def test_asked_to_deepen_the_hand_goes_as_deep_as_the_scene_allows_first():
     """A grasp 1 cm into the top of a 6 cm box standing 10 cm tall: nothing beside the box
     stops the fingers, the palm does: 2.5 cm deeper is the deepest step whose palm clears
     the box's top (3 cm would put it on it); a grasp 2 cm over an empty table goes only as
@@ -80,17 +80,18 @@ def test_the_hand_goes_as_deep_as_the_scene_allows_first():
                             for y in (-0.03, 0.03)])
     checker = HandCollisionChecker(np.concatenate([top, sides]))
     grasp = top_grasp(np.array([0.0, 0.0, 0.09]), Y, 0.06)
-    choice = choose_grasp(grasp, checker)
+    deepen = ChoiceConfig(deepen=0.03)
+    choice = choose_grasp(grasp, checker, deepen)
     assert choice.index == 0 and choice.pad_shift == pytest.approx(-0.025)
     np.testing.assert_allclose(choice.T_world_hand[:3, 3], hand_poses(grasp)[0][:3, 3] - [0, 0, 0.025], atol=1e-9)
     palm_on_top = hand_poses(grasp)[0]
     palm_on_top[2, 3] -= 0.03
     assert checker.collision(palm_on_top, 0.08) is not None
-    flat = choose_grasp(tilted(0, z=0.02), HandCollisionChecker(np.zeros((0, 3))))
+    flat = choose_grasp(tilted(0, z=0.02), HandCollisionChecker(np.zeros((0, 3))), deepen)
     reach = fingertip_reach()
     assert flat.pad_shift == pytest.approx(-0.005 * np.floor((0.02 - reach) / 0.005))  # tips above the table
     assert 0.02 + flat.pad_shift - reach >= 0
-    assert choose_grasp(grasp, checker, ChoiceConfig(deepen=0)).pad_shift == 0.0
+    assert choose_grasp(grasp, checker).pad_shift == 0.0  # the default: the grasp's own depth
 
 
 def test_a_wider_cone_admits_the_side_grasp_and_nothing_passing_is_none():
