@@ -62,7 +62,8 @@ class ChoiceConfig:
             if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
                 raise ValueError(f"ChoiceConfig.{name} must be an integer >= 0, got {steps!r}")
         if not (isinstance(self.deepen, (int, float)) and 0 <= self.deepen <= 0.1):
-            raise ValueError(f"ChoiceConfig.deepen must be a number of metres in [0, 0.1], got {self.deepen!r}")
+            raise ValueError(f"ChoiceConfig.deepen must be a number of metres in [0, 0.1], "
+                             f"got {self.deepen!r}")
         for name in ("max_width", "pregrasp_distance"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and value > 0):

@@ -83,8 +83,9 @@ def test_asked_to_deepen_the_hand_goes_as_deep_as_the_scene_allows_first():
     deepen = ChoiceConfig(deepen=0.03)
     choice = choose_grasp(grasp, checker, deepen)
     assert choice.index == 0 and choice.pad_shift == pytest.approx(-0.025)
-    np.testing.assert_allclose(choice.T_world_hand[:3, 3], hand_poses(grasp)[0][:3, 3] - [0, 0, 0.025], atol=1e-9)
-    palm_on_top = hand_poses(grasp)[0]
+    nominal = hand_poses(grasp)[0]
+    np.testing.assert_allclose(choice.T_world_hand[:3, 3], nominal[:3, 3] - [0, 0, 0.025], atol=1e-9)
+    palm_on_top = nominal.copy()
     palm_on_top[2, 3] -= 0.03
     assert checker.collision(palm_on_top, 0.08) is not None
     flat = choose_grasp(tilted(0, z=0.02), HandCollisionChecker(np.zeros((0, 3))), deepen)

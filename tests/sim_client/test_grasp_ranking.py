@@ -8,7 +8,7 @@ import pytest
 from graspd.client.segments import Segment, summarize_segments
 from graspd.core.grasp_set import GraspSet
 from graspd.sim_client.grasp_choice import ChoiceConfig, choose_grasp
-from graspd.sim_client.grasp_ranking import RankingWeights, weight_levers, rank_scores
+from graspd.sim_client.grasp_ranking import RankingWeights, rank_scores, weight_levers
 from graspd.sim_client.hand_collision import HandCollisionChecker
 
 from .conftest import top_grasp
