@@ -21,7 +21,9 @@ from straight down and w the grasp's width. A centroid straight below the grip h
 it and counts nothing. The segment is the one the grasp's object_id names (the server's
 segmenter, ``return_objects``); a grasp without one keeps the other terms. The weights were
 chosen on scenes of objects no YCB benchmark holds (docs/RESULTS.md "Table VI: grasping in
-pybullet").
+pybullet"); the lever replaced the closing line's distance when pybullet's contacts showed
+that one counting a drill held by its battery as centred
+(docs/results/journal/2026-12-25-hand-second-pass.md).
 """
 
 from __future__ import annotations
