@@ -72,6 +72,9 @@ class BenchmarkConfig:
     objects: int = OBJECTS_PER_SCENE
     max_attempts: int = 3 * OBJECTS_PER_SCENE
     max_failures_in_row: int = MAX_FAILURES_IN_ROW
+    # Lateral friction of every object once the scene has settled (None: each URDF's own): the
+    # household objects' 1 rarely lets a grasp slip, at YCB's 0.5 the same layouts can.
+    object_friction: float | None = None
     noise: DepthNoise = DepthNoise()
     choice: ChoiceConfig = ChoiceConfig()
     execution: ExecutionConfig = ExecutionConfig()
@@ -84,6 +87,10 @@ class BenchmarkConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"BenchmarkConfig.{name} must be an integer >= 1, got {value!r}")
+        friction = self.object_friction
+        if friction is not None and not (isinstance(friction, (int, float)) and 0 < friction <= 10):
+            raise ValueError(f"BenchmarkConfig.object_friction must be a number in (0, 10] or None, "
+                             f"got {friction!r}")
         if self.choice.pregrasp_distance != self.execution.pregrasp_distance:
             raise ValueError("BenchmarkConfig: the choice must check the approach that is executed (pregrasp "
                              f"{self.choice.pregrasp_distance} != {self.execution.pregrasp_distance})")
@@ -161,6 +168,12 @@ def build_round_scene(kind: str, seed: int, models: list[ObjectModel], objects: 
     return build_scene(models, config, seed=seed, gui=gui)
 
 
+def set_object_friction(scene: Scene, friction: float) -> None:
+    """Every object's lateral friction (pybullet combines it with the pads' 1.0 by product)."""
+    for placed in scene.objects:
+        scene.client.changeDynamics(placed.body_id, -1, lateralFriction=friction)
+
+
 def run_round(kind: str, seed: int, planner: Planner, models: list[ObjectModel],
               config: BenchmarkConfig = BenchmarkConfig(),
               on_attempt: Callable[[AttemptRecord], None] | None = None,
@@ -169,6 +182,8 @@ def run_round(kind: str, seed: int, planner: Planner, models: list[ObjectModel],
     """One round of clutter removal on the scene of ``seed``; ``on_attempt`` sees each attempt
     as it ends, ``hook_factory(scene, attempt)`` may give a physics-step hook (video)."""
     with build_round_scene(kind, seed, models, config.objects, gui) as scene:
+        if config.object_friction is not None:
+            set_object_friction(scene, config.object_friction)
         names = {o.instance_id: o.model.name for o in scene.objects}
         classes = {o.instance_id: object_class(o.model) for o in scene.objects}
         T_world_cam = fixed_camera(np.random.default_rng([seed, _CAMERA_STREAM]))

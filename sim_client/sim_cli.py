@@ -87,6 +87,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                         help="how far (m) behind the observed surfaces the planning scene counts the unseen "
                              f"space as occupied (default {ShadowConfig.shadow_depth:g}; 0 = the observed "
                              "cloud only)")
+    parser.add_argument("--object-friction", type=at_least(float, 0.01), default=None, metavar="MU",
+                        help="every object's lateral friction once the scene has settled (default: each "
+                             "object's own; YCB's is 0.5, the household objects' and random_urdfs' 1)")
     parser.add_argument("--max-attempts", type=at_least(int, 1), default=BenchmarkConfig.max_attempts,
                         help=f"attempts per round at most (default {BenchmarkConfig.max_attempts})")
     parser.add_argument("--no-noise", action="store_true", help="perfect depth (default: D435-like noise)")
@@ -125,6 +128,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                               ranking=None if args.no_ranking else args.rank_weights)
         shadow = ShadowConfig(shadow_depth=args.shadow_depth) if args.shadow_depth > 0 else None
         config = BenchmarkConfig(scenes=args.scenes, max_attempts=args.max_attempts,
+                                 object_friction=args.object_friction,
                                  noise=DepthNoise(enabled=not args.no_noise), choice=choice,
                                  execution=ExecutionConfig(finger_force=args.finger_force),
                                  check=HandCheckConfig(shadow=shadow))

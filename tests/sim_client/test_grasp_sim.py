@@ -11,9 +11,10 @@ from pathlib import Path
 import pytest
 
 from graspd.client.local_server import LocalServer
+from graspd.core.grasp_set import GraspSet
 from graspd.models.shipped import SHIPPED_GRASP_CHECKPOINT
 from graspd.sim_client.benchmark import BenchmarkRun, ServerSource, run_benchmark
-from graspd.sim_client.clutter_removal import BenchmarkConfig, scene_models
+from graspd.sim_client.clutter_removal import BenchmarkConfig, run_round, scene_models
 from graspd.sim_client.grasp_execution import OUTCOMES
 from graspd.sim_client.sim_cli import main
 
@@ -99,6 +100,7 @@ def test_a_plugged_in_planner_runs_without_a_server_and_films_its_attempts(tmp_p
     (["--planner", "json:dumps", "--balanced"], "options of graspd's server"),
     (["--server", "localhost:1", "--checkpoint", "x.pt"], "not allowed with argument"),
     (["--max-angle", "0"], "max_approach_angle_deg must lie in (0, 180]"),
+    (["--object-friction", "0"], "--object-friction: must be >= 0.01"),
 ])
 def test_bad_arguments_exit_2_with_one_line(args, message, tmp_path, capsys):
     try:
@@ -108,3 +110,27 @@ def test_bad_arguments_exit_2_with_one_line(args, message, tmp_path, capsys):
     err = capsys.readouterr().err
     assert code == 2 and message in err, err
     assert "Traceback" not in err
+
+
+def test_object_friction_applies_to_every_object_of_the_settled_scene():
+    """The layouts settle with each object's own friction (1 for random_urdfs); the grasps then
+    meet the friction asked for; the report's config records it."""
+    models = scene_models("pile", None)
+    seen: list[list[float]] = []
+
+    def hook_factory(scene, attempt):
+        seen.append([scene.client.getDynamicsInfo(o.body_id, -1)[1] for o in scene.objects])
+        return None
+
+    config = BenchmarkConfig(scenes="pile", objects=2, max_attempts=1, object_friction=0.5)
+    run_round("pile", 0, lambda observation: GraspSet(), models, config,
+              hook_factory=hook_factory)
+    assert seen and all(f == pytest.approx(0.5) for f in seen[0])
+    own: list[list[float]] = []
+    run_round("pile", 0, lambda observation: GraspSet(), models,
+              BenchmarkConfig(scenes="pile", objects=2, max_attempts=1),
+              hook_factory=lambda scene, attempt: own.append(
+                  [scene.client.getDynamicsInfo(o.body_id, -1)[1] for o in scene.objects]) or None)
+    assert own and all(f == pytest.approx(1.0) for f in own[0])
+    with pytest.raises(ValueError, match="object_friction"):
+        BenchmarkConfig(object_friction=0.0)
