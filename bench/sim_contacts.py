@@ -24,18 +24,14 @@ from graspd.client.local_server import LocalServer
 from graspd.client.sdk import GraspClient
 from graspd.sim_client.clutter_removal import SCENE_KINDS, AttemptRecord, run_round, scene_models
 from graspd.sim_client.planners import ServerPlanner
-from graspd.sim_client.scene import Scene
+from graspd.sim_client.scene import Scene, pose_matrix
 
 CLOSED_STEPS = 60  # physics steps (0.25 s) both fingers must have held the object: closed, settled
 HAND_BODY = b"panda_hand"
 
 
 def _pose(client, body: int) -> np.ndarray:
-    position, quaternion = client.getBasePositionAndOrientation(body)
-    T = np.eye(4)
-    T[:3, :3] = np.reshape(client.getMatrixFromQuaternion(quaternion), (3, 3))
-    T[:3, 3] = position
-    return T
+    return pose_matrix(client, *client.getBasePositionAndOrientation(body))
 
 
 class ContactProbe:
@@ -47,8 +43,9 @@ class ContactProbe:
         self.held_for = 0
         self.closed: dict | None = None
         self.last_in_hand: np.ndarray | None = None
+        self.hand: int | None = None  # the hand's body, found at the attempt's first step
 
-    def _hand(self) -> int | None:
+    def _find_hand(self) -> int | None:
         for k in range(self.client.getNumBodies()):
             body = self.client.getBodyUniqueId(k)
             if self.client.getBodyInfo(body)[1] == HAND_BODY:
@@ -56,9 +53,11 @@ class ContactProbe:
         return None
 
     def __call__(self, step: int) -> None:
-        hand = self._hand()
-        if hand is None:
-            return
+        if self.hand is None:
+            self.hand = self._find_hand()
+            if self.hand is None:
+                return
+        hand = self.hand
         T_hand = _pose(self.client, hand)
         if self.closed is not None:
             body = self.closed["body"]

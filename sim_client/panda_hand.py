@@ -24,6 +24,7 @@ import pybullet_data
 from pybullet_utils.bullet_client import BulletClient
 
 from graspd.core.grasp_set import GraspSet, rotation_to_quaternion_xyzw
+from graspd.sim_client.scene import pose_matrix
 
 PANDA_URDF = Path(pybullet_data.getDataPath()) / "franka_panda" / "panda.urdf"
 HAND_LINKS = ("panda_hand", "panda_leftfinger", "panda_rightfinger", "panda_grasptarget")
@@ -134,11 +135,7 @@ class PandaHand:
     @property
     def pose(self) -> np.ndarray:
         """(4, 4) the flange's pose as simulated (it lags the target when something resists)."""
-        position, orientation = self.client.getBasePositionAndOrientation(self.body_id)
-        T = np.eye(4)
-        T[:3, :3] = np.asarray(self.client.getMatrixFromQuaternion(orientation)).reshape(3, 3)
-        T[:3, 3] = position
-        return T
+        return pose_matrix(self.client, *self.client.getBasePositionAndOrientation(self.body_id))
 
     @property
     def opening(self) -> float:

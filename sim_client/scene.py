@@ -44,6 +44,14 @@ SETTLE_LINEAR_VELOCITY = 0.01  # m/s: an object is at rest below this ...
 SETTLE_ANGULAR_VELOCITY = 0.1  # rad/s: ... and this, on two checks running
 
 
+def pose_matrix(client: BulletClient, position: tuple, orientation: tuple) -> np.ndarray:
+    """(4, 4) float64 from a pybullet position and xyzw quaternion."""
+    T = np.eye(4)
+    T[:3, :3] = np.asarray(client.getMatrixFromQuaternion(orientation)).reshape(3, 3)
+    T[:3, 3] = position
+    return T
+
+
 @dataclass(frozen=True)
 class SceneConfig:
     """How a scene is laid out and settled.
@@ -159,7 +167,7 @@ class Scene:
         body_id = self.client.loadURDF(str(model.urdf), basePosition=T_world_link[:3, 3].tolist(),
                                        baseOrientation=orientation)
         pos, orn = self.client.getDynamicsInfo(body_id, -1)[3:5]  # link -> centre-of-mass frame
-        T_link_com = self._pose_matrix(pos, orn)
+        T_link_com = pose_matrix(self.client, pos, orn)
         instance_id = max(self._bodies, default=0) + 1
         self._bodies[instance_id] = _Body(model, body_id, np.linalg.inv(T_link_com) @ model.T_link_mesh)
         return instance_id
@@ -240,15 +248,9 @@ class Scene:
 
     def _placed(self, instance_id: int, body: _Body) -> PlacedObject:
         pos, orn = self.client.getBasePositionAndOrientation(body.body_id)
-        T = self._pose_matrix(pos, orn) @ body.T_com_mesh
+        T = pose_matrix(self.client, pos, orn) @ body.T_com_mesh
         T.setflags(write=False)
         return PlacedObject(instance_id, body.model, T, body.body_id)
-
-    def _pose_matrix(self, position: tuple, orientation: tuple) -> np.ndarray:
-        T = np.eye(4)
-        T[:3, :3] = np.asarray(self.client.getMatrixFromQuaternion(orientation)).reshape(3, 3)
-        T[:3, 3] = position
-        return T
 
 
 def build_scene(models: list[ObjectModel], config: SceneConfig | None = None, seed: int = 0,
@@ -306,9 +308,7 @@ def _drop(scene: Scene, model: ObjectModel, config: SceneConfig, rng: np.random.
     height = rng.uniform(*config.drop_height)
     c = scene.client
     pile_top = max((c.getAABB(o.body_id)[1][2] for o in scene._bodies.values()), default=0.0)
-    T = np.eye(4)
-    T[:3, :3] = np.asarray(c.getMatrixFromQuaternion(q.tolist())).reshape(3, 3)
-    T[:3, 3] = [xy[0], xy[1], 0.0]
+    T = pose_matrix(c, (xy[0], xy[1], 0.0), q.tolist())
     instance_id = scene.add_object(model, T @ model.T_link_mesh)
     _lift(scene, instance_id, max(height, pile_top + PILE_CLEARANCE))
 

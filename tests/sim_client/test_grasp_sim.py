@@ -114,23 +114,23 @@ def test_bad_arguments_exit_2_with_one_line(args, message, tmp_path, capsys):
 
 def test_object_friction_applies_to_every_object_of_the_settled_scene():
     """The layouts settle with each object's own friction (1 for random_urdfs); the grasps then
-    meet the friction asked for; the report's config records it."""
+    meet the friction asked for."""
     models = scene_models("pile", None)
-    seen: list[list[float]] = []
 
-    def hook_factory(scene, attempt):
-        seen.append([scene.client.getDynamicsInfo(o.body_id, -1)[1] for o in scene.objects])
-        return None
+    def frictions(config: BenchmarkConfig) -> list[float]:
+        """Each object's lateral friction at the round's first attempt."""
+        seen: list[list[float]] = []
 
-    config = BenchmarkConfig(scenes="pile", objects=2, max_attempts=1, object_friction=0.5)
-    run_round("pile", 0, lambda observation: GraspSet(), models, config,
-              hook_factory=hook_factory)
-    assert seen and all(f == pytest.approx(0.5) for f in seen[0])
-    own: list[list[float]] = []
-    run_round("pile", 0, lambda observation: GraspSet(), models,
-              BenchmarkConfig(scenes="pile", objects=2, max_attempts=1),
-              hook_factory=lambda scene, attempt: own.append(
-                  [scene.client.getDynamicsInfo(o.body_id, -1)[1] for o in scene.objects]) or None)
-    assert own and all(f == pytest.approx(1.0) for f in own[0])
+        def hook_factory(scene, attempt):
+            seen.append([scene.client.getDynamicsInfo(o.body_id, -1)[1] for o in scene.objects])
+
+        run_round("pile", 0, lambda observation: GraspSet(), models, config, hook_factory=hook_factory)
+        assert seen
+        return seen[0]
+
+    asked = frictions(BenchmarkConfig(scenes="pile", objects=2, max_attempts=1, object_friction=0.5))
+    assert all(f == pytest.approx(0.5) for f in asked)
+    own = frictions(BenchmarkConfig(scenes="pile", objects=2, max_attempts=1))
+    assert all(f == pytest.approx(1.0) for f in own)
     with pytest.raises(ValueError, match="object_friction"):
         BenchmarkConfig(object_friction=0.0)
