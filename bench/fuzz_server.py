@@ -20,7 +20,9 @@ INVALID_ARGUMENT or RESOURCE_EXHAUSTED, every INVALID_ARGUMENT message starting 
 path, health SERVING after every 100 calls, and the server's RSS at the end within 5 % of
 its RSS after the first 500 calls and their probes (warm: every kind of call has run once, so
 the allocator holds the working set of the largest). Prints the counts by status code and
-kind, and the RSS after every 500 calls.
+kind, and the RSS after every 500 calls. The allocator's high-water mark settles within the
+first ~1,500 calls (docs/RELIABILITY.md), so the growth check means something on campaigns of
+several thousand; a 1,000-call run can fail it (447 -> 510 MB on one).
 """
 
 from __future__ import annotations
@@ -260,12 +262,14 @@ def main() -> int:
                 if server.process.poll() is not None:
                     failures.append(f"after call {i}: the server exited with {server.process.returncode}")
                     break
-            if i % 500 == 499:  # progress, for a campaign cut short
-                rss_trace.append((i + 1, process_stats(server.process.pid)[0]))
+            progress, warm = i % 500 == 499, i == min(WARM_CALLS, args.requests) - 1
+            if progress or warm:  # one read of the RSS serves both
+                rss = process_stats(server.process.pid)[0]
+                warm_rss = rss if warm else warm_rss
+            if progress:  # for a campaign cut short
+                rss_trace.append((i + 1, rss))
                 print(f"{i + 1} calls in {time.perf_counter() - start:.0f} s, {len(failures)} failures, "
-                      f"server RSS {rss_trace[-1][1]:.0f} MB", flush=True)
-            if i == min(WARM_CALLS, args.requests) - 1:
-                warm_rss = process_stats(server.process.pid)[0]
+                      f"server RSS {rss:.0f} MB", flush=True)
         end_rss = process_stats(server.process.pid)[0]
         health.close()
     wall = time.perf_counter() - start

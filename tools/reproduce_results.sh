@@ -419,10 +419,7 @@ stage_household() {  # the shipped pair (or the CONFIG:LOSS runs named), H_STEPS
   done
   [[ -f $out/$hh/similar_oracle.json ]] || grasp-eval --data data/$hh --split similar --oracle \
     --out "$out/$hh/similar_oracle.json"
-  cp "$out/$hh/similar_oracle.json" "$out/before/$hh/"
-  for split in "${SPLITS[@]}"; do cp "$out/${split}_oracle.json" "$out/before/"; done
-  python tools/results_tables.py "$out" --against "$out/before"
-  python tools/results_tables.py "$out/$hh" --against "$out/before/$hh"
+  household_tables "$out" "$out" "$hh"
   for entry in "${runs[@]}"; do  # as objects-480: the last snapshot on the test splits, a diagnostic
     config=${entry%:*}
     last_snapshot_on_tests "$config-h256-${entry#*:}" "$config" "$H_STEPS" "$out/last"
@@ -430,10 +427,18 @@ stage_household() {  # the shipped pair (or the CONFIG:LOSS runs named), H_STEPS
       "runs/$config-h256-${entry#*:}/snapshots/$config-step$(printf %06d "$H_STEPS").pt" \
       --out "$out/last/$hh/similar_$config-${entry#*:}.json"
   done
-  cp "$out/$hh/similar_oracle.json" "$out/last/$hh/"
-  for split in "${SPLITS[@]}"; do cp "$out/${split}_oracle.json" "$out/last/"; done
-  python tools/results_tables.py "$out/last" --against "$out/before"
-  python tools/results_tables.py "$out/last/$hh" --against "$out/before/$hh"
+  household_tables "$out" "$out/last" "$hh"
+}
+
+household_tables() {  # OUT DIR HH: DIR's reports (and DIR/HH's) against OUT/before, the stage's oracle
+  local out=$1 dir=$2 hh=$3 split target  # reports copied beside both, so that each table has its row
+  for target in "$out/before" "$dir"; do
+    [[ $target == "$out" ]] && continue  # where they were made
+    cp "$out/$hh/similar_oracle.json" "$target/$hh/"
+    for split in "${SPLITS[@]}"; do cp "$out/${split}_oracle.json" "$target/"; done
+  done
+  python tools/results_tables.py "$dir" --against "$out/before"
+  python tools/results_tables.py "$dir/$hh" --against "$out/before/$hh"
 }
 
 stage_grasps_per_seed() {  # the shipped pair decoding 1-4 grasps a seed (grasp-eval --grasps-per-seed,
