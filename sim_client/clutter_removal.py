@@ -9,13 +9,16 @@ Scenes (paper Sec. IV-E, Table V; VGN's pile and packed):
   ..., none of a YCB test object's category), dropped in a pile: the hand's choices are
   made on these and on pile / packed, and only reported on the YCB kinds.
 A round: observe, plan, choose (reach, width, fcl collision), execute; a held object is
-removed and the scene settles; the round ends when the table is clear, after
+removed and the scene settles; with ``views`` 2 a second camera opposite the first observes
+too, the planner plans on each view and the hand chooses among both views' grasps in the
+planning scene of both; the round ends when the table is clear, after
 ``max_failures_in_row`` failures in a row (VGN's rule: 2) or after ``max_attempts``.
 Every random choice derives from the round's seed, so each planner meets the same scenes.
 """
 
 from __future__ import annotations
 
+import collections
 import functools
 import time
 from collections.abc import Callable
@@ -46,8 +49,8 @@ from graspd.sim_client.objects import (
     random_urdf_model,
     ycb_models,
 )
-from graspd.sim_client.observation import fixed_camera, observe
-from graspd.sim_client.planners import Planner, TruthPlanner, as_plan
+from graspd.sim_client.observation import fixed_cameras, observe
+from graspd.sim_client.planners import Planner, TruthPlanner, as_plan, merge_plans
 from graspd.sim_client.rendering import DepthNoise, RenderedFrame
 from graspd.sim_client.scene import Scene, SceneConfig, build_scene
 
@@ -75,6 +78,7 @@ class BenchmarkConfig:
     # Lateral friction of every object once the scene has settled (None: each URDF's own): the
     # household objects' 1 rarely lets a grasp slip, at YCB's 0.5 the same layouts can.
     object_friction: float | None = None
+    views: int = 1  # cameras fixed in the cell: 1, or 2 (the second opposite the first)
     noise: DepthNoise = DepthNoise()
     choice: ChoiceConfig = ChoiceConfig()
     execution: ExecutionConfig = ExecutionConfig()
@@ -87,6 +91,8 @@ class BenchmarkConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"BenchmarkConfig.{name} must be an integer >= 1, got {value!r}")
+        if self.views not in (1, 2) or isinstance(self.views, bool):
+            raise ValueError(f"BenchmarkConfig.views must be 1 or 2, got {self.views!r}")
         friction = self.object_friction
         if friction is not None and not (isinstance(friction, (int, float)) and 0 < friction <= 10):
             raise ValueError(f"BenchmarkConfig.object_friction must be a number in (0, 10] or None, "
@@ -186,7 +192,7 @@ def run_round(kind: str, seed: int, planner: Planner, models: list[ObjectModel],
             set_object_friction(scene, config.object_friction)
         names = {o.instance_id: o.model.name for o in scene.objects}
         classes = {o.instance_id: object_class(o.model) for o in scene.objects}
-        T_world_cam = fixed_camera(np.random.default_rng([seed, _CAMERA_STREAM]))
+        cameras = fixed_cameras(np.random.default_rng([seed, _CAMERA_STREAM]), config.views)
         attempts: list[AttemptRecord] = []
         removed: list[str] = []
         failures = 0
@@ -200,7 +206,7 @@ def run_round(kind: str, seed: int, planner: Planner, models: list[ObjectModel],
                 break
             n = len(attempts)
             hook = hook_factory(scene, n) if hook_factory is not None else None
-            record = _attempt(scene, kind, seed, n, planner, T_world_cam, names, classes, config, hook)
+            record = _attempt(scene, kind, seed, n, planner, cameras, names, classes, config, hook)
             attempts.append(record)
             removed += record.held
             failures = 0 if record.outcome == SUCCESS else failures + 1
@@ -210,28 +216,34 @@ def run_round(kind: str, seed: int, planner: Planner, models: list[ObjectModel],
 
 
 def _attempt(scene: Scene, kind: str, seed: int, n: int, planner: Planner,
-             T_world_cam: np.ndarray, names: dict[int, str], classes: dict[int, str],
+             cameras: list[np.ndarray], names: dict[int, str], classes: dict[int, str],
              config: BenchmarkConfig, hook: StepHook | None) -> AttemptRecord:
     seconds: dict[str, float] = {}
     clock = time.perf_counter()
-    rng = np.random.default_rng([seed, _NOISE_STREAM, n])
-    observation, frame = observe(scene, T_world_cam, rng, f"{kind}-{seed}-{n}", config.noise)
+    # The first view's noise stream is the one-camera benchmark's, so its observations are those.
+    views = [observe(scene, T, np.random.default_rng([seed, _NOISE_STREAM, n, *([k] if k else [])]),
+                     f"{kind}-{seed}-{n}" + (f"-view{k}" if k else ""), config.noise)
+             for k, T in enumerate(cameras)]
+    observations = [observation for observation, _ in views]
     seconds["render"], clock = _lap(clock)
     truth = isinstance(planner, TruthPlanner)
-    plan = as_plan(planner.plan_from_truth(observation, scene) if truth else planner(observation))
+    plans, detector_ms = [], collections.Counter()
+    for observation in observations:
+        plans.append(as_plan(planner.plan_from_truth(observation, scene) if truth else planner(observation)))
+        detector_ms.update(getattr(planner, "timings_ms", {}))  # summed over the views
+    plan = merge_plans(plans)
     grasps = plan.grasps
     seconds["detect"], clock = _lap(clock)
-    detector_ms = dict(getattr(planner, "timings_ms", {}))
-    checker = HandCollisionChecker.from_observation(observation, config.check)
+    checker = HandCollisionChecker.from_observations(observations, config.check)
     choice = choose_grasp(grasps, checker, config.choice, plan.segments)
     seconds["check"], clock = _lap(clock)
     common = dict(scene=kind, seed=seed, attempt=n, candidates=len(grasps), rejected=choice.rejected,
-                  detector_ms=detector_ms)
+                  detector_ms=dict(detector_ms))
     if choice.index is None:
         return AttemptRecord(outcome=NO_FEASIBLE_GRASP, grasp=None, target=None, target_class=None, held=[],
                              touched=[], seconds=seconds, **common)
     grasp = grasps[choice.index]
-    target = _target_instance(frame, grasp)
+    target = _target_instance([frame for _, frame in views], grasp)
     result = execute_grasp(scene, choice.T_world_hand, choice.opening, config.execution, hook)
     held = [names[i] for i in result.held]
     touched = [names.get(i, "table") for i in result.touched]
@@ -250,12 +262,15 @@ def _lap(clock: float) -> tuple[float, float]:
     return now - clock, now
 
 
-def _target_instance(frame: RenderedFrame, grasp: GraspSet) -> int | None:
-    """The instance with the clean frame's nearest object pixel to the grasp's contact point."""
-    points, pixels = depth_to_points(frame.depth, frame.intrinsics)
-    instance = frame.instance.reshape(-1)[pixels]
-    points = transform_points(frame.T_world_cam, points[instance > 0].astype(np.float64))
-    instance = instance[instance > 0]
+def _target_instance(frames: list[RenderedFrame], grasp: GraspSet) -> int | None:
+    """The instance with the clean frames' nearest object pixel to the grasp's contact point."""
+    points, instances = [], []
+    for frame in frames:
+        frame_points, pixels = depth_to_points(frame.depth, frame.intrinsics)
+        instance = frame.instance.reshape(-1)[pixels]
+        points.append(transform_points(frame.T_world_cam, frame_points[instance > 0].astype(np.float64)))
+        instances.append(instance[instance > 0])
+    points, instance = np.concatenate(points), np.concatenate(instances)
     if not len(points):
         return None
     contact = grasp.translations[0] + grasp.depths[0] * grasp.approaches[0]

@@ -80,7 +80,7 @@ def run_demo(client: GraspClient, out: Path, num_objects: int, seed: int, top_k:
 
 def execute_best(scene: Scene, observation: Observation, detection: Detection, out: Path) -> None:
     """The Panda hand executes the best grasp that passes the reach, width and fcl checks."""
-    choice = choose_grasp(detection.grasps, HandCollisionChecker.from_observation(observation),
+    choice = choose_grasp(detection.grasps, HandCollisionChecker.from_observations([observation]),
                           segments=detection.objects)
     if choice.index is None:
         print(f"no feasible grasp for the Panda hand among {len(detection.grasps)} "

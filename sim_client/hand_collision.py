@@ -3,7 +3,7 @@
 The hand is its three collision meshes from pybullet_data (palm and two fingers), each as
 its convex hull, which is what pybullet simulates too; the scene is the table (a box below
 z = 0), the observed cloud, each point a small tetrahedron in one BVH, and, where
-``HandCheckConfig.shadow`` is set, the space the camera cannot see behind the observed
+``HandCheckConfig.shadow`` is set, the space the cameras cannot see behind the observed
 surfaces (``sim_client.occupancy``), each voxel a tetrahedron spanning it. A grasp passes
 when the hand, its fingers open at the grasp's width, touches neither at the pre-grasp pose,
 at poses along the approach no further apart than ``approach_step``, and at the grasp pose.
@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import functools
 import xml.etree.ElementTree as ET
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import fcl
@@ -24,7 +25,7 @@ import trimesh
 from graspd.core.transforms import transform_points
 from graspd.sim_client.objects import rotation_from_rpy
 from graspd.sim_client.observation import Observation
-from graspd.sim_client.occupancy import ShadowConfig, shadow_voxels
+from graspd.sim_client.occupancy import DepthView, ShadowConfig, shadow_voxels
 from graspd.sim_client.panda_hand import hand_urdf
 
 TABLE_HALF_SIZE = 1.5  # m: the planning scene's table, the simulated one's size (scene.py)
@@ -163,15 +164,16 @@ class HandCollisionChecker:
         self._hand = {part.name: fcl.CollisionObject(part.geometry) for part in _hand_parts()}
 
     @classmethod
-    def from_observation(cls, observation: Observation,
-                         config: HandCheckConfig = HandCheckConfig()) -> HandCollisionChecker:
-        """The planning scene of one view: its cloud and, with ``config.shadow``, its shadow."""
-        points = observation.points_world()
+    def from_observations(cls, observations: Sequence[Observation],
+                          config: HandCheckConfig = HandCheckConfig()) -> HandCollisionChecker:
+        """The planning scene of one or more views of the scene as it is: their clouds and, with
+        ``config.shadow``, what no view sees behind their surfaces (``occupancy``)."""
+        points = np.concatenate([o.points_world() for o in observations])
         if config.shadow is None:
             return cls(points, config)
         surface = points[points[:, 2] > TABLE_POINT_HEIGHT]
-        unseen = shadow_voxels(observation.depth, observation.intrinsics, observation.T_world_cam, surface,
-                               config.shadow)
+        views = [DepthView(o.depth, o.intrinsics, o.T_world_cam) for o in observations]
+        unseen = shadow_voxels(views, surface, config.shadow)
         return cls(points, config, unseen, config.shadow.voxel_size)
 
     def collision(self, T_world_hand: np.ndarray, opening: float) -> tuple[str, str] | None:

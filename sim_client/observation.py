@@ -1,9 +1,10 @@
 """What a planner sees of a scene: one noisy depth image from a D435-like camera, its pose and
 the workspace box, the same for every planner.
 
-The camera pose is drawn once per round from the round's seed (a camera fixed in the cell);
-each attempt re-renders the scene as it is then, with fresh sensor noise seeded by
-(round seed, attempt), so a seed gives the same observations for every planner.
+The camera pose is drawn once per round from the round's seed (a camera fixed in the cell;
+``fixed_cameras`` adds a second opposite it); each attempt re-renders the scene as it is
+then, with fresh sensor noise seeded by (round seed, attempt), so a seed gives the same
+observations for every planner.
 """
 
 from __future__ import annotations
@@ -64,6 +65,17 @@ class Observation:
 def fixed_camera(rng: np.random.Generator) -> np.ndarray:
     """(4, 4) T_world_cam of a camera looking down at the table centre from a random side."""
     return sample_camera_poses(1, rng, distance=CAMERA_DISTANCE, elevation_deg=CAMERA_ELEVATION_DEG)[0]
+
+
+def fixed_cameras(rng: np.random.Generator, count: int) -> list[np.ndarray]:
+    """``count`` (1 or 2) T_world_cam of a cell's cameras: ``fixed_camera``'s, and the second
+    opposite it (turned 180 degrees about the vertical through the table centre), which sees
+    the sides the first cannot."""
+    if count not in (1, 2):
+        raise ValueError(f"a cell has 1 or 2 cameras, got {count!r}")
+    first = fixed_camera(rng)
+    opposite = np.diag([-1.0, -1.0, 1.0, 1.0])  # Rz(180 degrees)
+    return [first, opposite @ first][:count]
 
 
 def observe(scene: Scene, T_world_cam: np.ndarray, rng: np.random.Generator, label: str,

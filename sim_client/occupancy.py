@@ -7,13 +7,17 @@ above the table as occupied when it lies behind the surface seen along its camer
 more than ``surface_margin`` (the depth noise, so that the surface itself stays the cloud's)
 and by at most ``shadow_depth``: a bounded depth, since everything further behind would also
 close the free space between objects that a gripper needs. Pixels without a return say
-nothing (free). This is the single-view case of the free / occupied / unknown split that
-TSDF fusion (VGN) makes with several views, with unknown taken as occupied near surfaces.
+nothing (free). With several views a voxel is occupied where one view's shadow holds it and
+no view sees through it (a ray that passes it in front of its surface says it is free): the
+free / occupied / unknown split that TSDF fusion (VGN) makes, with unknown taken as occupied
+near surfaces.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -42,16 +46,24 @@ class ShadowConfig:
                              f"shadow_depth ({self.shadow_depth})")
 
 
-def shadow_voxels(depth: np.ndarray, intrinsics: CameraIntrinsics, T_world_cam: np.ndarray,
-                  surface_points_world: np.ndarray, config: ShadowConfig = ShadowConfig()) -> np.ndarray:
-    """(M, 3) float64 world-frame centres of the voxels the camera's shadow hides.
+class DepthView(NamedTuple):
+    """One depth image: (H, W) metres along the camera z axis (0 = no return), its intrinsics
+    and T_world_cam (4, 4)."""
 
-    depth: (H, W) metres along the camera z axis, 0 = no return; surface_points_world: the
-    observed points above the table (world frame, z up, table top at z = 0) whose shadows
-    are wanted: the grid spans their box grown by ``shadow_depth``.
+    depth: np.ndarray
+    intrinsics: CameraIntrinsics
+    T_world_cam: np.ndarray
+
+
+def shadow_voxels(views: Sequence[DepthView], surface_points_world: np.ndarray,
+                  config: ShadowConfig = ShadowConfig()) -> np.ndarray:
+    """(M, 3) float64 world-frame centres of the voxels the cameras' shadows hide (module docstring).
+
+    surface_points_world: the observed points above the table (world frame, z up, table top
+    at z = 0) whose shadows are wanted: the grid spans their box grown by ``shadow_depth``.
     """
     points = np.asarray(surface_points_world, dtype=np.float64).reshape(-1, 3)
-    if not len(points):
+    if not len(points) or not len(views):
         return np.zeros((0, 3))
     v = config.voxel_size
     lo = points.min(axis=0) - config.shadow_depth
@@ -60,18 +72,32 @@ def shadow_voxels(depth: np.ndarray, intrinsics: CameraIntrinsics, T_world_cam: 
     hi[2] = points[:, 2].max()
     axes = [lo[k] + v * (np.arange(max(1, int(np.ceil((hi[k] - lo[k]) / v)))) + 0.5) for k in range(3)]
     centres = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-    T_cam_world = np.linalg.inv(np.asarray(T_world_cam, dtype=np.float64))
+    hidden = np.zeros(len(centres), dtype=bool)
+    free = np.zeros(len(centres), dtype=bool)
+    for view in views:
+        behind = _behind_surface(view, centres)  # NaN where the view says nothing
+        hidden |= (behind > config.surface_margin) & (behind <= config.shadow_depth)
+        free |= behind < -config.surface_margin
+    return centres[hidden & ~free]
+
+
+def _behind_surface(view: DepthView, centres: np.ndarray) -> np.ndarray:
+    """(M,) how far (m) each world point lies behind the surface its camera ray meets; NaN
+    outside the image or where the ray has no return."""
+    T_cam_world = np.linalg.inv(np.asarray(view.T_world_cam, dtype=np.float64))
     cam = transform_points(T_cam_world, centres)
     z = cam[:, 2]
     in_front = z > 1e-6
     u = np.full(len(cam), -1, dtype=np.int64)
     row = np.full(len(cam), -1, dtype=np.int64)
+    intrinsics = view.intrinsics
     u[in_front] = np.round(intrinsics.fx * cam[in_front, 0] / z[in_front] + intrinsics.cx).astype(np.int64)
     row[in_front] = np.round(intrinsics.fy * cam[in_front, 1] / z[in_front] + intrinsics.cy).astype(np.int64)
-    h, w = depth.shape
+    h, w = view.depth.shape
     seen = in_front & (u >= 0) & (u < w) & (row >= 0) & (row < h)
     surface = np.zeros(len(cam))
-    surface[seen] = depth[row[seen], u[seen]]
-    behind = z - surface
-    hidden = seen & (surface > 0) & (behind > config.surface_margin) & (behind <= config.shadow_depth)
-    return centres[hidden]
+    surface[seen] = view.depth[row[seen], u[seen]]
+    behind = np.full(len(cam), np.nan)
+    returned = seen & (surface > 0)
+    behind[returned] = z[returned] - surface[returned]
+    return behind

@@ -13,13 +13,13 @@ the simulator's true state (the oracle of ``graspd.evaluation.sim_oracle``) impl
 from __future__ import annotations
 
 import importlib
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
 from typing import Protocol, runtime_checkable
 
 from graspd.client.sdk import GraspClient
 from graspd.client.segments import Segment
-from graspd.core.grasp_set import GraspSet
+from graspd.core.grasp_set import OBJECT_ID, GraspSet
 from graspd.sim_client.observation import Observation
 from graspd.sim_client.panda_hand import PANDA_MAX_OPENING
 from graspd.sim_client.scene import Scene
@@ -49,6 +49,25 @@ class TruthPlanner(Protocol):
 def as_plan(answer: GraspSet | Plan) -> Plan:
     """A planner's answer as a Plan (a plain GraspSet has no segments)."""
     return answer if isinstance(answer, Plan) else Plan(answer)
+
+
+VIEW_ID_STRIDE = 1000  # the k-th view's segment ids move up by k strides (a view holds far fewer)
+
+
+def merge_plans(plans: Sequence[Plan]) -> Plan:
+    """The plans of several views as one: all their grasps, and each view's segments with ids
+    moved up by VIEW_ID_STRIDE per view (every view numbers its own segments from 1), so that
+    each grasp's object_id still names the segment of the view it came from."""
+    if len(plans) == 1:
+        return plans[0]
+    grasp_sets, segments = [], []
+    for k, plan in enumerate(plans):
+        array = plan.grasps.array.copy()
+        known = array[:, OBJECT_ID] > 0
+        array[known, OBJECT_ID] += k * VIEW_ID_STRIDE
+        grasp_sets.append(GraspSet(array))
+        segments += [replace(s, id=s.id + k * VIEW_ID_STRIDE) for s in plan.segments]
+    return Plan(GraspSet.concatenate(grasp_sets), tuple(segments))
 
 
 @dataclass

@@ -90,6 +90,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--object-friction", type=at_least(float, 0.01), default=None, metavar="MU",
                         help="every object's lateral friction once the scene has settled (default: each "
                              "object's own; YCB's is 0.5, the household objects' and random_urdfs' 1)")
+    parser.add_argument("--views", type=int, choices=(1, 2), default=BenchmarkConfig.views,
+                        help="cameras in the cell (default 1; 2: a second opposite the first, whose depth "
+                             "image the planner also plans on and the planning scene also holds)")
     parser.add_argument("--max-attempts", type=at_least(int, 1), default=BenchmarkConfig.max_attempts,
                         help=f"attempts per round at most (default {BenchmarkConfig.max_attempts})")
     parser.add_argument("--no-noise", action="store_true", help="perfect depth (default: D435-like noise)")
@@ -128,7 +131,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                               ranking=None if args.no_ranking else args.rank_weights)
         shadow = ShadowConfig(shadow_depth=args.shadow_depth) if args.shadow_depth > 0 else None
         config = BenchmarkConfig(scenes=args.scenes, max_attempts=args.max_attempts,
-                                 object_friction=args.object_friction,
+                                 object_friction=args.object_friction, views=args.views,
                                  noise=DepthNoise(enabled=not args.no_noise), choice=choice,
                                  execution=ExecutionConfig(finger_force=args.finger_force),
                                  check=HandCheckConfig(shadow=shadow))

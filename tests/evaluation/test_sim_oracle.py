@@ -7,11 +7,11 @@ import pytest
 
 from graspd.evaluation.sim_oracle import OracleConfig, OraclePlanner
 from graspd.labels.annotation import AnnotationConfig
-from graspd.sim_client.clutter_removal import BenchmarkConfig, build_round_scene, fixed_camera, run_round
+from graspd.sim_client.clutter_removal import BenchmarkConfig, build_round_scene, run_round
 from graspd.sim_client.grasp_choice import approach_angles_deg
 from graspd.sim_client.grasp_execution import SUCCESS
 from graspd.sim_client.objects import primitive_model
-from graspd.sim_client.observation import observe
+from graspd.sim_client.observation import fixed_camera, observe
 from graspd.sim_client.panda_hand import PANDA_MAX_OPENING
 from graspd.sim_client.planners import TruthPlanner, load_planner
 

@@ -8,15 +8,20 @@ import signal
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from graspd.client.local_server import LocalServer
+from graspd.client.segments import Segment
 from graspd.core.grasp_set import GraspSet
 from graspd.models.shipped import SHIPPED_GRASP_CHECKPOINT
 from graspd.sim_client.benchmark import BenchmarkRun, ServerSource, run_benchmark
 from graspd.sim_client.clutter_removal import BenchmarkConfig, run_round, scene_models
 from graspd.sim_client.grasp_execution import OUTCOMES
+from graspd.sim_client.planners import VIEW_ID_STRIDE, Plan, merge_plans
 from graspd.sim_client.sim_cli import main
+
+from .toy_planner import highest_point
 
 HERE = Path(__file__).parent
 
@@ -134,3 +139,42 @@ def test_object_friction_applies_to_every_object_of_the_settled_scene():
     assert all(f == pytest.approx(1.0) for f in own)
     with pytest.raises(ValueError, match="object_friction"):
         BenchmarkConfig(object_friction=0.0)
+
+
+def test_two_views_plan_on_both_cameras_and_keep_the_first_ones_observations():
+    """With views=2 the planner sees the one-camera benchmark's observation and a second from the
+    opposite side of the table; the hand executes a grasp chosen among both views' grasps."""
+    models = scene_models("pile", None)
+    seen: dict[int, list] = {1: [], 2: []}
+
+    def recording(views: int):
+        def plan(observation):
+            seen[views].append(observation)
+            return highest_point(observation)
+        return plan
+
+    records = {views: run_round("pile", 0, recording(views), models,
+                                BenchmarkConfig(scenes="pile", objects=2, max_attempts=1, views=views))
+               for views in (1, 2)}
+    one, two = seen[1], seen[2]
+    assert len(one) == 1 and len(two) == 2
+    np.testing.assert_array_equal(two[0].depth, one[0].depth)  # the first camera, its noise unchanged
+    np.testing.assert_array_equal(two[0].T_world_cam, one[0].T_world_cam)
+    first, second = (o.T_world_cam[:3, 3] for o in two)
+    np.testing.assert_allclose(second, [-first[0], -first[1], first[2]])  # opposite, as high
+    assert not np.array_equal(two[1].depth, two[0].depth)
+    attempt = records[2].attempts[0]
+    assert attempt.candidates == 2 and attempt.outcome in OUTCOMES
+    with pytest.raises(ValueError, match="views"):
+        BenchmarkConfig(views=3)
+
+
+def test_merged_plans_keep_each_grasps_segment():
+    grasps = GraspSet.from_components(translations=np.zeros((2, 3)), rotations=np.tile(np.eye(3), (2, 1, 1)),
+                                      widths=0.05, depths=0.01, object_ids=np.array([1, -1]))
+    segment = Segment(1, 10, np.zeros(3), -np.ones(3), np.ones(3))
+    merged = merge_plans([Plan(grasps, (segment,)), Plan(grasps, (segment,))])
+    assert merged.grasps.object_ids.tolist() == [1, -1, 1 + VIEW_ID_STRIDE, -1]  # unknown stays unknown
+    assert [s.id for s in merged.segments] == [1, 1 + VIEW_ID_STRIDE]
+    single = Plan(grasps, (segment,))
+    assert merge_plans([single]) is single
