@@ -7,7 +7,10 @@ Scenes (paper Sec. IV-E, Table V; VGN's pile and packed):
   dropped in a pile or standing packed: they need nothing downloaded;
 - "household": 6 of the household objects (sim_client.household: mugs, staplers, bottles,
   ..., none of a YCB test object's category), dropped in a pile: the hand's choices are
-  made on these and on pile / packed, and only reported on the YCB kinds.
+  made on these and on pile / packed, and only reported on the YCB kinds;
+- "large": 6 of 24 generated large objects (``objects.large_model``: bottles, boxes and
+  cans of 8-25 cm, 0.1-1.5 kg), dropped in a pile: the non-YCB counterpart of the mixed
+  scenes' medium-to-large objects, which neither the training pool nor the other kinds hold.
 A round: observe, plan, choose (reach, width, fcl collision), execute; a held object is
 removed and the scene settles; with ``views`` 2 a second camera opposite the first observes
 too, the planner plans on each view and the hand chooses among both views' grasps in the
@@ -45,6 +48,7 @@ from graspd.sim_client.household import HOUSEHOLD_OBJECTS
 from graspd.sim_client.objects import (
     ObjectModel,
     household_model,
+    large_model,
     random_urdf_ids,
     random_urdf_model,
     ycb_models,
@@ -54,7 +58,8 @@ from graspd.sim_client.planners import Planner, TruthPlanner, as_plan, merge_pla
 from graspd.sim_client.rendering import DepthNoise, RenderedFrame
 from graspd.sim_client.scene import Scene, SceneConfig, build_scene
 
-SCENE_KINDS = ("small", "mixed", "pile", "packed", "household")
+SCENE_KINDS = ("small", "mixed", "pile", "packed", "household", "large")
+LARGE_POOL = 24  # generated large objects a "large" scene draws from
 YCB_KINDS = ("small", "mixed")
 # The paper's Table V (072-f and 072-i have no google_16k scan, so they are not in YCB's release).
 YCB_SMALL = ("011_banana", "012_strawberry", "031_spoon", "037_scissors", "038_padlock",
@@ -66,7 +71,7 @@ MAX_FAILURES_IN_ROW = 2  # VGN's clutter-removal rule
 SMALL_OBJECT_EXTENT = 0.04  # m: a non-YCB object whose middle extent is under this takes small grasps
 TARGET_RADIUS = 0.02  # m: the grasped object is the one with a pixel this close to the contact line
 _CAMERA_STREAM, _NOISE_STREAM = 0, 1  # sub-seeds of a round's seed
-OBJECT_CACHE_ENV = "GRASPD_SIM_OBJECTS"  # where the household objects' URDFs are written
+OBJECT_CACHE_ENV = "GRASPD_SIM_OBJECTS"  # where the household and large objects' URDFs are written
 
 
 @dataclass(frozen=True)
@@ -140,8 +145,10 @@ def scene_models(kind: str, ycb_dir: Path | None) -> list[ObjectModel]:
     """The object pool a scene kind draws from (YCB kinds need ``ycb_dir``)."""
     if kind not in SCENE_KINDS:
         raise ValueError(f"unknown scene kind {kind!r}: expected one of {SCENE_KINDS}")
-    if kind == "household":
+    if kind in ("household", "large"):
         folder = cache_dir(OBJECT_CACHE_ENV, "sim-objects")
+        if kind == "large":
+            return [large_model(i, cache_dir=folder) for i in range(LARGE_POOL)]
         return [household_model(name, cache_dir=folder) for name in HOUSEHOLD_OBJECTS]
     if kind not in YCB_KINDS:
         return [random_urdf_model(i) for i in random_urdf_ids("similar")]

@@ -42,9 +42,13 @@ SMALL_PART_KINDS = ("cube", "rod", "disc")  # grasp widths under 4 cm
 # Household shapes the convex primitives lack: necks, thin rims, curved and looped handles
 # (YCB's bottles, mugs and bowls, bananas, scissors and padlocks).
 SHAPED_KINDS = ("bottle", "cup", "bowl", "arc", "ring")
+# What a household table holds that the training objects do not: tall bottles, boxes and cans
+# of 8-25 cm (0.1-1.5 kg at the primitives' density), for a non-YCB scene kind of large objects.
+LARGE_KINDS = ("bottle", "box", "can")
 # Bump when a generator changes so that caches written by an older one are not reused.
 PRIMITIVE_GENERATOR_VERSION = 1
 SHAPED_GENERATOR_VERSION = 1
+LARGE_GENERATOR_VERSION = 1
 HOUSEHOLD_CACHE_VERSION = 1
 PRIMITIVE_DENSITY = 600.0  # kg/m^3, between wood and solid plastic: household-object masses
 PRIMITIVE_FRICTION = 1.0  # lateral, as pybullet_data's random_urdfs
@@ -245,6 +249,23 @@ def shaped_model(index: int, *, cache_dir: Path, seed: int = 0) -> ObjectModel:
                             lambda: _random_body([seed, index, 1], lambda rng: _shaped_mesh(kind, rng)))
 
 
+def large_kind(index: int) -> str:
+    """Kinds cycle with the index, as the primitives' do."""
+    return LARGE_KINDS[index % len(LARGE_KINDS)]
+
+
+def large_model(index: int, *, cache_dir: Path, seed: int = 0) -> ObjectModel:
+    """Large object ``index`` of ``seed``: large_<kind>_<index:04d>.{obj,urdf}, made once; like
+    ``primitive_model`` (metres, centred on the centre of mass, source "primitive", the
+    primitives' density), from a random stream of its own. Standing along z: bottles 14-25 cm
+    with a shoulder and a neck, boxes 12-22 cm tall and 4-7 cm thin, cans 8-15 cm; each has a
+    side under the Panda's 8 cm stroke, as YCB's bleach bottle, sugar box and meat can do."""
+    kind = large_kind(index)
+    return _generated_model(f"large_{kind}_{index:04d}",
+                            Path(cache_dir) / f"large_v{LARGE_GENERATOR_VERSION}_seed{seed}",
+                            lambda: _random_body([seed, index, 2], lambda rng: _large_mesh(kind, rng)))
+
+
 def household_model(name: str, *, cache_dir: Path) -> ObjectModel:
     """Household object ``name`` (sim_client.household): household_<name>.obj, its convex
     pieces household_<name>_convex_KK.obj and household_<name>.urdf in the cache, made once
@@ -326,12 +347,9 @@ def _shaped_mesh(kind: str, rng: np.random.Generator) -> trimesh.Trimesh:
     walls 3-6 mm thick measured across (a flared bowl's are thinner along their normal),
     ring tubes 6-16 mm across: small-scale grasps."""
     u = rng.uniform
-    if kind == "bottle":  # body, shoulder, neck
-        radius, body = u(0.02, 0.04), u(0.08, 0.18)
-        neck, shoulder = u(0.008, 0.015), body * u(0.6, 0.8)
-        top = body + u(0.02, 0.05)
-        mesh = _lathe([(0, 0), (radius, 0), (radius, shoulder), (neck, shoulder + u(0.01, 0.03)),
-                       (neck, top), (0, top)])
+    if kind == "bottle":
+        mesh = _bottle(rng, radius=(0.02, 0.04), body=(0.08, 0.18), neck=(0.008, 0.015),
+                       shoulder=(0.6, 0.8), cap=(0.02, 0.05), rise=(0.01, 0.03))
     elif kind in ("cup", "bowl"):  # open top, thin wall; a bowl flares from a narrow foot
         wall, base = u(0.003, 0.006), u(0.004, 0.008)
         if kind == "cup":
@@ -350,6 +368,36 @@ def _shaped_mesh(kind: str, rng: np.random.Generator) -> trimesh.Trimesh:
         raise ValueError(f"unknown shaped kind {kind!r}: expected one of {SHAPED_KINDS}")
     mesh.apply_translation(-mesh.center_mass)
     return mesh
+
+
+def _large_mesh(kind: str, rng: np.random.Generator) -> trimesh.Trimesh:
+    """A watertight large object, metres, centred on its centre of mass (``large_model``)."""
+    u = rng.uniform
+    if kind == "bottle":
+        mesh = _bottle(rng, radius=(0.03, 0.04), body=(0.11, 0.19), neck=(0.012, 0.02),
+                       shoulder=(0.7, 0.85), cap=(0.03, 0.06), rise=(0.02, 0.04))
+    elif kind == "box":
+        mesh = trimesh.creation.box(extents=[u(0.04, 0.07), u(0.09, 0.16), u(0.12, 0.22)])
+    elif kind == "can":
+        mesh = _cylinder(u(0.03, 0.038), u(0.08, 0.15))
+    else:
+        raise ValueError(f"unknown large kind {kind!r}: expected one of {LARGE_KINDS}")
+    mesh.apply_translation(-mesh.center_mass)
+    return mesh
+
+
+def _bottle(rng: np.random.Generator, radius: tuple[float, float], body: tuple[float, float],
+            neck: tuple[float, float], shoulder: tuple[float, float], cap: tuple[float, float],
+            rise: tuple[float, float]) -> trimesh.Trimesh:
+    """A lathed bottle, each size drawn uniformly from its (low, high) range in metres: a body of
+    ``radius``, its shoulder at a ``shoulder`` share of the ``body`` height, narrowing over
+    ``rise`` to a ``neck`` that ends ``cap`` above the body (drawn in this order: the shaped
+    objects' caches depend on it)."""
+    u = rng.uniform
+    r, height = u(*radius), u(*body)
+    n, s = u(*neck), height * u(*shoulder)
+    top = height + u(*cap)
+    return _lathe([(0, 0), (r, 0), (r, s), (n, s + u(*rise)), (n, top), (0, top)])
 
 
 def _lathe(profile: list[tuple[float, float]]) -> trimesh.Trimesh:

@@ -46,7 +46,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--scenes", choices=SCENE_KINDS, default="pile",
                         help="small / mixed: YCB objects (paper Table V, needs --ycb); pile / packed: "
                              "pybullet_data objects (default pile); household: the household objects "
-                             "(pip install 'graspd[household]')")
+                             "(pip install 'graspd[household]'); large: generated bottles, boxes and cans "
+                             "of 8-25 cm")
     parser.add_argument("--rounds", type=at_least(int, 1), default=5, help="scenes to clear (default 5)")
     parser.add_argument("--seed", type=at_least(int, 0), default=0, help="first scene seed (default 0)")
     parser.add_argument("--ycb", type=Path, default=None, help="YCB folder (<name>/model.urdf)")
@@ -89,7 +90,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                              "cloud only)")
     parser.add_argument("--object-friction", type=at_least(float, 0.01), default=None, metavar="MU",
                         help="every object's lateral friction once the scene has settled (default: each "
-                             "object's own; YCB's is 0.5, the household objects' and random_urdfs' 1)")
+                             "object's own; YCB's is 0.5, the other objects' 1)")
     parser.add_argument("--views", type=int, choices=(1, 2), default=BenchmarkConfig.views,
                         help="cameras in the cell (default 1; 2: a second opposite the first, whose depth "
                              "image the planner also plans on and the planning scene also holds)")

@@ -178,3 +178,13 @@ def test_merged_plans_keep_each_grasps_segment():
     assert [s.id for s in merged.segments] == [1, 1 + VIEW_ID_STRIDE]
     single = Plan(grasps, (segment,))
     assert merge_plans([single]) is single
+
+
+def test_large_scenes_drop_six_of_the_generated_large_objects(tmp_path, monkeypatch):
+    monkeypatch.setenv("GRASPD_SIM_OBJECTS", str(tmp_path))
+    models = scene_models("large", None)
+    assert len(models) == 24 and all(m.name.startswith("large_") for m in models)
+    record = run_round("large", 0, highest_point, models, BenchmarkConfig(scenes="large", max_attempts=1))
+    # six dropped; a tall one that topples off the table leaves the scene, as in build_scene
+    assert 0 < len(record.placed) <= 6 and record.attempts[0].outcome in OUTCOMES
+    assert record.attempts[0].target_class in ("medium_large", None)

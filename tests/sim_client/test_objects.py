@@ -10,13 +10,17 @@ import pytest
 import trimesh
 from pybullet_utils.bullet_client import BulletClient
 
+from graspd.sim_client.clutter_removal import object_class
 from graspd.sim_client.objects import (
+    LARGE_KINDS,
     PRIMITIVE_DENSITY,
     PRIMITIVE_KINDS,
     SHAPED_KINDS,
     SMALL_PART_KINDS,
     ObjectModel,
+    _large_mesh,
     _shaped_mesh,
+    large_model,
     object_set,
     primitive_model,
     random_urdf_ids,
@@ -66,12 +70,19 @@ def test_shaped_objects_extend_the_pool_without_changing_it(tmp_path: Path) -> N
         object_set("train", cache_dir=tmp_path, num_shaped=-1)
 
 
-def test_shaped_objects_are_deterministic_watertight_and_physical(tmp_path: Path) -> None:
-    n = 2 * len(SHAPED_KINDS)
-    models = [shaped_model(i, cache_dir=tmp_path / "a", seed=3) for i in range(n)]
-    again = [shaped_model(i, cache_dir=tmp_path / "b", seed=3) for i in range(n)]
-    assert {m.name.split("_")[1] for m in models} == set(SHAPED_KINDS)
+def made_twice(make, kinds: tuple[str, ...], tmp_path: Path, seed: int) -> list[ObjectModel]:
+    """Two of each kind from ``make`` (index, cache_dir, seed), checked to come out byte for byte
+    the same from a second, empty cache."""
+    n = 2 * len(kinds)
+    models = [make(i, cache_dir=tmp_path / "a", seed=seed) for i in range(n)]
+    again = [make(i, cache_dir=tmp_path / "b", seed=seed) for i in range(n)]
+    assert {m.name.split("_")[1] for m in models} == set(kinds)
     assert all(a.mesh.read_bytes() == b.mesh.read_bytes() for a, b in zip(models, again, strict=True))
+    return models
+
+
+def test_shaped_objects_are_deterministic_watertight_and_physical(tmp_path: Path) -> None:
+    models = made_twice(shaped_model, SHAPED_KINDS, tmp_path, seed=3)
     # Their random stream is their own, not the primitives' of the same (seed, index).
     on_primitive_stream = _shaped_mesh("bottle", np.random.default_rng([3, 0]))
     assert trimesh.load(models[0].mesh, force="mesh").volume != pytest.approx(on_primitive_stream.volume)
@@ -165,3 +176,19 @@ def test_primitives_are_table_top_sized_and_physical(tmp_path: Path) -> None:
         assert small_width >= len(models) // 2
     finally:
         client.disconnect()
+
+
+def test_large_objects_are_tall_heavy_and_graspable_across_one_side(tmp_path: Path) -> None:
+    models = made_twice(large_model, LARGE_KINDS, tmp_path, seed=1)
+    for model in models:
+        mesh = trimesh.load(model.mesh, force="mesh")
+        assert mesh.is_watertight and mesh.volume > 0, model.name
+        np.testing.assert_allclose(mesh.center_mass, 0.0, atol=1e-6)
+        extents = np.sort(mesh.extents)
+        # tall, and one side within the Panda's 8 cm stroke
+        assert 0.08 <= extents[2] <= 0.25 and extents[0] < 0.08, (model.name, extents)
+        mass = float(ET.parse(model.urdf).getroot().find("link/inertial/mass").get("value"))
+        assert 0.1 <= mass <= 1.5, (model.name, mass)
+    assert object_class(models[0]) == "medium_large"
+    with pytest.raises(ValueError, match="large kind"):
+        _large_mesh("jug", np.random.default_rng(0))
