@@ -1,7 +1,7 @@
 """grasp-datagen: synthetic cluttered-scene datasets with grasp and graspness labels.
 
     grasp-datagen --out DIR --split {train,seen,similar,novel} --scenes N --views V --seed S
-                  [--workers W] [--objects K] [--primitives Q] [--shaped R] [--household H]
+                  [--workers W] [--objects K] [--primitives Q] [--shaped R] [--large L] [--household H]
                   [--points P] [--ycb DIR] [--no-noise] [--shard INDEX/COUNT]
     grasp-datagen merge --out DIR SHARD_DIR...
     grasp-datagen check DIR
@@ -43,6 +43,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--shaped", type=int, default=0,
                         help="generated household shapes (bottles, cups, bowls, arcs, rings) in a "
                              "train / seen pool, interleaved with the primitives")
+    parser.add_argument("--large", type=int, default=0,
+                        help="generated large objects (bottles, boxes and cans of 8-25 cm; not those of "
+                             "grasp-sim's large scenes) in a train / seen pool, interleaved with the others")
     parser.add_argument("--household", type=int, default=0,
                         help="household objects (graspd[household]): the held-in ones interleaved with the "
                              "generated objects of a train / seen pool; the held-out ones first in a "
@@ -81,7 +84,8 @@ def main(argv: list[str] | None = None) -> int:
     config = DatasetRunConfig(
         root=args.out, split=args.split, num_scenes=args.scenes, views=args.views, seed=args.seed,
         workers=args.workers, objects=args.objects, primitives=args.primitives, shaped=args.shaped,
-        household=args.household, shard=args.shard, points=args.points, ycb=args.ycb, noise=not args.no_noise)
+        large=args.large, household=args.household, shard=args.shard, points=args.points, ycb=args.ycb,
+        noise=not args.no_noise)
     try:
         result = generate_dataset(config, warn=lambda message: print(f"{PROG}: {message}", file=sys.stderr))
     except RunRefusedError as err:

@@ -40,7 +40,7 @@ class RunRefusedError(ValueError):
 @dataclass(frozen=True)
 class DatasetRunConfig:
     """One grasp-datagen run: where, which split and scenes, and the object pool they draw from.
-    objects: the pool's size (None: all); primitives, shaped, household: how many of each kind
+    objects: the pool's size (None: all); primitives, shaped, large, household: how many of each kind
     the pool holds (sim_client.objects.object_set); shard: (INDEX, COUNT)."""
 
     root: Path
@@ -52,6 +52,7 @@ class DatasetRunConfig:
     objects: int | None = None
     primitives: int = DEFAULT_PRIMITIVES
     shaped: int = 0
+    large: int = 0
     household: int = 0
     shard: tuple[int, int] = (0, 1)
     points: int = DATAGEN_LABEL_POINTS
@@ -125,7 +126,8 @@ def object_pool(config: DatasetRunConfig, warn: Callable[[str], None]) -> list[O
         ensure_writable(config.root / "objects", "--out", directory=True)
         models = object_set(config.split, cache_dir=config.root / "objects" / "meshes", ycb_dir=config.ycb,
                             num_primitives=config.primitives, num_shaped=config.shaped,
-                            num_household=config.household, seed=OBJECT_SET_SEED, limit=config.objects)
+                            num_large=config.large, num_household=config.household, seed=OBJECT_SET_SEED,
+                            limit=config.objects)
     except (ValueError, FileNotFoundError) as err:
         raise RunRefusedError(str(err)) from err
     models, skipped = labellable(models)

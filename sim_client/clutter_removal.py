@@ -46,6 +46,7 @@ from graspd.sim_client.grasp_execution import (
 from graspd.sim_client.hand_collision import HandCheckConfig, HandCollisionChecker
 from graspd.sim_client.household import HOUSEHOLD_OBJECTS
 from graspd.sim_client.objects import (
+    LARGE_SCENE_POOL,
     ObjectModel,
     household_model,
     large_model,
@@ -59,7 +60,6 @@ from graspd.sim_client.rendering import DepthNoise, RenderedFrame
 from graspd.sim_client.scene import Scene, SceneConfig, build_scene
 
 SCENE_KINDS = ("small", "mixed", "pile", "packed", "household", "large")
-LARGE_POOL = 24  # generated large objects a "large" scene draws from
 YCB_KINDS = ("small", "mixed")
 # The paper's Table V (072-f and 072-i have no google_16k scan, so they are not in YCB's release).
 YCB_SMALL = ("011_banana", "012_strawberry", "031_spoon", "037_scissors", "038_padlock",
@@ -148,7 +148,7 @@ def scene_models(kind: str, ycb_dir: Path | None) -> list[ObjectModel]:
     if kind in ("household", "large"):
         folder = cache_dir(OBJECT_CACHE_ENV, "sim-objects")
         if kind == "large":
-            return [large_model(i, cache_dir=folder) for i in range(LARGE_POOL)]
+            return [large_model(i, cache_dir=folder) for i in range(LARGE_SCENE_POOL)]
         return [household_model(name, cache_dir=folder) for name in HOUSEHOLD_OBJECTS]
     if kind not in YCB_KINDS:
         return [random_urdf_model(i) for i in random_urdf_ids("similar")]

@@ -45,6 +45,7 @@ SHAPED_KINDS = ("bottle", "cup", "bowl", "arc", "ring")
 # What a household table holds that the training objects do not: tall bottles, boxes and cans
 # of 8-25 cm (0.1-1.5 kg at the primitives' density), for a non-YCB scene kind of large objects.
 LARGE_KINDS = ("bottle", "box", "can")
+LARGE_SCENE_POOL = 24  # large objects 0-23 of seed 0 are grasp-sim's "large" scenes; pools take theirs after
 # Bump when a generator changes so that caches written by an older one are not reused.
 PRIMITIVE_GENERATOR_VERSION = 1
 SHAPED_GENERATOR_VERSION = 1
@@ -92,24 +93,26 @@ DEFAULT_PRIMITIVES = 40  # generated primitives in the train / seen pool
 
 
 def object_set(split: str, *, cache_dir: Path, ycb_dir: Path | None = None,
-               num_primitives: int = DEFAULT_PRIMITIVES, num_shaped: int = 0, num_household: int = 0,
-               seed: int = 0, limit: int | None = None) -> list[ObjectModel]:
+               num_primitives: int = DEFAULT_PRIMITIVES, num_shaped: int = 0, num_large: int = 0,
+               num_household: int = 0, seed: int = 0, limit: int | None = None) -> list[ObjectModel]:
     """The objects of one split, in a fixed order; ``limit`` keeps the first ``limit``.
 
     "train"/"seen": held-in random_urdfs interleaved with the generated objects
-    (``num_primitives`` primitives interleaved with ``num_shaped`` shaped objects, made in
-    ``cache_dir`` from ``seed``, then the first ``num_household`` held-in household objects
-    interleaved with those), so that a small limit still holds every source and a pool
-    without shaped or household objects is the same as before they existed; "similar": the
+    (``num_primitives`` primitives interleaved with ``num_shaped`` shaped objects, then with
+    ``num_large`` large objects, all made in ``cache_dir`` from ``seed`` (the large ones from
+    index LARGE_SCENE_POOL on, so grasp-sim's large scenes stay unseen), then the first
+    ``num_household`` held-in household objects interleaved with those), so that a small
+    limit still holds every source and a pool without shaped, large or household objects is
+    the same as before they existed; "similar": the
     first ``num_household`` held-out household objects, then the held-out random_urdfs (a
     limit of ``num_household`` keeps the household objects alone); "novel": the YCB objects
     in ``ycb_dir``. Household meshes are written into ``cache_dir`` too.
     """
     if split not in SPLITS:
         raise ValueError(f"unknown split {split!r}: expected one of {SPLITS}")
-    if min(num_primitives, num_shaped, num_household) < 0:
-        raise ValueError("num_primitives, num_shaped and num_household must be >= 0, "
-                         f"got {num_primitives}, {num_shaped} and {num_household}")
+    if min(num_primitives, num_shaped, num_large, num_household) < 0:
+        raise ValueError("num_primitives, num_shaped, num_large and num_household must be >= 0, "
+                         f"got {num_primitives}, {num_shaped}, {num_large} and {num_household}")
     if limit is not None and limit < 0:
         raise ValueError(f"limit must be >= 0 or None, got {limit}")
     if split == "novel":
@@ -125,12 +128,15 @@ def object_set(split: str, *, cache_dir: Path, ycb_dir: Path | None = None,
         entries = (household_entries + [("random", i) for i in random_urdf_ids("similar")])[:limit]
     else:
         # Interleave lazily: with a limit only the generated objects that are used get made.
-        generated = _interleave(_interleave([("primitive", i) for i in range(num_primitives)],
-                                            [("shaped", i) for i in range(num_shaped)]), household_entries)
+        generated = _interleave([("primitive", i) for i in range(num_primitives)],
+                                [("shaped", i) for i in range(num_shaped)])
+        generated = _interleave(generated, [("large", LARGE_SCENE_POOL + i) for i in range(num_large)])
+        generated = _interleave(generated, household_entries)
         entries = _interleave([("random", i) for i in random_urdf_ids("train")], generated)[:limit]
     make = {"random": random_urdf_model,
             "primitive": lambda i: primitive_model(i, cache_dir=Path(cache_dir), seed=seed),
             "shaped": lambda i: shaped_model(i, cache_dir=Path(cache_dir), seed=seed),
+            "large": lambda i: large_model(i, cache_dir=Path(cache_dir), seed=seed),
             "household": lambda name: household_model(name, cache_dir=Path(cache_dir))}
     return [make[kind](key) for kind, key in entries]
 

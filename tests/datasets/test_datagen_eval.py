@@ -173,20 +173,22 @@ def test_two_shards_merged_are_the_unsharded_dataset_byte_for_byte(tmp_path) -> 
     assert files(tmp_path / "whole") == whole
 
 
-def test_shaped_objects_enter_a_generated_dataset_with_labels(tmp_path, capsys) -> None:
+@pytest.mark.parametrize("flag, name", [("--shaped", "shaped_bottle_0000"),
+                                        ("--large", "large_bottle_0024")])  # after the large scenes' 24
+def test_generated_objects_enter_a_generated_dataset_with_labels(tmp_path, capsys, flag, name) -> None:
     from graspd.datasets.datagen_cli import main as datagen_main
 
-    out = tmp_path / "shaped"
-    # A pool of one random_urdf and one shaped object (--shaped, no primitives).
+    out = tmp_path / flag[2:]
+    # A pool of one random_urdf and one generated object of the flag's kind (no primitives).
     assert datagen_main(["--out", str(out), "--split", "train", "--scenes", "1", "--views", "1", "--objects",
-                         "2", "--primitives", "0", "--shaped", "1", "--points", "30", "--seed", "0"]) == 0
+                         "2", "--primitives", "0", flag, "1", "--points", "30", "--seed", "0"]) == 0
     printed = capsys.readouterr().out.splitlines()
     assert printed[-2].startswith("1 scenes, 1 frames: ")
     assert printed[-1] == f"dataset: {out} (train, 1 scenes x 1 views)"
     info = DatasetInfo.load(out)
-    assert set(info.objects) == {"random_urdf_000", "shaped_bottle_0000"}
-    assert "shaped_bottle_0000" in {o.name for o in SceneRecord.load(scene_dir(out, 0)).objects}
-    with np.load(out / info.objects["shaped_bottle_0000"].annotation) as labels:
+    assert set(info.objects) == {"random_urdf_000", name}
+    assert name in {o.name for o in SceneRecord.load(scene_dir(out, 0)).objects}
+    with np.load(out / info.objects[name].annotation) as labels:
         assert labels["points"].shape == (30, 3) and (labels["mu"] > 0).any(axis=(1, 2, 3)).mean() > 0.5
     assert datagen_main(["check", str(out)]) == 0
     assert capsys.readouterr().out == f"{out}: complete\n"

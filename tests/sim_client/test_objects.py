@@ -13,6 +13,7 @@ from pybullet_utils.bullet_client import BulletClient
 from graspd.sim_client.clutter_removal import object_class
 from graspd.sim_client.objects import (
     LARGE_KINDS,
+    LARGE_SCENE_POOL,
     PRIMITIVE_DENSITY,
     PRIMITIVE_KINDS,
     SHAPED_KINDS,
@@ -192,3 +193,14 @@ def test_large_objects_are_tall_heavy_and_graspable_across_one_side(tmp_path: Pa
     assert object_class(models[0]) == "medium_large"
     with pytest.raises(ValueError, match="large kind"):
         _large_mesh("jug", np.random.default_rng(0))
+
+
+def test_large_objects_join_a_training_pool_after_the_scene_kinds_own(tmp_path: Path) -> None:
+    pool = object_set("train", cache_dir=tmp_path, num_primitives=4, num_large=3, limit=64)
+    large = [m.name for m in pool if m.name.startswith("large_")]
+    first = LARGE_SCENE_POOL  # grasp-sim's large scenes hold objects 0 .. LARGE_SCENE_POOL - 1
+    assert large == [f"large_{LARGE_KINDS[i % 3]}_{i:04d}" for i in range(first, first + 3)]
+    others = {m.name for m in object_set("train", cache_dir=tmp_path, num_primitives=4, limit=64)}
+    assert {m.name for m in pool} - set(large) <= others  # the rest of the pool as without them
+    with pytest.raises(ValueError, match="num_large"):
+        object_set("train", cache_dir=tmp_path, num_large=-1)
