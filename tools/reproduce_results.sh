@@ -24,6 +24,7 @@
 #   bash tools/reproduce_results.sh data-480       # data/train-480: 479 objects, 160 scenes x 4 views
 #   bash tools/reproduce_results.sh objects-480    # the shipped pair continued on it (1000 steps), with snapshots
 #   bash tools/reproduce_results.sh data-household # data/train-household (household objects mixed in), data/similar-household
+#   bash tools/reproduce_results.sh data-large     # data/train-large (generated large objects mixed in)
 #   bash tools/reproduce_results.sh household [CONFIG:LOSS ...]  # the shipped pair continued on it (400 steps)
 # BUDGET (steps, default 480: the four-network study) picks the runs and reports: 480 uses
 # runs/CONFIG and reports/; another budget uses runs/CONFIG-BUDGET, which starts from the
@@ -87,6 +88,10 @@ O480_DATA_SCENES=${O480_DATA_SCENES:-160} O480_STEPS=${O480_STEPS:-1000}
 # The shipped pair continues on it for as many passes as objects-480 made (1000 steps of batch 4
 # over 640 frames: 6.25; here 400 over 256), snapshots every 200 steps.
 H_DATA_SCENES=${H_DATA_SCENES:-64} H_STEPS=${H_STEPS:-400} H_SNAPSHOT=200
+# data/train-large: the household stage's pool with 24 generated large objects (bottles, boxes,
+# cans of 8-25 cm; grasp-datagen --large, none of grasp-sim's large scenes) in the household
+# objects' place: 64 scenes x 4 views.
+L_DATA_SCENES=${L_DATA_SCENES:-64}
 TRAIN_DATA=data/train-240  # what continue_on_240 trains on; the shaped-320 stage switches it
 LR_SCHEDULE=exponential  # continue_on_240's grasp-train --lr-schedule; the anneal-* stages switch it
 
@@ -578,7 +583,7 @@ stage_tables() {
   python tools/results_tables.py "$REPORTS"
 }
 
-stage=${1:?usage: reproduce_results.sh data|data-240|train|train-240|select-240|balance-240|longer-240|prior-256|data-shaped|shaped-320|anneal-320|anneal-625|data-480|objects-480|data-household|household|grasps-per-seed|seeds-1024|train-segmenter|eval|val|fit|tables [CONFIG...]}
+stage=${1:?usage: reproduce_results.sh data|data-240|train|train-240|select-240|balance-240|longer-240|prior-256|data-shaped|shaped-320|anneal-320|anneal-625|data-480|objects-480|data-household|household|data-large|grasps-per-seed|seeds-1024|train-segmenter|eval|val|fit|tables [CONFIG...]}
 shift
 case $stage in
   data) stage_data "$@" ;;
@@ -598,6 +603,10 @@ case $stage in
       --primitives 160 --seed 3 --workers "$WORKERS" ;;
   objects-480) mkdir -p runs && stage_objects_480 ;;
   household) mkdir -p runs && stage_household "$@" ;;
+  data-large) reuse_object_labels data/train-large data/train-household data/train-480 data/train-240 data/seen \
+      data/val
+    grasp-datagen --out data/train-large --split train --scenes "$L_DATA_SCENES" --views 4 --objects 72 \
+      --primitives 12 --large 24 --seed 5 --workers "$WORKERS" ;;
   data-household) reuse_object_labels data/train-household data/train-480 data/train-240 data/seen data/val
     grasp-datagen --out data/train-household --split train --scenes "$H_DATA_SCENES" --views 4 --objects 72 \
       --primitives 12 --household 24 --seed 4 --workers "$WORKERS"
