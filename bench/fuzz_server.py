@@ -265,7 +265,8 @@ def main() -> int:
             progress, warm = i % 500 == 499, i == min(WARM_CALLS, args.requests) - 1
             if progress or warm:  # one read of the RSS serves both
                 rss = process_stats(server.process.pid)[0]
-                warm_rss = rss if warm else warm_rss
+                if warm:
+                    warm_rss = rss
             if progress:  # for a campaign cut short
                 rss_trace.append((i + 1, rss))
                 print(f"{i + 1} calls in {time.perf_counter() - start:.0f} s, {len(failures)} failures, "

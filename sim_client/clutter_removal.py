@@ -145,11 +145,12 @@ def scene_models(kind: str, ycb_dir: Path | None) -> list[ObjectModel]:
     """The object pool a scene kind draws from (YCB kinds need ``ycb_dir``)."""
     if kind not in SCENE_KINDS:
         raise ValueError(f"unknown scene kind {kind!r}: expected one of {SCENE_KINDS}")
-    if kind in ("household", "large"):
+    if kind == "household":
         folder = cache_dir(OBJECT_CACHE_ENV, "sim-objects")
-        if kind == "large":
-            return [large_model(i, cache_dir=folder) for i in range(LARGE_SCENE_POOL)]
         return [household_model(name, cache_dir=folder) for name in HOUSEHOLD_OBJECTS]
+    if kind == "large":
+        folder = cache_dir(OBJECT_CACHE_ENV, "sim-objects")
+        return [large_model(i, cache_dir=folder) for i in range(LARGE_SCENE_POOL)]
     if kind not in YCB_KINDS:
         return [random_urdf_model(i) for i in random_urdf_ids("similar")]
     if ycb_dir is None:

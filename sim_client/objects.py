@@ -219,9 +219,9 @@ def rotation_from_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
 
 
 # -- generated primitives ----------------------------------------------------------------
-def primitive_kind(index: int) -> str:
-    """Kinds cycle with the index, so any prefix of the primitives mixes them evenly."""
-    return PRIMITIVE_KINDS[index % len(PRIMITIVE_KINDS)]
+def _cycled(kinds: tuple[str, ...], index: int) -> str:
+    """Kinds cycle with the index, so any prefix of a generator's objects mixes them evenly."""
+    return kinds[index % len(kinds)]
 
 
 def primitive_model(index: int, *, cache_dir: Path, seed: int = 0) -> ObjectModel:
@@ -231,15 +231,10 @@ def primitive_model(index: int, *, cache_dir: Path, seed: int = 0) -> ObjectMode
     number of primitives asked for. Mesh units are metres (scale 1), centred on the centre
     of mass; cylinders and discs stand along z, rods lie along x.
     """
-    kind = primitive_kind(index)
+    kind = _cycled(PRIMITIVE_KINDS, index)
     return _generated_model(f"prim_{kind}_{index:04d}",
                             Path(cache_dir) / f"primitives_v{PRIMITIVE_GENERATOR_VERSION}_seed{seed}",
                             lambda: _random_body([seed, index], lambda rng: _primitive_mesh(kind, rng)))
-
-
-def shaped_kind(index: int) -> str:
-    """Kinds cycle with the index, as the primitives' do."""
-    return SHAPED_KINDS[index % len(SHAPED_KINDS)]
 
 
 def shaped_model(index: int, *, cache_dir: Path, seed: int = 0) -> ObjectModel:
@@ -249,15 +244,10 @@ def shaped_model(index: int, *, cache_dir: Path, seed: int = 0) -> ObjectModel:
     the xy plane. pybullet simulates a mesh as its convex hull, so the cups' and bowls'
     openings and the rings' holes are closed in the physics (objects can rest on them), as
     for the random_urdfs' concavities; labels and rendering use the mesh itself."""
-    kind = shaped_kind(index)
+    kind = _cycled(SHAPED_KINDS, index)
     return _generated_model(f"shaped_{kind}_{index:04d}",
                             Path(cache_dir) / f"shaped_v{SHAPED_GENERATOR_VERSION}_seed{seed}",
                             lambda: _random_body([seed, index, 1], lambda rng: _shaped_mesh(kind, rng)))
-
-
-def large_kind(index: int) -> str:
-    """Kinds cycle with the index, as the primitives' do."""
-    return LARGE_KINDS[index % len(LARGE_KINDS)]
 
 
 def large_model(index: int, *, cache_dir: Path, seed: int = 0) -> ObjectModel:
@@ -266,7 +256,7 @@ def large_model(index: int, *, cache_dir: Path, seed: int = 0) -> ObjectModel:
     primitives' density), from a random stream of its own. Standing along z: bottles 14-25 cm
     with a shoulder and a neck, boxes 12-22 cm tall and 4-7 cm thin, cans 8-15 cm; each has a
     side under the Panda's 8 cm stroke, as YCB's bleach bottle, sugar box and meat can do."""
-    kind = large_kind(index)
+    kind = _cycled(LARGE_KINDS, index)
     return _generated_model(f"large_{kind}_{index:04d}",
                             Path(cache_dir) / f"large_v{LARGE_GENERATOR_VERSION}_seed{seed}",
                             lambda: _random_body([seed, index, 2], lambda rng: _large_mesh(kind, rng)))
