@@ -222,7 +222,9 @@ class GraspClient:
 
         points: (N, 3) camera-frame metres, finite; rgb: optional (N, 3) uint8.
         top_k: most grasps returned (0 = server default); min_score: drop grasps below it;
-        max_width: widest opening, metres (0 = the gripper's); collision: run the server's
+        max_width: your gripper's stroke, metres (0 = the server gripper's): wider grasps are
+        dropped, those that fit once GSNet's 20% width margin gives way come clamped to it;
+        collision: run the server's
         collision check; balanced: graspable balance sampling of seeds;
         workspace: (2, 3) camera-frame box (rows min, max), metres; points outside are dropped;
         camera_to_world: 4x4 world <- camera; the grasps then come back in the world frame.

@@ -155,8 +155,14 @@ class GraspSet:
 
     # -- operations ----------------------------------------------------------------------
     def with_scores(self, scores: np.ndarray) -> GraspSet:
+        return self._with_column(SCORE, scores)
+
+    def with_widths(self, widths: np.ndarray) -> GraspSet:
+        return self._with_column(WIDTH, widths)
+
+    def _with_column(self, column: int, values: np.ndarray) -> GraspSet:
         out = self.array.copy()
-        out[:, SCORE] = scores
+        out[:, column] = values
         return GraspSet(out)
 
     def transformed(self, T: np.ndarray) -> GraspSet:

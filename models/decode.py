@@ -48,6 +48,17 @@ RANK_DISCOUNT = 0.5  # chosen on data/val among 1, 0.5 and 0.01
 # (docs/results/journal/2026-12-23-grasps-per-seed.md)
 
 
+def fit_to_stroke(grasps: GraspSet, stroke: float, width_margin: float = WIDTH_MARGIN) -> GraspSet:
+    """The decoded grasps a gripper opening at most ``stroke`` metres can execute, their widths
+    clamped to it: those whose width before the calibration margin fits. The margin is room
+    to spare, not room the object needs, so it gives way to the stroke as decode_grasps lets
+    it give way to the network's gripper (GSNet clamps to its max_width, it drops nothing);
+    dropping every margined width above the stroke would drop the grasps across any object
+    wider than stroke / 1.2 (docs/results/journal/2026-12-25-large-objects.md)."""
+    kept = grasps[grasps.widths <= stroke * width_margin]
+    return kept.with_widths(np.minimum(kept.widths, np.float32(stroke)))
+
+
 @lru_cache(maxsize=4)
 def _bin_rotation_table(num_views: int, num_angles: int) -> np.ndarray:
     """(V, A, 3, 3) float32, read-only: discretisation's bin rotations, built once per size."""

@@ -21,7 +21,7 @@ from graspd.core.workspace import inside_box
 from graspd.models.checkpoint_io import load_model
 from graspd.models.collision_detector import CollisionConfig, ModelFreeCollisionDetector
 from graspd.models.config import ModelConfig
-from graspd.models.decode import RANK_DISCOUNT, decode_grasps
+from graspd.models.decode import RANK_DISCOUNT, decode_grasps, fit_to_stroke
 from graspd.models.network import GraspNetwork
 from graspd.models.sampling import NUM_SEEDS
 from graspd.models.timing import StageTimer
@@ -33,9 +33,10 @@ GRASPS_PER_SEED = 3
 
 @dataclass(frozen=True)
 class DetectOptions:
-    """max_grasps: top k after NMS; min_score: drop weaker grasps; max_width: drop grasps
-    wider than this (a narrower gripper); collision_check: the model-free detector; balanced: GBS (needs an
-    instance segmentation); workspace: (2, 3) min/max corners in the cloud's frame, or None;
+    """max_grasps: top k after NMS; min_score: drop weaker grasps; max_width: a narrower
+    gripper's stroke (``fit_to_stroke``: grasps whose width before the decode's margin is
+    wider are dropped, the rest clamped to it); collision_check: the model-free detector;
+    balanced: GBS (needs an instance segmentation); workspace: (2, 3) min/max corners in the cloud's frame, or None;
     num_seeds: seed points the network samples (its heads are per seed, so any count runs the
     same weights): more find better grasps and cost time; grasps_per_seed, rank_discount:
     in-plane angles decoded per seed and the score factor per rank among them
@@ -139,11 +140,11 @@ class GraspDetector:
                                grasps_per_seed=options.grasps_per_seed,
                                rank_discount=options.rank_discount)[0]
         passing = grasps.scores > options.min_score
-        if options.max_width is not None:  # a narrower gripper cannot execute wider grasps
-            passing &= grasps.widths <= options.max_width
         if options.keep_object_ids:
             passing &= np.isin(grasps.object_ids, options.keep_object_ids)
         grasps = grasps[passing]
+        if options.max_width is not None:  # a narrower gripper
+            grasps = fit_to_stroke(grasps, options.max_width)
         lap("decode")
         return cloud, grasps
 

@@ -13,7 +13,7 @@ from graspd.core.discretisation import (
     rotation_from_approach,
 )
 from graspd.core.grasp_set import GraspSet
-from graspd.models.decode import RANK_DISCOUNT, WIDTH_LABEL_SCALE, WIDTH_MARGIN, decode_grasps
+from graspd.models.decode import RANK_DISCOUNT, WIDTH_LABEL_SCALE, WIDTH_MARGIN, decode_grasps, fit_to_stroke
 
 
 def _outputs(B: int, M: int, seed: int = 0):
@@ -116,3 +116,16 @@ def test_grasps_per_seed_is_checked() -> None:
     xyz, views, score, width = _outputs(1, 2)
     with pytest.raises(ValueError, match="grasps_per_seed"):
         decode_grasps(xyz, views, score, width, grasps_per_seed=0)
+
+
+def test_a_narrower_stroke_clamps_the_margin_and_drops_only_what_does_not_fit() -> None:
+    # Decoded widths carry the 1.2 margin: 0.09 is an object 0.075 wide, which an 8 cm
+    # stroke holds; 0.1 is 0.083 wide, which it does not.
+    widths = np.array([0.05, 0.08, 0.09, 0.096, 0.0961, 0.1], dtype=np.float32)
+    grasps = GraspSet.from_components(translations=np.zeros((6, 3)), rotations=np.eye(3)[None].repeat(6, 0),
+                                      widths=widths, depths=0.01, scores=np.arange(6, dtype=np.float32))
+    fitted = fit_to_stroke(grasps, 0.08)
+    np.testing.assert_array_equal(fitted.scores, [0, 1, 2, 3])  # the two too wide dropped
+    np.testing.assert_allclose(fitted.widths, [0.05, 0.08, 0.08, 0.08])
+    np.testing.assert_array_equal(fitted.array[:, 2:], grasps.array[:4, 2:])  # nothing else moves
+    assert len(fit_to_stroke(GraspSet(), 0.08)) == 0
