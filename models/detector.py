@@ -36,7 +36,8 @@ class DetectOptions:
     """max_grasps: top k after NMS; min_score: drop weaker grasps; max_width: a narrower
     gripper's stroke (``fit_to_stroke``: grasps whose width before the decode's margin is
     wider are dropped, the rest clamped to it); collision_check: the model-free detector;
-    balanced: GBS (needs an instance segmentation); workspace: (2, 3) min/max corners in the cloud's frame, or None;
+    balanced: GBS (needs an instance segmentation); workspace: (2, 3) min/max corners in the
+    cloud's frame, or None;
     num_seeds: seed points the network samples (its heads are per seed, so any count runs the
     same weights): more find better grasps and cost time; grasps_per_seed, rank_discount:
     in-plane angles decoded per seed and the score factor per rank among them
