@@ -7,7 +7,8 @@
 # every planner; JOBS (default 2) runs at a time, each with its own grasp-server on one torch
 # thread; FLAGS: grasp-sim flags for every run (e.g. FLAGS="--shadow-depth 0 --no-ranking",
 # the hand before the shadow and the ranking); KINDS: the scene kinds (default all but
-# household, which needs graspd[household]). A run whose report exists is skipped, so the
+# household, which needs graspd[household], and large, which docs/RESULTS.md runs at
+# FLAGS="--object-friction 0.5"). A run whose report exists is skipped, so the
 # stage resumes. The oracle's object labels are cached in $GRASPD_ORACLE_LABELS.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -35,6 +36,7 @@ ALL_RUNS=(  # planner:scenes, in the order they run
   erf-cpu:mixed gsnet-cpu:mixed erf-cpu+GBS:mixed
   erf-cpu:pile gsnet-cpu:pile erf-cpu:packed gsnet-cpu:packed
   erf-cpu:household gsnet-cpu:household
+  oracle:large erf-cpu:large
 )
 RUNS=()
 for run in "${ALL_RUNS[@]}"; do [[ " $KINDS " == *" ${run#*:} "* ]] && RUNS+=("$run"); done
