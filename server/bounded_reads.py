@@ -39,12 +39,19 @@ async def read_request(requests: AsyncIterator[M], context: grpc.aio.ServicerCon
     try:
         await context.send_initial_metadata(())
     except Exception:  # noqa: BLE001 - grpc's ExecuteBatchError: the call is over
-        remaining = context.time_remaining()
-        if remaining is not None and remaining <= 0:
-            raise DeadlineExceededError("request: the deadline passed before the message arrived") from None
-        raise MessageRefusedError("request: ended by grpc before it was read (larger than the "
-                                  "message limit, or the client left)") from None
+        raise ended_before_read(context) from None
     raise InvalidInputError("request: the call carried no request message")
+
+
+def ended_before_read(context: grpc.aio.ServicerContext) -> Exception:
+    """Why grpc ended a call before its message was read: the deadline, or else a message
+    over the size limit or a client that left, which grpc tells no handler apart. grpc either
+    ends the message stream (``read_request``) or cancels the handler while it waits."""
+    remaining = context.time_remaining()
+    if remaining is not None and remaining <= 0:
+        return DeadlineExceededError("request: the deadline passed before the message arrived")
+    return MessageRefusedError("request: ended by grpc before it was read (larger than the "
+                               "message limit, or the client left)")
 
 
 class BoundedReadInterceptor(grpc.aio.ServerInterceptor):

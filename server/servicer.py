@@ -33,7 +33,7 @@ from graspd.client.argtypes import package_version
 from graspd.client.proto.graspd.v1 import graspd_pb2 as pb
 from graspd.core.gripper import GripperSpec
 from graspd.server.auth import BearerToken
-from graspd.server.bounded_reads import read_request
+from graspd.server.bounded_reads import ended_before_read, read_request
 from graspd.server.engine import Admission, DetectionEngine
 from graspd.server.errors import (
     InvalidInputError,
@@ -118,6 +118,9 @@ class GraspDetectorServicer:
                     self._refuse_unless_ready()
                 raw = await read_request(requests, context, self.read_timeout_s)
                 admission = self.engine.admit() if detection else None
+            except asyncio.CancelledError:  # grpc ended the call while its message was awaited
+                self._count(rpc, call, ended_before_read(context))
+                raise
             except Exception as err:  # noqa: BLE001 - every failure gets a status
                 await context.abort(*self._count(rpc, call, err))
             if admission is None:  # GetModelInfo: microseconds, on the loop
