@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from graspd.evaluation.sim_oracle import OracleConfig, OraclePlanner
+from graspd.core.grasp_set import GraspSet
+from graspd.evaluation.sim_oracle import OracleConfig, OraclePlanner, true_friction
 from graspd.labels.annotation import AnnotationConfig
 from graspd.sim_client.clutter_removal import BenchmarkConfig, build_round_scene, run_round
 from graspd.sim_client.grasp_choice import approach_angles_deg
@@ -55,3 +56,19 @@ def test_grasp_sim_finds_the_oracle_by_name_and_it_refuses_to_plan_without_the_t
     assert isinstance(planner, TruthPlanner)
     with pytest.raises(TypeError, match="true poses"):
         planner(None)
+
+
+def test_true_friction_finds_the_oracles_grasps_sound_and_a_shifted_one_not(oracle, box):
+    with build_round_scene("pile", 0, [box], 1) as scene:
+        (placed,) = scene.objects
+        observation, _ = observe(scene, fixed_camera(np.random.default_rng(0)), np.random.default_rng(1), "t")
+        grasps = oracle.plan_from_truth(observation, scene).grasps
+        mu, owner = true_friction(scene, grasps)
+        # 20 cm up the approach's back, the fingers close on air
+        lifted = GraspSet.from_components(
+            translations=grasps.translations - 0.2 * grasps.approaches, rotations=grasps.rotations,
+            widths=grasps.widths, depths=grasps.depths, scores=grasps.scores, heights=grasps.heights)
+        missed, _ = true_friction(scene, lifted)
+    assert (owner == placed.instance_id).all()
+    assert (mu > 0).all() and (mu <= oracle.config.max_mu + 1e-6).all()
+    assert (missed == 0).all()
