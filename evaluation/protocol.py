@@ -240,6 +240,19 @@ def assign_to_objects(translations: np.ndarray, object_points: Sequence[np.ndarr
     return labels[out]
 
 
+def friction_by_object(grasps: GraspSet, owner: np.ndarray, meshes: Sequence[ObjectMesh],
+                       T_frame_obj: Sequence[np.ndarray], levels: tuple[float, ...] = MU_EVAL) -> np.ndarray:
+    """(N,) float32: each grasp's minimal passing mu on ``levels`` on the mesh of the object
+    ``owner`` indexes (into ``meshes`` and their poses ``T_frame_obj``, the grasps' frame <-
+    object), 0 where it is force-closure at none (``labels.force_closure.grasp_friction``)."""
+    mu = np.zeros(len(grasps), dtype=np.float32)
+    for k, (mesh, T) in enumerate(zip(meshes, T_frame_obj, strict=True)):
+        mine = np.flatnonzero(owner == k)
+        if len(mine):
+            mu[mine] = grasp_friction(mesh, grasps[mine].transformed(invert_rigid(T)), levels)
+    return mu
+
+
 def collision_and_empty(grasps: GraspSet, points: np.ndarray, gripper: GripperSpec = GRASPNET_GRIPPER,
                         empty_threshold: int = EMPTY_THRESHOLD) -> tuple[np.ndarray, np.ndarray]:
     """graspnetAPI's final-pose collision and emptiness test of the box gripper.
@@ -318,20 +331,19 @@ def evaluate_frame(grasps: GraspSet, frame: EvalFrame, config: EvalConfig = EVAL
     collision = np.zeros(len(kept), dtype=bool)
     empty = np.zeros(len(kept), dtype=bool)
     mu = np.full(len(kept), -1.0, dtype=np.float32)
-    for i, obj in enumerate(frame.objects):
+    for i, points in enumerate(object_points):
         mine = np.flatnonzero(owner == i)
         if len(mine) == 0:
             continue
         # graspnetAPI crops the scene to the assigned object's box +- outlier for speed.
-        lo = object_points[i].min(axis=0) - config.collision_outlier
-        hi = object_points[i].max(axis=0) + config.collision_outlier
+        lo = points.min(axis=0) - config.collision_outlier
+        hi = points.max(axis=0) + config.collision_outlier
         workspace = scene[((scene > lo) & (scene < hi)).all(axis=1)]
         collision[mine], empty[mine] = collision_and_empty(kept[mine], workspace, config.gripper,
                                                            config.empty_threshold)
-        ok = mine[~(collision[mine] | empty[mine])]
-        if len(ok):
-            T_obj_cam = invert_rigid(obj.T_cam_obj)
-            mu[ok] = grasp_friction(obj.mesh, kept[ok].transformed(T_obj_cam), tuple(config.mu_levels))
+    ok = ~(collision | empty)
+    mu[ok] = friction_by_object(kept[ok], owner[ok], [obj.mesh for obj in frame.objects],
+                                [obj.T_cam_obj for obj in frame.objects], tuple(config.mu_levels))
 
     ids = np.asarray([obj.instance_id for obj in frame.objects], dtype=np.int64)[owner]
     out = kept.array.copy()

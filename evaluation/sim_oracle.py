@@ -31,11 +31,10 @@ from graspd.client.segments import Segment
 from graspd.core.discretisation import DEPTHS, bin_rotations
 from graspd.core.files import cache_dir
 from graspd.core.grasp_set import GraspSet
-from graspd.core.transforms import invert_rigid, transform_points
-from graspd.evaluation.protocol import assign_to_objects
+from graspd.core.transforms import transform_points
+from graspd.evaluation.protocol import assign_to_objects, friction_by_object
 from graspd.labels.annotation import GRASPNESS_MAX_MU, AnnotationConfig, ObjectAnnotation
 from graspd.labels.annotation_jobs import AnnotateJob, run_job
-from graspd.labels.force_closure import grasp_friction
 from graspd.labels.object_mesh import ObjectMesh, load_object_mesh
 from graspd.labels.scene_labels import point_graspness, scene_collision_masks
 from graspd.sim_client.grasp_choice import MAX_APPROACH_ANGLE_DEG, ChoiceConfig
@@ -162,12 +161,8 @@ def true_friction(scene: Scene, grasps_world: GraspSet) -> tuple[np.ndarray, np.
         return np.zeros(0, dtype=np.float32), np.zeros(0, dtype=np.int64)
     surfaces = [transform_points(o.T_world_obj, _surface(o.model.mesh, o.model.scale)) for o in placed]
     nearest = assign_to_objects(grasps_world.translations, surfaces)
-    mu = np.zeros(len(grasps_world), dtype=np.float32)
-    for k, o in enumerate(placed):
-        mine = np.flatnonzero(nearest == k)
-        if len(mine):
-            local = grasps_world[mine].transformed(invert_rigid(o.T_world_obj))
-            mu[mine] = grasp_friction(_mesh(o.model.mesh, o.model.scale), local)
+    mu = friction_by_object(grasps_world, nearest, [_mesh(o.model.mesh, o.model.scale) for o in placed],
+                            [o.T_world_obj for o in placed])
     return mu, np.array([o.instance_id for o in placed], dtype=np.int64)[nearest]
 
 
